@@ -260,6 +260,15 @@ impl Engine {
         }
     }
 
+    /// Runs `f` on every thread the engine computes on (the native engine's workers and this
+    /// thread; candle's own threads are out of reach, so this thread only).
+    pub fn on_every_thread(&self, f: &(dyn Fn() + Sync)) {
+        match self {
+            Engine::Native(m) => m.on_every_thread(f),
+            _ => f(),
+        }
+    }
+
     pub fn weights(&self) -> Result<NamedTensors, String> {
         match self {
             Engine::Native(m) => Ok(m.weights()),
@@ -284,7 +293,8 @@ fn gather(data: &[f32], width: usize, rows: &[usize]) -> Vec<f32> {
 /// Denormal floats are two orders of magnitude slower on x86, and training makes them: the Adam
 /// moments of a parameter whose gradient has died away decay through them. Without this, epochs of a
 /// long run took twice as long as the first ones. Flushes them to zero on the calling thread (FTZ
-/// and DAZ), as deep-learning kernels do; results stay deterministic.
+/// and DAZ), as deep-learning kernels do; results stay deterministic as long as every thread that
+/// computes does the same (see [`Engine::on_every_thread`]).
 fn flush_denormals_on_this_thread() {
     #[cfg(target_arch = "x86_64")]
     {
@@ -305,6 +315,7 @@ pub fn train(features: &PreparedFeatures, opts: &TrainOptions, mut on_epoch: imp
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let init = initial_weights(&arch, &mut rng);
     let mut engine = Engine::new(opts.engine, &arch, &init, opts.lr, opts.beta, opts.threads)?;
+    engine.on_every_thread(&flush_denormals_on_this_thread);
     // Validation falls back to the training part when a tiny split has none.
     let val_rows = if features.split.val.is_empty() { &features.split.train } else { &features.split.val };
     let started = Instant::now();

@@ -5,7 +5,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use grasp_pose_gen::model::fast::{DecodePool, Scratch};
+use grasp_pose_gen::model::fast::Scratch;
+use grasp_pose_gen::model::pool::WorkerPool;
 use grasp_pose_gen::model::import::read_checkpoint;
 use grasp_pose_gen::model::weights::{load_safetensors, HostTensor, NamedTensors};
 use grasp_pose_gen::model::{decoder_kernel, encoder_kernel};
@@ -57,7 +58,7 @@ fn the_kernel_reproduces_pytorch_on_both_checkpoints() {
         let mut decoded = Vec::new();
         decoder.forward(&hstack(z, c), rows, &mut scratch, &mut decoded);
         assert_close(&decoded, tensor(&r, "decoded"), &format!("{name}: decoded"));
-        let pool = DecodePool::new(2);
+        let pool = WorkerPool::new(2);
         decoder.forward_parallel(&hstack(z, c), rows, &pool, &mut scratch, &mut decoded);
         assert_close(&decoded, tensor(&r, "decoded"), &format!("{name}: decoded on 2 threads"));
 

@@ -17,7 +17,8 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::Serialize;
 
 use crate::model::arch::{ArchSpec, DEFAULT_ARCH};
-use crate::model::fast::{DecodePool, FastMlp, Scratch};
+use crate::model::fast::{FastMlp, Scratch};
+use crate::model::pool::WorkerPool;
 use crate::model::import::load_any;
 use crate::train::{training_throughput, EngineKind};
 
@@ -146,7 +147,7 @@ fn repetitions(batch: usize) -> usize {
 }
 
 fn decode_figures(decoder: &FastMlp, arch: &ArchSpec, threads: usize, batches: &[usize]) -> Vec<DecodeFigure> {
-    let pool = DecodePool::new(threads);
+    let pool = WorkerPool::new(threads);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     batches
         .iter()

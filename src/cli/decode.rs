@@ -5,7 +5,8 @@ use std::path::{Path, PathBuf};
 use anyhow::bail;
 
 use crate::model::arch::ArchSpec;
-use crate::model::fast::{DecodePool, Scratch};
+use crate::model::fast::Scratch;
+use crate::model::pool::WorkerPool;
 use crate::model::import::load_any;
 use crate::model::weights::{load_safetensors, save_safetensors, HostTensor, NamedTensors};
 
@@ -35,7 +36,7 @@ pub fn run(args: DecodeArgs) -> anyhow::Result<()> {
     let inputs = load_safetensors(&args.input)?;
     let (rows, stacked) = decoder_input(&args.input, &inputs, &arch)?;
     let decoder = crate::model::decoder_kernel(&arch, &weights);
-    let pool = DecodePool::new(args.threads);
+    let pool = WorkerPool::new(args.threads);
     let mut decoded = Vec::new();
     decoder.forward_parallel(&stacked, rows, &pool, &mut Scratch::default(), &mut decoded);
     let mut out = NamedTensors::new();

@@ -12,7 +12,7 @@
 //!   the whole dot product, so at large batch every weight loaded serves 6 rows.
 //! - Large batches run the whole network on chunks of [`CHUNK_ROWS`] rows, so a chunk's activations
 //!   stay in the core's L2 cache while the weights stream past.
-//! - With a [`DecodePool`] of several threads, a large batch is split by rows (no synchronisation);
+//! - With a [`WorkerPool`] of several threads, a large batch is split by rows (no synchronisation);
 //!   a small one has each layer's panels split between threads, with a spin barrier between layers.
 //!   Each core then reads only its share of the weights, and that share stays in its own L2 between
 //!   calls (3.3 MB does not fit one core's 2 MB L2; half of it does).
@@ -20,12 +20,9 @@
 //! The instruction set is chosen at run time ([`Isa::best`]): AVX-512F, AVX2 + FMA, or portable code,
 //! so one binary runs on any x86_64 (and elsewhere) and uses what the CPU has.
 
-use std::cell::UnsafeCell;
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::sync::atomic::{AtomicUsize, Ordering};
 
+use super::pool::WorkerPool;
 use super::weights::HostTensor;
 
 /// Output columns per packed weight panel: four AVX-512 vectors.
@@ -472,7 +469,7 @@ impl FastMlp {
 
     /// As [`forward`](Self::forward), on the threads of `pool`. Results agree with one thread to
     /// rounding: a row that ends up alone in a tile is summed in two interleaved halves.
-    pub fn forward_parallel(&self, input: &[f32], batch: usize, pool: &DecodePool, scratch: &mut Scratch, out: &mut Vec<f32>) {
+    pub fn forward_parallel(&self, input: &[f32], batch: usize, pool: &WorkerPool, scratch: &mut Scratch, out: &mut Vec<f32>) {
         assert_eq!(input.len(), batch * self.input_dim(), "input is not batch x input_dim");
         if pool.threads() == 1 || batch == 0 {
             return self.forward(input, batch, scratch, out);
@@ -508,7 +505,7 @@ impl FastMlp {
 
     /// Small batch: every thread computes its share of each layer's panels, then waits for the
     /// others before the next layer reads the full activations.
-    fn forward_split_columns(&self, input: &[f32], rows: usize, pool: &DecodePool, scratch: &mut Scratch, out: &mut [f32]) {
+    fn forward_split_columns(&self, input: &[f32], rows: usize, pool: &WorkerPool, scratch: &mut Scratch, out: &mut [f32]) {
         let threads = pool.threads();
         let widest = self.widest_padded();
         let bufs = &mut scratch.for_threads(1)[0];
@@ -538,7 +535,7 @@ impl FastMlp {
     }
 
     /// Large batch: each thread runs the whole network on its own contiguous rows.
-    fn forward_split_rows(&self, input: &[f32], rows: usize, pool: &DecodePool, scratch: &mut Scratch, out: &mut [f32]) {
+    fn forward_split_rows(&self, input: &[f32], rows: usize, pool: &WorkerPool, scratch: &mut Scratch, out: &mut [f32]) {
         let threads = pool.threads();
         let (inputs, outputs) = (self.input_dim(), self.output_dim());
         let bufs = scratch.for_threads(threads);
@@ -626,165 +623,6 @@ impl SpinBarrier {
     }
 }
 
-/// A job for every thread of a pool: called with the thread's index, 0 being the caller.
-type Job<'a> = dyn Fn(usize) + Sync + 'a;
-
-/// State shared by a pool's caller and its workers.
-struct PoolShared {
-    /// The current job; written only while no worker runs one (see [`DecodePool::run`]).
-    job: UnsafeCell<Option<&'static Job<'static>>>,
-    epoch: AtomicU64,
-    finished: AtomicUsize,
-    sleeping: Vec<AtomicBool>,
-    worker_panicked: AtomicBool,
-    shutdown: AtomicBool,
-}
-
-// SAFETY: `job` is written by the caller before it publishes a new epoch (Release) and read by
-// workers after they observe it (Acquire); it is not written again until every worker has finished.
-unsafe impl Sync for PoolShared {}
-
-/// How long an idle worker spins for the next job before it sleeps. Back-to-back decodes find it
-/// awake (no wake-up latency); an idle node does not burn a core.
-const IDLE_SPIN: Duration = Duration::from_millis(2);
-
-/// Persistent worker threads for [`FastMlp::forward_parallel`]: spawning threads per call would
-/// cost more than a small decode.
-pub struct DecodePool {
-    shared: Arc<PoolShared>,
-    workers: Vec<JoinHandle<()>>,
-    /// One job at a time.
-    busy: Mutex<()>,
-}
-
-impl std::fmt::Debug for DecodePool {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "DecodePool({} threads)", self.threads())
-    }
-}
-
-impl DecodePool {
-    /// A pool of `threads` threads in all: the caller plus `threads - 1` workers (0 means 1).
-    pub fn new(threads: usize) -> Self {
-        let workers = threads.max(1) - 1;
-        let shared = Arc::new(PoolShared {
-            job: UnsafeCell::new(None),
-            epoch: AtomicU64::new(0),
-            finished: AtomicUsize::new(0),
-            sleeping: (0..workers).map(|_| AtomicBool::new(false)).collect(),
-            worker_panicked: AtomicBool::new(false),
-            shutdown: AtomicBool::new(false),
-        });
-        let workers = (0..workers)
-            .map(|w| {
-                let shared = Arc::clone(&shared);
-                std::thread::Builder::new()
-                    .name(format!("decode-{}", w + 1))
-                    .spawn(move || worker_loop(&shared, w))
-                    .expect("cannot spawn a decode worker thread")
-            })
-            .collect();
-        Self { shared, workers, busy: Mutex::new(()) }
-    }
-
-    pub fn threads(&self) -> usize {
-        self.workers.len() + 1
-    }
-
-    /// Runs `job(t)` for every thread `t` of the pool (the caller runs `t = 0`) and returns when all
-    /// have finished.
-    fn run(&self, job: &Job<'_>) {
-        let _one_at_a_time = self.busy.lock().unwrap_or_else(|e| e.into_inner());
-        let shared = &*self.shared;
-        // SAFETY: the reference is only used by workers until `finished` counts them all, and the
-        // guard below waits for that even if `job(0)` unwinds, so it never outlives `job`.
-        let erased: &'static Job<'static> = unsafe { std::mem::transmute::<&Job<'_>, &'static Job<'static>>(job) };
-        // SAFETY: no worker is running a job (the previous run waited for all), so none reads `job`.
-        unsafe { *shared.job.get() = Some(erased) };
-        shared.finished.store(0, Ordering::Relaxed);
-        shared.epoch.fetch_add(1, Ordering::SeqCst);
-        for (w, handle) in self.workers.iter().enumerate() {
-            if shared.sleeping[w].load(Ordering::SeqCst) {
-                handle.thread().unpark();
-            }
-        }
-        let wait = WaitForWorkers { shared, workers: self.workers.len() };
-        job(0);
-        drop(wait);
-        if shared.worker_panicked.swap(false, Ordering::AcqRel) {
-            panic!("a decode worker thread panicked");
-        }
-    }
-}
-
-/// Waits, on drop, until every worker has finished the current job.
-struct WaitForWorkers<'a> {
-    shared: &'a PoolShared,
-    workers: usize,
-}
-
-impl Drop for WaitForWorkers<'_> {
-    fn drop(&mut self) {
-        while self.shared.finished.load(Ordering::Acquire) < self.workers {
-            std::hint::spin_loop();
-        }
-    }
-}
-
-fn worker_loop(shared: &PoolShared, w: usize) {
-    let mut seen = 0u64;
-    loop {
-        if !wait_for_epoch(shared, w, &mut seen) {
-            return;
-        }
-        // SAFETY: the epoch was published after the job was written; see `PoolShared`.
-        let job = unsafe { (*shared.job.get()).expect("a published epoch has a job") };
-        if std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| job(w + 1))).is_err() {
-            shared.worker_panicked.store(true, Ordering::Release);
-        }
-        shared.finished.fetch_add(1, Ordering::AcqRel);
-    }
-}
-
-/// Spins, then sleeps, until a new epoch is published (true) or the pool shuts down (false).
-fn wait_for_epoch(shared: &PoolShared, w: usize, seen: &mut u64) -> bool {
-    let mut idle_since = Instant::now();
-    let mut spins = 0u32;
-    loop {
-        let epoch = shared.epoch.load(Ordering::Acquire);
-        if epoch != *seen {
-            *seen = epoch;
-            return true;
-        }
-        if shared.shutdown.load(Ordering::Acquire) {
-            return false;
-        }
-        spins += 1;
-        if !spins.is_multiple_of(1024) || idle_since.elapsed() < IDLE_SPIN {
-            std::hint::spin_loop();
-            continue;
-        }
-        // Announce the sleep, then re-check: the caller either sees `sleeping` and unparks us, or
-        // we see its new epoch here (both sides use SeqCst).
-        shared.sleeping[w].store(true, Ordering::SeqCst);
-        if shared.epoch.load(Ordering::SeqCst) == *seen && !shared.shutdown.load(Ordering::SeqCst) {
-            std::thread::park();
-        }
-        shared.sleeping[w].store(false, Ordering::SeqCst);
-        idle_since = Instant::now();
-    }
-}
-
-impl Drop for DecodePool {
-    fn drop(&mut self) {
-        self.shared.shutdown.store(true, Ordering::SeqCst);
-        for handle in self.workers.drain(..) {
-            handle.thread().unpark();
-            let _ = handle.join();
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -862,7 +700,7 @@ mod tests {
         let linears = random_mlp(SHAPES[0], 9);
         let mlp = FastMlp::new(&linears);
         for threads in [2, 3] {
-            let pool = DecodePool::new(threads);
+            let pool = WorkerPool::new(threads);
             let mut scratch = Scratch::default();
             for batch in [1, 3, 16, COLUMN_SPLIT_MAX_ROWS, COLUMN_SPLIT_MAX_ROWS + 1, 200, 1024] {
                 let input = random_input(batch * 94, 100 + batch as u64);
@@ -871,24 +709,6 @@ mod tests {
                 mlp.forward_parallel(&input, batch, &pool, &mut scratch, &mut many);
                 assert_close(&many, &one, &format!("{threads} threads, batch {batch}"));
             }
-        }
-    }
-
-    #[test]
-    fn a_pool_survives_many_jobs_and_idle_sleeps() {
-        let linears = random_mlp(SHAPES[1], 4);
-        let mlp = FastMlp::new(&linears);
-        let pool = DecodePool::new(2);
-        let input = random_input(7, 1);
-        let want = reference(&linears, &input, 1);
-        let mut scratch = Scratch::default();
-        let mut out = Vec::new();
-        for i in 0..2000 {
-            if i == 1000 {
-                std::thread::sleep(IDLE_SPIN * 3); // the worker parks; the next job must wake it
-            }
-            mlp.forward_parallel(&input, 1, &pool, &mut scratch, &mut out);
-            assert_close(&out, &want, "pooled batch 1");
         }
     }
 

@@ -5,6 +5,7 @@ pub mod bundle;
 pub mod cvae;
 pub mod fast;
 pub mod native;
+pub mod pool;
 pub mod import;
 pub mod pth;
 pub mod weights;

@@ -10,18 +10,21 @@
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
 use super::arch::ArchSpec;
+use super::pool::WorkerPool;
 use super::weights::{HostTensor, NamedTensors};
 
 /// `dst[m, n] (+)= lhs[m, k] * rhs[k, n]` with arbitrary strides (rs: row stride, cs: column stride).
 #[allow(clippy::too_many_arguments)]
-fn matmul(m: usize, n: usize, k: usize, dst: &mut [f32], accumulate: bool, lhs: (&[f32], usize, usize), rhs: (&[f32], usize, usize), threads: usize) {
+fn matmul(m: usize, n: usize, k: usize, dst: &mut [f32], accumulate: bool, lhs: (&[f32], usize, usize), rhs: (&[f32], usize, usize)) {
     let (l, l_rs, l_cs) = lhs;
     let (r, r_rs, r_cs) = rhs;
     assert!(dst.len() >= m * n);
     assert!(m == 0 || k == 0 || l.len() > (m - 1) * l_rs + (k - 1) * l_cs);
     assert!(k == 0 || n == 0 || r.len() > (k - 1) * r_rs + (n - 1) * r_cs);
-    let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
     // SAFETY: the asserts above keep every index gemm computes from the strides inside the slices,
     // and dst does not alias lhs or rhs (distinct borrows).
     unsafe {
@@ -31,12 +34,80 @@ fn matmul(m: usize, n: usize, k: usize, dst: &mut [f32], accumulate: bool, lhs: 
             l.as_ptr(), l_cs as isize, l_rs as isize,
             r.as_ptr(), r_cs as isize, r_rs as isize,
             if accumulate { 1.0 } else { 0.0 }, 1.0,
-            false, false, false, parallelism,
+            // one thread: the batch is split across threads a level up, in shards
+            false, false, false, gemm::Parallelism::None,
         )
     }
 }
 
-/// One Linear layer with its gradients and Adam moments.
+/// The fewest output columns worth a thread of their own in one product.
+const MIN_SPLIT_COLUMNS: usize = 32;
+
+/// Where the products of a pass run: on this thread alone, or with their output columns split
+/// between the threads of a pool.
+///
+/// Splitting by columns changes no bit of the result: every output element is still one dot
+/// product summed in the same order (the kernel blocks the inner dimension by its length alone),
+/// so training gives the same weights on any number of threads (a test checks it).
+#[derive(Clone, Copy)]
+struct Threads<'a> {
+    pool: Option<&'a WorkerPool>,
+}
+
+impl Threads<'_> {
+    fn count(&self) -> usize {
+        self.pool.map_or(1, WorkerPool::threads)
+    }
+}
+
+/// A pointer into a matrix that threads write disjoint columns of.
+#[derive(Clone, Copy)]
+struct SharedMut(*mut f32);
+// SAFETY: each thread given a SharedMut writes only its own columns (see `matmul_columns`).
+unsafe impl Send for SharedMut {}
+unsafe impl Sync for SharedMut {}
+
+/// As [`matmul`] with `rhs` [k, n] and `dst` [m, n] (row stride n), the n columns cut between the
+/// threads.
+#[allow(clippy::too_many_arguments)]
+fn matmul_columns(threads: Threads, m: usize, n: usize, k: usize, dst: &mut [f32], accumulate: bool, lhs: (&[f32], usize, usize), rhs: (&[f32], usize, usize)) {
+    let parts = threads.count().min(n / MIN_SPLIT_COLUMNS).max(1);
+    let pool = match threads.pool {
+        Some(pool) if parts > 1 => pool,
+        _ => return matmul(m, n, k, dst, accumulate, lhs, rhs),
+    };
+    let (l, l_rs, l_cs) = lhs;
+    let (r, r_rs, r_cs) = rhs;
+    assert!(dst.len() >= m * n);
+    assert!(m == 0 || k == 0 || l.len() > (m - 1) * l_rs + (k - 1) * l_cs);
+    assert!(k == 0 || r.len() > (k - 1) * r_rs + (n - 1) * r_cs);
+    // whole AVX-512 vectors per part, except the last
+    let per = n.div_ceil(parts).next_multiple_of(16);
+    let d = SharedMut(dst.as_mut_ptr());
+    pool.run(&|t| {
+        let first = t * per;
+        if first >= n {
+            return;
+        }
+        let cols = per.min(n - first);
+        let d = d;
+        // SAFETY: the asserts above bound every index of the whole product; this part reads rhs
+        // columns and writes dst columns first..first + cols only, which no other part touches,
+        // and dst does not alias lhs or rhs.
+        unsafe {
+            gemm::gemm(
+                m, cols, k,
+                d.0.add(first), 1, n as isize, accumulate,
+                l.as_ptr(), l_cs as isize, l_rs as isize,
+                r.as_ptr().add(first * r_cs), r_cs as isize, r_rs as isize,
+                if accumulate { 1.0 } else { 0.0 }, 1.0,
+                false, false, false, gemm::Parallelism::None,
+            )
+        }
+    });
+}
+
+/// One Linear layer: parameters, the batch's gradient and Adam moments.
 struct Dense {
     inputs: usize,
     outputs: usize,
@@ -61,66 +132,89 @@ impl Dense {
         }
     }
 
-    /// y[b, out] = x[b, in] W^T + bias
-    fn forward(&self, x: &[f32], batch: usize, y: &mut Vec<f32>, threads: usize) {
-        y.clear();
-        for _ in 0..batch {
-            y.extend_from_slice(&self.bias);
+    /// y[rows, out] = x[rows, in] W^T + bias
+    fn forward(&self, x: &[f32], rows: usize, y: &mut [f32], threads: Threads) {
+        for row in y.chunks_exact_mut(self.outputs) {
+            row.copy_from_slice(&self.bias);
         }
-        matmul(batch, self.outputs, self.inputs, y, true, (x, self.inputs, 1), (&self.weight, 1, self.inputs), threads);
+        matmul_columns(threads, rows, self.outputs, self.inputs, y, true, (x, self.inputs, 1), (&self.weight, 1, self.inputs));
     }
 
-    /// Accumulates dW = dy^T x and db = sum dy; writes dx = dy W when asked.
-    fn backward(&mut self, x: &[f32], dy: &[f32], batch: usize, dx: Option<&mut Vec<f32>>, threads: usize) {
-        matmul(self.outputs, self.inputs, batch, &mut self.grad_weight, false, (dy, 1, self.outputs), (x, self.inputs, 1), threads);
+    /// dx[rows, in] = dy[rows, out] W
+    fn input_gradient(&self, dy: &[f32], rows: usize, dx: &mut [f32], threads: Threads) {
+        matmul_columns(threads, rows, self.inputs, self.outputs, dx, false, (dy, self.outputs, 1), (&self.weight, self.inputs, 1));
+    }
+
+    /// The batch's dW = dy^T x and db = sum of dy's rows (in row order).
+    fn parameter_gradient(&mut self, x: &[f32], dy: &[f32], batch: usize) {
+        matmul(self.outputs, self.inputs, batch, &mut self.grad_weight, false, (dy, 1, self.outputs), (x, self.inputs, 1));
         self.grad_bias.iter_mut().for_each(|g| *g = 0.0);
         for row in dy.chunks_exact(self.outputs) {
             self.grad_bias.iter_mut().zip(row).for_each(|(g, d)| *g += d);
         }
-        if let Some(dx) = dx {
-            dx.clear();
-            dx.resize(batch * self.inputs, 0.0);
-            matmul(batch, self.inputs, self.outputs, dx, false, (dy, self.outputs, 1), (&self.weight, self.inputs, 1), threads);
-        }
+    }
+
+    /// One Adam update with the gradient of the last backward pass.
+    fn adam_update(&mut self, a: &Adam, scale_m: f32, scale_v: f32) {
+        let [mw, vw, mb, vb] = &mut self.moments;
+        adam_update(&mut self.weight, &self.grad_weight, mw, vw, a, scale_m, scale_v);
+        adam_update(&mut self.bias, &self.grad_bias, mb, vb, a, scale_m, scale_v);
     }
 }
 
-/// A ReLU MLP that keeps the activations of its last forward pass for the backward pass.
-struct Mlp {
-    layers: Vec<Dense>,
-    /// activations[k] is the input of layer k (post-ReLU); the last entry is the output.
-    activations: Vec<Vec<f32>>,
+/// The record of one batch's pass through a ReLU MLP, kept for the backward pass and the weight
+/// gradients.
+#[derive(Default)]
+struct Tape {
+    /// values[k]: the input of layer k (post-ReLU), [batch, inputs of k]; the last entry is the
+    /// MLP's output.
+    values: Vec<Vec<f32>>,
+    /// grads[k]: the loss gradient at layer k's output (before its ReLU), [batch, outputs of k].
+    grads: Vec<Vec<f32>>,
 }
 
-impl Mlp {
-    fn forward(&mut self, x: &[f32], batch: usize, threads: usize) -> &[f32] {
-        let n = self.layers.len();
-        self.activations.resize_with(n + 1, Vec::new);
-        self.activations[0].clear();
-        self.activations[0].extend_from_slice(x);
-        for k in 0..n {
-            let (done, rest) = self.activations.split_at_mut(k + 1);
-            self.layers[k].forward(&done[k], batch, &mut rest[0], threads);
-            if k + 1 < n {
+impl Tape {
+    /// Sizes the buffers for `batch` rows through `layers`.
+    fn size_for(&mut self, layers: &[Dense], batch: usize) {
+        let n = layers.len();
+        self.values.resize_with(n + 1, Vec::new);
+        self.grads.resize_with(n, Vec::new);
+        for (k, l) in layers.iter().enumerate() {
+            self.values[k].resize(batch * l.inputs, 0.0);
+            self.grads[k].resize(batch * l.outputs, 0.0);
+        }
+        self.values[n].resize(batch * layers[n - 1].outputs, 0.0);
+    }
+
+    /// Forward pass of `rows` rows from values[0]; fills every later value.
+    fn forward(&mut self, layers: &[Dense], rows: usize, threads: Threads) {
+        for (k, layer) in layers.iter().enumerate() {
+            let (done, rest) = self.values.split_at_mut(k + 1);
+            layer.forward(&done[k], rows, &mut rest[0], threads);
+            if k + 1 < layers.len() {
                 rest[0].iter_mut().for_each(|v| *v = v.max(0.0));
             }
         }
-        &self.activations[n]
     }
 
-    /// Backpropagates the gradient of the output; returns the gradient of the input.
-    fn backward(&mut self, grad_out: &[f32], batch: usize, threads: usize) -> Vec<f32> {
-        let mut grad = grad_out.to_vec();
-        let mut next = Vec::new();
-        for k in (0..self.layers.len()).rev() {
-            self.layers[k].backward(&self.activations[k], &grad, batch, Some(&mut next), threads);
-            if k > 0 {
-                // ReLU: the stored input of layer k is post-ReLU, so zero where it is zero
-                next.iter_mut().zip(&self.activations[k]).for_each(|(g, a)| if *a <= 0.0 { *g = 0.0 });
-            }
-            std::mem::swap(&mut grad, &mut next);
+    /// Backward pass from the gradient at the output (the last grads entry, filled by the
+    /// caller): fills every layer's output gradient, and returns the gradient of the MLP's input
+    /// when `input_gradient` asks for it (the decoder's feeds the encoder; the encoder's would go
+    /// nowhere).
+    fn backward(&mut self, layers: &[Dense], rows: usize, input_gradient: bool, threads: Threads) -> Vec<f32> {
+        for k in (1..layers.len()).rev() {
+            let (below, here) = self.grads.split_at_mut(k);
+            let dx = &mut below[k - 1];
+            layers[k].input_gradient(&here[0], rows, dx, threads);
+            // ReLU: the stored input of layer k is post-ReLU, so zero where it is zero
+            dx.iter_mut().zip(&self.values[k]).for_each(|(g, a)| if *a <= 0.0 { *g = 0.0 });
         }
-        grad
+        let mut dx = Vec::new();
+        if input_gradient {
+            dx.resize(rows * layers[0].inputs, 0.0);
+            layers[0].input_gradient(&self.grads[0], rows, &mut dx, threads);
+        }
+        dx
     }
 }
 
@@ -140,22 +234,26 @@ impl Adam {
 }
 
 fn adam_update(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], a: &Adam, scale_m: f32, scale_v: f32) {
-    for i in 0..p.len() {
-        let gi = g[i];
-        m[i] = a.beta1 * m[i] + (1.0 - a.beta1) * gi;
-        v[i] = a.beta2 * v[i] + (1.0 - a.beta2) * gi * gi;
-        p[i] -= a.lr * (m[i] * scale_m) / ((v[i] * scale_v).sqrt() + a.eps);
+    for (((pi, &gi), mi), vi) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+        *mi = a.beta1 * *mi + (1.0 - a.beta1) * gi;
+        *vi = a.beta2 * *vi + (1.0 - a.beta2) * gi * gi;
+        *pi -= a.lr * (*mi * scale_m) / ((*vi * scale_v).sqrt() + a.eps);
     }
 }
 
 /// The whole CVAE with its optimiser state.
 pub struct NativeCvae {
     pub arch: ArchSpec,
-    encoder: Mlp,
-    decoder: Mlp,
+    encoder: Vec<Dense>,
+    decoder: Vec<Dense>,
+    encoder_tape: Tape,
+    decoder_tape: Tape,
+    /// The reparameterisation noise of the last batch, [batch, latent].
+    eps: Vec<f32>,
     adam: Adam,
     step_count: i32,
-    threads: usize,
+    /// Shares each product, and then the layers' gradients, between threads (None: one thread).
+    pool: Option<WorkerPool>,
 }
 
 /// Summed loss terms of one batch.
@@ -171,22 +269,25 @@ impl NativeCvae {
         if arch.batch_norm || arch.dropout > 0.0 {
             return Err(format!("{}: the native engine has no BatchNorm or dropout; use --engine candle", arch.name));
         }
-        let mlp = |net: &str, count: usize| Mlp {
-            layers: (0..count)
+        let mlp = |net: &str, count: usize| -> Vec<Dense> {
+            (0..count)
                 .map(|k| {
                     let i = arch.linear_index(k);
                     Dense::new(&w[&format!("{net}.{i}.weight")], &w[&format!("{net}.{i}.bias")])
                 })
-                .collect(),
-            activations: vec![],
+                .collect()
         };
+        let pool = (threads > 1).then(|| WorkerPool::new(threads));
         Ok(NativeCvae {
             arch: arch.clone(),
             encoder: mlp("encoder", arch.encoder_linears().len()),
             decoder: mlp("decoder", arch.decoder_linears().len()),
+            encoder_tape: Tape::default(),
+            decoder_tape: Tape::default(),
+            eps: Vec::new(),
             adam,
             step_count: 0,
-            threads: threads.max(1),
+            pool,
         })
     }
 
@@ -194,11 +295,19 @@ impl NativeCvae {
         self.named(|l| (&l.weight, &l.bias))
     }
 
+    /// Runs `f` on every thread this engine computes on (to set per-thread floating-point modes).
+    pub fn on_every_thread(&self, f: &(dyn Fn() + Sync)) {
+        match &self.pool {
+            Some(pool) => pool.run(&|_| f()),
+            None => f(),
+        }
+    }
+
     /// Weight and bias tensors of every layer, PyTorch-named, as `pick` chooses them.
     fn named(&self, pick: impl Fn(&Dense) -> (&Vec<f32>, &Vec<f32>)) -> NamedTensors {
         let mut out = NamedTensors::new();
         for (name, net) in [("encoder", &self.encoder), ("decoder", &self.decoder)] {
-            for (k, l) in net.layers.iter().enumerate() {
+            for (k, l) in net.iter().enumerate() {
                 let i = self.arch.linear_index(k);
                 let (w, b) = pick(l);
                 out.insert(format!("{name}.{i}.weight"), HostTensor::new(vec![l.outputs, l.inputs], w.clone()));
@@ -208,71 +317,134 @@ impl NativeCvae {
         out
     }
 
-    /// The forward pass of one batch (`hand` [b, 114], `cond` [b, 30], standardised), with noise
-    /// drawn from `rng` as the candle model draws it. Keeps what the backward pass needs.
-    fn forward(&mut self, hand: &[f32], cond: &[f32], batch: usize, rng: &mut ChaCha8Rng) -> Forward {
+    /// Forward pass of a batch (`hand` [b, 114], `cond` [b, 30], standardised), with noise drawn
+    /// from `rng` as the candle model draws it; fills the tapes and returns the summed loss.
+    fn forward(&mut self, hand: &[f32], cond: &[f32], batch: usize, rng: &mut ChaCha8Rng) -> BatchLoss {
         let (hd, cd, l) = (self.arch.hand_dim, self.arch.condition_dim, self.arch.latent_dim);
-        let threads = self.threads;
-        let enc_in = if self.arch.encoder_sees_condition { interleave(hand, hd, cond, cd, batch) } else { hand.to_vec() };
-        let enc_out = self.encoder.forward(&enc_in, batch, threads).to_vec();
-        let eps: Vec<f32> = (0..batch * l).map(|_| StandardNormal.sample(rng)).collect();
-        let mut z = vec![0f32; batch * l];
+        self.eps.clear();
+        self.eps.extend((0..batch * l).map(|_| -> f32 { StandardNormal.sample(rng) }));
+        let threads = Threads { pool: self.pool.as_ref() };
+        let (enc, dec) = (&mut self.encoder_tape, &mut self.decoder_tape);
+        enc.size_for(&self.encoder, batch);
+        dec.size_for(&self.decoder, batch);
+        if self.arch.encoder_sees_condition {
+            interleave_into(&mut enc.values[0], hand, hd, cond, cd);
+        } else {
+            enc.values[0].copy_from_slice(hand);
+        }
+        enc.forward(&self.encoder, batch, threads);
+        let enc_out = &enc.values[self.encoder.len()];
+        let dec_in = &mut dec.values[0];
         let mut kl = 0f32;
         for b in 0..batch {
             for j in 0..l {
                 let (mu, lv) = (enc_out[b * 2 * l + j], enc_out[b * 2 * l + l + j]);
-                z[b * l + j] = mu + (0.5 * lv).exp() * eps[b * l + j];
+                dec_in[b * (l + cd) + j] = mu + (0.5 * lv).exp() * self.eps[b * l + j];
                 kl += 1.0 + lv - mu * mu - lv.exp();
             }
+            dec_in[b * (l + cd) + l..(b + 1) * (l + cd)].copy_from_slice(&cond[b * cd..(b + 1) * cd]);
         }
-        let reconstruction = self.decoder.forward(&interleave(&z, l, cond, cd, batch), batch, threads).to_vec();
+        dec.forward(&self.decoder, batch, threads);
+        let reconstruction = &dec.values[self.decoder.len()];
         let rec_loss = reconstruction.iter().zip(hand).map(|(r, x)| (r - x) * (r - x)).sum();
-        Forward { enc_out, eps, reconstruction, loss: BatchLoss { reconstruction: rec_loss, kl: -0.5 * kl } }
+        BatchLoss { reconstruction: rec_loss, kl: -0.5 * kl }
+    }
+
+    /// The backward pass of the last forward pass to every layer's output gradient.
+    fn backward(&mut self, hand: &[f32], batch: usize, beta: f32) {
+        let (cd, l) = (self.arch.condition_dim, self.arch.latent_dim);
+        let threads = Threads { pool: self.pool.as_ref() };
+        let (enc, dec) = (&mut self.encoder_tape, &mut self.decoder_tape);
+        let (n_enc, n_dec) = (self.encoder.len(), self.decoder.len());
+        let (reconstruction, grad_rec) = (&dec.values[n_dec], &mut dec.grads[n_dec - 1]);
+        for ((g, r), x) in grad_rec.iter_mut().zip(reconstruction).zip(hand) {
+            *g = 2.0 * (r - x);
+        }
+        let grad_dec_in = dec.backward(&self.decoder, batch, true, threads);
+        let (enc_out, grad_enc_out) = (&enc.values[n_enc], &mut enc.grads[n_enc - 1]);
+        for b in 0..batch {
+            for j in 0..l {
+                let (mu, lv) = (enc_out[b * 2 * l + j], enc_out[b * 2 * l + l + j]);
+                let dz = grad_dec_in[b * (l + cd) + j];
+                grad_enc_out[b * 2 * l + j] = dz + beta * mu;
+                grad_enc_out[b * 2 * l + l + j] = dz * self.eps[b * l + j] * 0.5 * (0.5 * lv).exp() - 0.5 * beta * (1.0 - lv.exp());
+            }
+        }
+        enc.backward(&self.encoder, batch, false, threads);
+    }
+
+    /// Every layer's weight gradient over the batch of the last backward pass, each followed by
+    /// its Adam update when `adam` gives the bias corrections (while the gradient is still in
+    /// cache); layers run side by side on the pool.
+    fn parameter_gradients(&mut self, batch: usize, adam: Option<(f32, f32)>) {
+        let a = self.adam;
+        let mut tasks: Vec<(&mut Dense, &[f32], &[f32])> = Vec::new();
+        for (layers, tape) in [(&mut self.encoder, &self.encoder_tape), (&mut self.decoder, &self.decoder_tape)] {
+            for (k, layer) in layers.iter_mut().enumerate() {
+                tasks.push((layer, &tape.values[k][..], &tape.grads[k][..]));
+            }
+        }
+        // largest first, so that the threads end at about the same time
+        tasks.sort_by_key(|(l, _, _)| std::cmp::Reverse(l.weight.len()));
+        let work = |(layer, x, dy): (&mut Dense, &[f32], &[f32])| {
+            layer.parameter_gradient(x, dy, batch);
+            if let Some((scale_m, scale_v)) = adam {
+                layer.adam_update(&a, scale_m, scale_v);
+            }
+        };
+        match &self.pool {
+            Some(pool) => {
+                // each thread takes the next task left until none is
+                let (tasks, next) = (tasks.into_iter().map(Mutex::new).collect::<Vec<_>>(), AtomicUsize::new(0));
+                pool.run(&|_| {
+                    while let Some(task) = tasks.get(next.fetch_add(1, Ordering::Relaxed)) {
+                        let mut task = task.lock().unwrap_or_else(|e| e.into_inner());
+                        let (layer, x, dy) = &mut *task;
+                        work((&mut **layer, *x, *dy));
+                    }
+                });
+            }
+            None => tasks.into_iter().for_each(work),
+        }
     }
 
     /// Loss and reconstruction of a batch without touching the gradients (validation).
     pub fn evaluate(&mut self, hand: &[f32], cond: &[f32], batch: usize, rng: &mut ChaCha8Rng) -> (BatchLoss, Vec<f32>) {
-        let f = self.forward(hand, cond, batch, rng);
-        (f.loss, f.reconstruction)
+        let loss = self.forward(hand, cond, batch, rng);
+        let n = self.decoder.len();
+        (loss, self.decoder_tape.values[n][..batch * self.arch.hand_dim].to_vec())
     }
 
     /// Forward and backward pass of one batch; leaves the gradients in the layers.
     pub fn forward_backward(&mut self, hand: &[f32], cond: &[f32], batch: usize, beta: f32, rng: &mut ChaCha8Rng) -> BatchLoss {
-        let (cd, l) = (self.arch.condition_dim, self.arch.latent_dim);
-        let threads = self.threads;
-        let f = self.forward(hand, cond, batch, rng);
-        let grad_rec: Vec<f32> = f.reconstruction.iter().zip(hand).map(|(r, x)| 2.0 * (r - x)).collect();
-        let grad_dec_in = self.decoder.backward(&grad_rec, batch, threads);
-        let mut grad_enc_out = vec![0f32; batch * 2 * l];
-        for b in 0..batch {
-            for j in 0..l {
-                let (mu, lv) = (f.enc_out[b * 2 * l + j], f.enc_out[b * 2 * l + l + j]);
-                let dz = grad_dec_in[b * (l + cd) + j];
-                grad_enc_out[b * 2 * l + j] = dz + beta * mu;
-                grad_enc_out[b * 2 * l + l + j] = dz * f.eps[b * l + j] * 0.5 * (0.5 * lv).exp() - 0.5 * beta * (1.0 - lv.exp());
-            }
-        }
-        self.encoder.backward(&grad_enc_out, batch, threads);
-        f.loss
+        let loss = self.forward(hand, cond, batch, rng);
+        self.backward(hand, batch, beta);
+        self.parameter_gradients(batch, None);
+        loss
+    }
+
+    /// Adam's bias corrections for the next step (counts the step).
+    fn next_bias_corrections(&mut self) -> (f32, f32) {
+        self.step_count += 1;
+        let a = self.adam;
+        (1.0 / (1.0 - a.beta1.powi(self.step_count)), 1.0 / (1.0 - a.beta2.powi(self.step_count)))
     }
 
     /// Applies one Adam update with the gradients of the last `forward_backward`.
     pub fn adam_step(&mut self) {
-        self.step_count += 1;
-        let a = self.adam;
-        let scale_m = 1.0 / (1.0 - a.beta1.powi(self.step_count));
-        let scale_v = 1.0 / (1.0 - a.beta2.powi(self.step_count));
-        for layer in self.encoder.layers.iter_mut().chain(self.decoder.layers.iter_mut()) {
-            let [mw, vw, mb, vb] = &mut layer.moments;
-            adam_update(&mut layer.weight, &layer.grad_weight, mw, vw, &a, scale_m, scale_v);
-            adam_update(&mut layer.bias, &layer.grad_bias, mb, vb, &a, scale_m, scale_v);
+        let (a, (scale_m, scale_v)) = (self.adam, self.next_bias_corrections());
+        for layer in self.encoder.iter_mut().chain(self.decoder.iter_mut()) {
+            layer.adam_update(&a, scale_m, scale_v);
         }
     }
 
-    /// One training step: forward, backward, Adam.
+    /// One training step: forward, backward, and each layer's gradient followed at once by its
+    /// Adam update.
     pub fn step(&mut self, hand: &[f32], cond: &[f32], batch: usize, beta: f32, rng: &mut ChaCha8Rng) -> BatchLoss {
-        let loss = self.forward_backward(hand, cond, batch, beta, rng);
-        self.adam_step();
+        let corrections = self.next_bias_corrections();
+        let loss = self.forward(hand, cond, batch, rng);
+        self.backward(hand, batch, beta);
+        self.parameter_gradients(batch, Some(corrections));
         loss
     }
 
@@ -282,22 +454,12 @@ impl NativeCvae {
     }
 }
 
-/// What the backward pass needs of a forward pass.
-struct Forward {
-    enc_out: Vec<f32>,
-    eps: Vec<f32>,
-    reconstruction: Vec<f32>,
-    loss: BatchLoss,
-}
-
-/// Rows of `a` [b, wa] and `b` [b, wb] side by side: [b, wa + wb].
-fn interleave(a: &[f32], wa: usize, b: &[f32], wb: usize, rows: usize) -> Vec<f32> {
-    let mut out = Vec::with_capacity(rows * (wa + wb));
-    for r in 0..rows {
-        out.extend_from_slice(&a[r * wa..(r + 1) * wa]);
-        out.extend_from_slice(&b[r * wb..(r + 1) * wb]);
+/// Rows of `a` [rows, wa] and `b` [rows, wb] side by side into `out` [rows, wa + wb].
+fn interleave_into(out: &mut [f32], a: &[f32], wa: usize, b: &[f32], wb: usize) {
+    for ((row, ra), rb) in out.chunks_exact_mut(wa + wb).zip(a.chunks_exact(wa)).zip(b.chunks_exact(wb)) {
+        row[..wa].copy_from_slice(ra);
+        row[wa..].copy_from_slice(rb);
     }
-    out
 }
 
 #[cfg(test)]
@@ -313,11 +475,11 @@ mod tests {
     }
 
     /// Gradients of the native engine equal candle's autograd gradients for the same batch and noise.
-    fn compare_with_candle(arch_name: &str) {
+    fn compare_with_candle(arch_name: &str, batch: usize) {
         let arch = ArchSpec::named(arch_name, 16).unwrap();
         let w = initial_weights(&arch, &mut ChaCha8Rng::seed_from_u64(3));
-        let (batch, x, c) = (8, random(8, 114, 4), random(8, 30, 5));
-        let mut native = NativeCvae::new(&arch, &w, Adam::with_lr(1e-3), 1).unwrap();
+        let (x, c) = (random(batch, 114, 4), random(batch, 30, 5));
+        let mut native = NativeCvae::new(&arch, &w, Adam::with_lr(1e-3), 2).unwrap();
         let ours = native.forward_backward(&x, &c, batch, 1.0, &mut ChaCha8Rng::seed_from_u64(6));
 
         let dev = Device::Cpu;
@@ -346,12 +508,17 @@ mod tests {
 
     #[test]
     fn gradients_match_candle_autograd_for_cvae_02_3() {
-        compare_with_candle("cvae_02_3");
+        compare_with_candle("cvae_02_3", 8);
+    }
+
+    #[test]
+    fn gradients_of_products_split_between_threads_match_candle_autograd() {
+        compare_with_candle("cvae_02_3", 70);
     }
 
     #[test]
     fn gradients_match_candle_autograd_when_the_encoder_sees_the_condition() {
-        compare_with_candle("cvae_01");
+        compare_with_candle("cvae_01", 8);
     }
 
     #[test]
@@ -381,5 +548,6 @@ mod tests {
         assert!(last.reconstruction < 0.7 * first.reconstruction);
         assert_eq!(w1, run(1).2);
         assert_eq!(w1, run(2).2, "thread count must not change the weights");
+        assert_eq!(w1, run(3).2, "thread count must not change the weights");
     }
 }

@@ -33,3 +33,7 @@
     max_box_offset: 0.5
     # Seconds between stats lines; 0 turns them off.
     stats_period: 10.0
+    # Most grasp/markers messages per second, counted in input stamp time (so a replay draws the
+    # same ones): RViz needs no more, and every MarkerArray of 16 samples is ~30 KB that DDS keeps
+    # for seconds. grasp/hands still answers every pair. 0 draws markers for every answer.
+    markers_max_rate: 30.0

@@ -50,7 +50,7 @@ fn panel<DB: DrawingBackend>(
         .y_label_area_size(60)
         .build_cartesian_2d(1..epochs, (lo * 0.8..hi * 1.25).log_scale())
         .map_err(err)?;
-    chart.configure_mesh().x_desc("epoch").y_desc(y_label).draw().map_err(err)?;
+    chart.configure_mesh().x_desc("epoch").y_desc(y_label).y_label_formatter(&|v| tick(*v)).draw().map_err(err)?;
     for (name, f, color) in series {
         let color = *color;
         chart
@@ -66,4 +66,29 @@ fn panel<DB: DrawingBackend>(
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK.mix(0.3)));
     chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(err)?;
     Ok(())
+}
+
+/// A tick value with at most three significant digits (log-scale ticks such as 0.7 otherwise print
+/// as 0.7000000000000001).
+fn tick(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    let decimals = (2 - v.abs().log10().floor() as i32).max(0) as usize;
+    let s = format!("{v:.decimals$}");
+    if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.').to_string() } else { s }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::tick;
+
+    #[test]
+    fn ticks_are_short() {
+        assert_eq!(tick(0.7000000000000001), "0.7");
+        assert_eq!(tick(0.30000000000000004), "0.3");
+        assert_eq!(tick(0.045), "0.045");
+        assert_eq!(tick(200.0), "200");
+        assert_eq!(tick(1234.6), "1235");
+    }
 }

@@ -107,8 +107,9 @@ pub fn prepare_features(data: &TrainingData, frame: FeatureFrame, split: SplitKi
 #[serde(rename_all = "kebab-case")]
 pub enum Augment {
     None,
-    /// Object frame only: in each epoch, most training grasps are shown on the box of another
-    /// training object (each size jittered by up to 10 %), the hand moved with the face it holds.
+    /// Object frame only: in each epoch, most training grasps are shown on another training object
+    /// (its box, each size jittered by up to 10 %, and its pose in the box frame), the hand moved
+    /// with the face it holds.
     /// A way of holding one box then teaches the same way of holding every box: the grasps of a new
     /// sequence are far more often like another object's grasp than like another grasp of the
     /// same object.
@@ -116,7 +117,7 @@ pub enum Augment {
 }
 
 /// Share of the training rows of an epoch shown on another box, and the size jitter.
-const RESIZE_PROBABILITY: f64 = 0.75;
+const RESIZE_PROBABILITY: f64 = 0.9;
 const RESIZE_JITTER: f64 = 0.1;
 
 /// Half extents of a box given by its corners in the box frame.
@@ -138,35 +139,60 @@ fn palm_centre(hand_vec: &[f32]) -> [f64; 3] {
     p
 }
 
+/// The axis of the box face a hand holds: the one its palm is farthest out on, relative to the box.
+fn held_axis(palm: [f64; 3], h: [f64; 3]) -> usize {
+    (0..3).max_by(|&a, &b| (palm[a].abs() / h[a]).total_cmp(&(palm[b].abs() / h[b]))).expect("three axes")
+}
+
 /// On-the-fly `ResizedBoxes` augmentation: the raw box-frame rows and the training boxes.
 pub struct BoxResizer {
     raw_hands: Vec<f32>,
     raw_conds: Vec<f32>,
-    boxes: Vec<[f64; 3]>,
+    /// Half extents of each training box, and the object pose in its box frame (where the
+    /// object's model origin lies relative to the box centre).
+    boxes: Vec<([f64; 3], [f32; 6])>,
 }
 
 impl BoxResizer {
     fn new(raw_hands: Vec<f32>, raw_conds: Vec<f32>, train: &[usize]) -> BoxResizer {
-        let mut boxes: Vec<[f64; 3]> = train.iter().map(|&r| half_extents(&raw_conds[r * condition::DIM..(r + 1) * condition::DIM])).collect();
-        boxes.sort_by(|a, b| a.partial_cmp(b).expect("finite extents"));
-        boxes.dedup_by(|a, b| (0..3).all(|i| (a[i] - b[i]).abs() < 1e-4));
+        let mut boxes: Vec<([f64; 3], [f32; 6])> = train
+            .iter()
+            .map(|&r| {
+                let cond = &raw_conds[r * condition::DIM..(r + 1) * condition::DIM];
+                let mut pose = [0f32; 6];
+                pose[..3].copy_from_slice(&cond[condition::TRANS.range()]);
+                pose[3..].copy_from_slice(&cond[condition::ROT.range()]);
+                (half_extents(cond), pose)
+            })
+            .collect();
+        boxes.sort_by(|a, b| a.0.partial_cmp(&b.0).expect("finite extents"));
+        boxes.dedup_by(|a, b| (0..3).all(|i| (a.0[i] - b.0[i]).abs() < 1e-4));
         BoxResizer { raw_hands, raw_conds, boxes }
     }
 
-    /// Row `r` on a box with half extents `new_h`: corners scaled, the hand shifted along the axis
-    /// of the face it holds (the one its palm is farthest out on, relative to the box).
-    fn resized(&self, r: usize, new_h: [f64; 3]) -> (Vec<f32>, Vec<f32>) {
+    /// Row `r` on another object: its box with half extents `new_h` (corners scaled) and its pose
+    /// in the box frame `object_pose` (trans, rot), the hand shifted along the axis of the face it
+    /// holds.
+    ///
+    /// The object pose matters: in the box frame it is where the object's model origin lies, a
+    /// constant of each object. Left at the source object's, it tells the model which object a
+    /// grasp came from, and the model learns each object's own grasps again (a way of holding that
+    /// no training sequence of an object shows was then never generated for it: 50 to 90 mm
+    /// best-of-16 on such test sequences, 20 to 26 mm with the target's pose).
+    fn resized(&self, r: usize, new_h: [f64; 3], object_pose: [f32; 6]) -> (Vec<f32>, Vec<f32>) {
         let hand_vec = &self.raw_hands[r * hand::DIM..(r + 1) * hand::DIM];
         let mut cond = self.raw_conds[r * condition::DIM..(r + 1) * condition::DIM].to_vec();
         let h = half_extents(&cond);
         let palm = palm_centre(hand_vec);
-        let axis = (0..3).max_by(|&a, &b| (palm[a].abs() / h[a]).total_cmp(&(palm[b].abs() / h[b]))).expect("three axes");
+        let axis = held_axis(palm, h);
         let mut shift = nalgebra::Vector3::zeros();
         shift[axis] = palm[axis].signum() * (new_h[axis] - h[axis]);
         let moved = transform_hand(&RigidTransform { rotation: nalgebra::Rotation3::identity(), translation: shift }, hand_vec);
         for (k, v) in cond[condition::CORNERS.range()].iter_mut().enumerate() {
             *v = (*v as f64 * new_h[k % 3] / h[k % 3]) as f32;
         }
+        cond[condition::TRANS.range()].copy_from_slice(&object_pose[..3]);
+        cond[condition::ROT.range()].copy_from_slice(&object_pose[3..]);
         (moved, cond)
     }
 
@@ -175,16 +201,15 @@ impl BoxResizer {
     fn batch(&self, rows: &[usize], scalers: &Scalers, rng: &mut ChaCha8Rng) -> (Vec<f32>, Vec<f32>) {
         let (mut x, mut c) = (Vec::with_capacity(rows.len() * hand::DIM), Vec::with_capacity(rows.len() * condition::DIM));
         for &r in rows {
-            if rng.gen_bool(RESIZE_PROBABILITY) {
-                let target = self.boxes[rng.gen_range(0..self.boxes.len())];
+            let (h, k) = if rng.gen_bool(RESIZE_PROBABILITY) {
+                let (target, pose) = self.boxes[rng.gen_range(0..self.boxes.len())];
                 let new_h: [f64; 3] = std::array::from_fn(|i| target[i] * rng.gen_range(1.0 - RESIZE_JITTER..1.0 + RESIZE_JITTER));
-                let (h, k) = self.resized(r, new_h);
-                x.extend(h);
-                c.extend(k);
+                self.resized(r, new_h, pose)
             } else {
-                x.extend_from_slice(&self.raw_hands[r * hand::DIM..(r + 1) * hand::DIM]);
-                c.extend_from_slice(&self.raw_conds[r * condition::DIM..(r + 1) * condition::DIM]);
-            }
+                (self.raw_hands[r * hand::DIM..(r + 1) * hand::DIM].to_vec(), self.raw_conds[r * condition::DIM..(r + 1) * condition::DIM].to_vec())
+            };
+            x.extend(h);
+            c.extend(k);
         }
         scalers.hand.standardise(&mut x);
         scalers.condition.standardise(&mut c);
@@ -444,6 +469,38 @@ pub fn training_throughput(kind: EngineKind, arch: &ArchSpec, batch: usize, step
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A raw object-frame condition: object pose (trans, rot) and the corners of a box of half
+    /// extents `h` centred at the origin.
+    fn box_condition(h: [f32; 3], pose: [f32; 6]) -> Vec<f32> {
+        let mut c = pose.to_vec();
+        for k in 0..8 {
+            c.extend((0..3).map(|i| if k >> i & 1 == 1 { h[i] } else { -h[i] }));
+        }
+        c
+    }
+
+    #[test]
+    fn a_resized_row_is_the_grasp_on_the_other_object_box_and_pose() {
+        // object A: the palm on its +x face; object B: wider in x, its model origin elsewhere
+        let (pose_a, pose_b) = ([0.01, 0.0, 0.0, 0.0, 0.0, 0.0], [-0.02, 0.01, 0.0, 0.0, 0.1, 0.0]);
+        let conds = [box_condition([0.05, 0.1, 0.03], pose_a), box_condition([0.08, 0.1, 0.03], pose_b)].concat();
+        let mut hand_a = vec![0f32; hand::DIM];
+        for j in 0..21 {
+            hand_a[hand::JOINTS.start + 3 * j..][..3].copy_from_slice(&[0.06, 0.01 * j as f32, 0.0]);
+        }
+        let hands = [hand_a.clone(), hand_a.clone()].concat();
+        let resizer = BoxResizer::new(hands, conds.clone(), &[0, 1]);
+        assert_eq!(resizer.boxes.len(), 2);
+        let (target, pose) = resizer.boxes.iter().find(|(h, _)| (h[0] - 0.08).abs() < 1e-6).copied().unwrap();
+        let (hand, cond) = resizer.resized(0, target, pose);
+        assert_eq!(&cond[..6], &pose_b, "the target object's pose, so the grasp no longer tells its object");
+        assert_eq!(half_extents(&cond).map(|v| (v * 1e4).round() / 1e4), [0.08, 0.1, 0.03]);
+        for j in 0..21 {
+            let p = &hand[hand::JOINTS.start + 3 * j..][..3];
+            assert!((p[0] - 0.09).abs() < 1e-6 && (p[1] - 0.01 * j as f32).abs() < 1e-6 && p[2].abs() < 1e-6, "joint {j}: {p:?}");
+        }
+    }
 
     #[test]
     #[ignore = "a measurement, run by hand: cargo test --release --lib throughput -- --ignored --nocapture"]

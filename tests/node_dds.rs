@@ -274,3 +274,28 @@ fn approximate_pairing_accepts_near_stamps() {
     assert!(client.wait_for(t2, Duration::from_millis(500)).is_none(), "paired beyond the slop");
     node.stop();
 }
+
+#[test]
+fn markers_are_drawn_at_most_at_their_rate_of_stamp_time_while_every_pair_is_answered() {
+    let node = start_node(165, &["-p", "num_samples:=2", "-p", "markers_max_rate:=10.0"]);
+    let client = TestClient::new(165);
+    client.warm_up();
+    while let Ok(Some(_)) = client.markers.take() {} // the probes' markers
+    // 20 pairs 20 ms apart in stamp time, sent as fast as they go
+    let stamps: Vec<Time> = (0..20).map(|i| Time::new(FIRST_STAMP, i * 20_000_000)).collect();
+    for &t in &stamps {
+        client.send(&good_pose(t), &good_box(t));
+    }
+    let hands = client.collect_hands(Duration::from_millis(500), ANSWER_TIMEOUT);
+    assert_eq!(hands.iter().map(|h| h.header.stamp).collect::<Vec<_>>(), stamps, "every pair is answered");
+    let mut drawn = Vec::new();
+    let start = std::time::Instant::now();
+    while start.elapsed() < Duration::from_millis(500) {
+        match client.markers.take() {
+            Ok(Some((m, _))) => drawn.push(m.markers[0].header.stamp.nanosec / 1_000_000),
+            _ => std::thread::sleep(Duration::from_millis(1)),
+        }
+    }
+    assert_eq!(drawn, vec![0, 100, 200, 300], "one MarkerArray per 100 ms of stamps");
+    node.stop();
+}

@@ -55,12 +55,13 @@ pub struct TrainArgs {
     #[arg(long, value_enum)]
     pub engine: Option<EngineKind>,
     /// Training-set augmentation (object frame only): `resized-boxes` shows, in each epoch, most
-    /// training grasps on the box of another training object, the hand moved with the face it holds.
+    /// training grasps on another training object (its box and pose), the hand moved with the face
+    /// it holds.
     #[arg(long, value_enum, default_value_t = Augment::ResizedBoxes)]
     pub augment: Augment,
-    /// Threads of the native engine's matrix products (at batch 64 a second thread costs more in
-    /// hand-overs than it gains on this kind of machine: see `bench`).
-    #[arg(long, default_value_t = 1)]
+    /// Threads of the native engine (each product's output columns are split between them; the
+    /// weights do not depend on the count). Default: the machine's cores, at most 4.
+    #[arg(long, default_value_t = default_training_threads())]
     pub threads: usize,
     /// Identifier published with every answer (default: the directory name).
     #[arg(long)]
@@ -192,4 +193,10 @@ fn print_summary(r: &EvalReport) {
         "test part: {} frames, MPJPE {:.1} mm (1 sample), {:.1} mm (best of {}), mean-pose baseline {:.1} mm, std MSE {:.3}",
         r.all.frames, r.all.mpjpe_mm_k1, r.all.mpjpe_mm_best_of_k, r.k, r.all.mean_pose_mpjpe_mm, r.all.std_mse
     );
+}
+
+/// The machine's cores, at most 4: at batch 64 a fifth thread's share of each product is too
+/// small to pay for its hand-over.
+fn default_training_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get()).min(4)
 }

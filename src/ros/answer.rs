@@ -2,7 +2,7 @@
 //! batch, hands mapped back to the input's convention, and the HandGraspArray and markers.
 
 use super::markers::grasp_markers;
-use super::msgs::{HandGrasp, HandGraspArray, Header, MarkerArray, ObjectBox, Point, Vector3};
+use super::msgs::{HandGrasp, HandGraspArray, Header, MarkerArray, ObjectBox, Point, Time, Vector3};
 use super::params::InputConvention;
 use crate::geometry::{opengl_from_optical, transform_hand};
 use crate::layout::MANO_BETAS_DIM;
@@ -61,6 +61,37 @@ pub fn hands(model: &GraspModel, settings: &AnswerSettings, req: &Request, scrat
     }
 }
 
+/// Which answers get markers: at most one per `1 / markers_max_rate` seconds of *input stamp* time,
+/// so that a replay, at any speed, draws markers for the same answers.
+#[derive(Debug, Clone)]
+pub struct MarkerThrottle {
+    /// None: every answer.
+    period_ns: Option<i64>,
+    last_ns: Option<i64>,
+}
+
+impl MarkerThrottle {
+    pub fn new(max_rate_hz: f64) -> MarkerThrottle {
+        // 1 % slack, so that 30 fps stamps (33,333,333 ns apart after rounding) pass at 30 Hz
+        let period_ns = (max_rate_hz > 0.0).then(|| (0.99e9 / max_rate_hz) as i64);
+        MarkerThrottle { period_ns, last_ns: None }
+    }
+
+    /// Whether the answer for `stamp` gets markers (and, if so, counts it as drawn). A stamp before
+    /// the last drawn one (a bag started again) draws at once.
+    pub fn admit(&mut self, stamp: Time) -> bool {
+        let ns = stamp.sec as i64 * 1_000_000_000 + stamp.nanosec as i64;
+        let due = match (self.period_ns, self.last_ns) {
+            (None, _) | (_, None) => true,
+            (Some(period), Some(last)) => ns < last || ns - last >= period,
+        };
+        if due {
+            self.last_ns = Some(ns);
+        }
+        due
+    }
+}
+
 /// The markers of an answer: its hands and the object's box, in the answer's frame.
 pub fn markers(hands: &HandGraspArray, object: &ObjectBox) -> MarkerArray {
     grasp_markers(&hands.header, &hands.grasps, Some(object))
@@ -89,7 +120,6 @@ pub fn to_grasp(s: &HandSample, betas: &[f32; MANO_BETAS_DIM], sample_index: u32
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ros::msgs::Time;
     use crate::ros::synthetic::synthetic_model;
     use crate::ros::validate::build_condition;
     use crate::ros::validate::tests::{box_at, pose_at};
@@ -172,5 +202,19 @@ mod tests {
             let (u, v) = (rest(a), rest(b));
             assert!(u.iter().zip(v).all(|(x, y)| (x - y).abs() < 1e-4), "{u:?} vs {v:?}");
         }
+    }
+
+    #[test]
+    fn markers_follow_stamp_time_not_arrival() {
+        let at_ms = |ms: i64| Time::new((ms / 1000) as i32, ((ms % 1000) * 1_000_000) as u32);
+        let mut throttle = MarkerThrottle::new(10.0);
+        let drawn: Vec<i64> = (0..50).map(|i| i * 7).filter(|&ms| throttle.admit(at_ms(ms))).collect();
+        assert_eq!(drawn, vec![0, 105, 210, 315]); // each the first at least 99 ms after the last drawn
+        assert!(throttle.admit(at_ms(5)), "a stamp from before (a bag played again) draws at once");
+        let mut video = MarkerThrottle::new(30.0);
+        let all_frames = (0..90).all(|i| video.admit(Time::new(i / 30, ((i % 30) as i64 * 1_000_000_000 / 30) as u32)));
+        assert!(all_frames, "30 fps stamps all get markers at 30 Hz");
+        let mut every = MarkerThrottle::new(0.0);
+        assert!((0..10).all(|_| every.admit(at_ms(1))), "0 draws every answer, even for repeated stamps");
     }
 }

@@ -16,7 +16,7 @@ use ros2_client::qos::{Durability, History, Reliability, WhenFull};
 use ros2_client::{Context, MessageTypeName, Name, NodeName, NodeOptions, ParameterValue, Publisher, QosProfile, RosoutRaw};
 use tracing::{error, info, warn};
 
-use super::answer::{hands, markers, AnswerSettings, Request};
+use super::answer::{hands, markers, AnswerSettings, MarkerThrottle, Request};
 use super::args::RosArgs;
 use super::logging::{self, WarnLimiter};
 use super::msgs::{type_names, HandGraspArray, MarkerArray, ObjectBox, PoseStamped};
@@ -172,12 +172,13 @@ async fn serve(setup: &NodeSetup, model: GraspModel, shutdown: impl Future<Outpu
     let stats: SharedStats = Arc::default();
     let queue = Arc::new(JobQueue::new(p.queue_size));
     let settings = AnswerSettings { num_samples: p.num_samples, seed: p.seed, convention: p.input_convention, mano_betas: p.mano_betas };
+    let throttle = MarkerThrottle::new(p.markers_max_rate);
     let worker = {
         let (queue, stats) = (Arc::clone(&queue), Arc::clone(&stats));
         let outputs = Outputs { hands: hands_pub, markers: markers_pub, hands_topic: setup.hands_topic.clone() };
         std::thread::Builder::new()
             .name("grasp_decoder".into())
-            .spawn(move || decode_worker(model, settings, queue, outputs, stats))
+            .spawn(move || decode_worker(model, settings, throttle, queue, outputs, stats))
             .context("cannot start the decoder thread")?
     };
 
@@ -466,7 +467,7 @@ struct Outputs {
     hands_topic: String,
 }
 
-fn decode_worker(model: GraspModel, settings: AnswerSettings, queue: Arc<JobQueue>, out: Outputs, stats: SharedStats) {
+fn decode_worker(model: GraspModel, settings: AnswerSettings, mut throttle: MarkerThrottle, queue: Arc<JobQueue>, out: Outputs, stats: SharedStats) {
     let mut scratch = Scratch::default();
     let mut warnings = WarnLimiter::new(WARN_INTERVAL);
     while let Some(job) = queue.pop() {
@@ -476,7 +477,10 @@ fn decode_worker(model: GraspModel, settings: AnswerSettings, queue: Arc<JobQueu
         // the hands go out first (they are what clients wait for); the markers are drawn after
         let hands_sent = out.hands.publish(hands_msg.clone()).map_err(|e| format!("{e:?}"));
         let publish_hands = started.elapsed() - decode;
-        let markers_sent = out.markers.publish(markers(&hands_msg, &job.request.object)).map_err(|e| format!("{e:?}"));
+        let markers_sent = match throttle.admit(job.request.header.stamp) {
+            true => out.markers.publish(markers(&hands_msg, &job.request.object)).map_err(|e| format!("{e:?}")),
+            false => Ok(()),
+        };
         let drawing = started.elapsed() - decode - publish_hands;
         let mut s = lock(&stats);
         s.timings.decode.record(decode);

@@ -119,13 +119,15 @@ pub struct NodeParams {
     pub max_box_offset: f64,
     /// Seconds between stats lines; 0 turns them off.
     pub stats_period: f64,
+    /// Most MarkerArrays per second of input stamp time; 0 draws markers for every answer.
+    pub markers_max_rate: f64,
     /// ROS's built-in parameter, accepted so that shared params files work. The node's output
     /// stamps are its inputs' stamps, so it changes nothing here.
     pub use_sim_time: bool,
 }
 
 /// The names of the parameters, in the order they are declared.
-pub const PARAMETER_NAMES: [&str; 14] = [
+pub const PARAMETER_NAMES: [&str; 15] = [
     "model_path",
     "num_samples",
     "seed",
@@ -139,6 +141,7 @@ pub const PARAMETER_NAMES: [&str; 14] = [
     "log_level",
     "max_box_offset",
     "stats_period",
+    "markers_max_rate",
     "use_sim_time",
 ];
 
@@ -162,6 +165,7 @@ impl Default for NodeParams {
             log_level: LogLevel::Info,
             max_box_offset: 0.5,
             stats_period: 10.0,
+            markers_max_rate: 30.0,
             use_sim_time: false,
         }
     }
@@ -213,6 +217,7 @@ impl NodeParams {
             }
             "max_box_offset" => self.max_box_offset = positive(v)?,
             "stats_period" => self.stats_period = finite_at_least(v, 0.0)?,
+            "markers_max_rate" => self.markers_max_rate = finite_at_least(v, 0.0)?,
             "use_sim_time" => {
                 self.use_sim_time = v.as_bool().ok_or_else(|| anyhow!("expected true or false, got {}", describe(v)))?
             }
@@ -238,6 +243,7 @@ impl NodeParams {
             ("log_level", String(self.log_level.name().into())),
             ("max_box_offset", Double(self.max_box_offset)),
             ("stats_period", Double(self.stats_period)),
+            ("markers_max_rate", Double(self.markers_max_rate)),
             ("use_sim_time", Boolean(self.use_sim_time)),
         ]
     }

@@ -61,6 +61,11 @@ pub struct BenchNodeArgs {
     /// Do not subscribe grasp/markers (by default the client takes them, as a visualiser would).
     #[arg(long)]
     pub no_markers: bool,
+    /// Subscribe grasp/hands and grasp/markers best-effort instead of rclpy's default (reliable).
+    /// RustDDS's reliable writer then keeps only the last qos_depth samples, instead of every
+    /// acknowledged one until its 6-s clean-up, so the node's memory no longer scales with the rate.
+    #[arg(long)]
+    pub best_effort_outputs: bool,
     /// Extra `-p name:=value` settings for the node, e.g. `--node-param queue_size:=64`.
     #[arg(long)]
     pub node_param: Vec<String>,
@@ -82,7 +87,7 @@ pub fn run(a: BenchNodeArgs) -> Result<()> {
         println!("\nlatency, publish pair -> HandGraspArray received ({} pairs one at a time):", a.latency_pairs);
         for &n in &a.latency_samples {
             let node = NodeProcess::start(&model, a.domain, n, a.node_stats, &a.node_param)?;
-            let client = BenchClient::new(a.domain, !a.no_markers)?;
+            let client = BenchClient::new(a.domain, !a.no_markers, a.best_effort_outputs)?;
             client.warm_up()?;
             let lat = client.latencies(a.latency_pairs)?;
             let (p50, p99, max) = (percentile(&lat, 50.0), percentile(&lat, 99.0), lat[lat.len() - 1]);
@@ -94,7 +99,7 @@ pub fn run(a: BenchNodeArgs) -> Result<()> {
     if a.only.iter().any(|s| s == "throughput") {
         println!("\nthroughput, num_samples {}, {} s per rate (zero drops = every pair answered):", a.throughput_samples, a.rate_seconds);
         let node = NodeProcess::start(&model, a.domain, a.throughput_samples, a.node_stats, &a.node_param)?;
-        let client = BenchClient::new(a.domain, !a.no_markers)?;
+        let client = BenchClient::new(a.domain, !a.no_markers, a.best_effort_outputs)?;
         client.warm_up()?;
         let mut best = None;
         for &rate in &a.rates {
@@ -120,7 +125,7 @@ pub fn run(a: BenchNodeArgs) -> Result<()> {
     if a.only.iter().any(|s| s == "memory") {
         println!("\nmemory, node VmRSS at {} pairs/s for {} s, num_samples {}:", a.memory_rate, a.memory_seconds, a.throughput_samples);
         let node = NodeProcess::start(&model, a.domain, a.throughput_samples, a.node_stats, &a.node_param)?;
-        let client = BenchClient::new(a.domain, !a.no_markers)?;
+        let client = BenchClient::new(a.domain, !a.no_markers, a.best_effort_outputs)?;
         client.warm_up()?;
         let pid = node.pid();
         let samples = Arc::new(Mutex::new(Vec::new()));
@@ -297,20 +302,21 @@ impl BenchClient {
         self.markers_seen.load(Ordering::Relaxed)
     }
 
-    fn new(domain: u16, take_markers: bool) -> Result<BenchClient> {
+    fn new(domain: u16, take_markers: bool, best_effort_outputs: bool) -> Result<BenchClient> {
         let dds = |e| anyhow!("DDS: {e:?}");
         let context = crate::ros::node::dds_context(domain, true)?;
         let mut node = context
             .new_node(NodeName::new("/", "bench_client").map_err(|e| anyhow!("{e}"))?, NodeOptions::new().enable_rosout(false).start_parameter_services(false))
             .map_err(|e| anyhow!("{e}"))?;
         let qos = client_qos();
+        let output_qos = if best_effort_outputs { client_qos().reliability_best_effort() } else { client_qos() };
         let topic = |n: &str, t: MessageTypeName| node.create_topic(&Name::parse(n).map_err(|e| anyhow!("{e}"))?, t, &qos).map_err(dds);
         let (pt, bt, ht) = (topic("/object/pose", type_names::pose_stamped())?, topic("/object/box", type_names::object_box())?, topic("/grasp/hands", type_names::hand_grasp_array())?);
         let markers_seen = Arc::new(std::sync::atomic::AtomicU64::new(0));
         let stop_markers = Arc::new(AtomicBool::new(false));
         let markers_thread = if take_markers {
             let mt = topic("/grasp/markers", type_names::marker_array())?;
-            let markers: Subscription<MarkerArray> = node.create_subscription(&mt, Some(qos.clone())).map_err(dds)?;
+            let markers: Subscription<MarkerArray> = node.create_subscription(&mt, Some(output_qos.clone())).map_err(dds)?;
             let (seen, stop) = (Arc::clone(&markers_seen), Arc::clone(&stop_markers));
             Some(std::thread::spawn(move || {
                 while !stop.load(Ordering::Relaxed) {
@@ -331,7 +337,7 @@ impl BenchClient {
             markers_thread,
             pose: node.create_publisher(&pt, Some(qos.clone())).map_err(dds)?,
             boxes: node.create_publisher(&bt, Some(qos.clone())).map_err(dds)?,
-            hands: node.create_subscription(&ht, Some(qos)).map_err(dds)?,
+            hands: node.create_subscription(&ht, Some(output_qos)).map_err(dds)?,
             _node: node,
             _context: context,
         })

@@ -423,6 +423,8 @@ impl BenchClient {
         let count = (length.as_secs_f64() * rate as f64).round() as u64;
         let first = { *STAMP.lock().unwrap() };
         let period = Duration::from_secs_f64(1.0 / rate as f64);
+        // stamps as a sensor at this rate gives them (what `markers_max_rate` counts)
+        let stamp_step = 1_000_000_000 / rate.max(1) as i64;
         let sent_at: Arc<Mutex<Vec<Instant>>> = Arc::new(Mutex::new(Vec::with_capacity(count as usize)));
         let done = Arc::new(AtomicBool::new(false));
         let rt = Self::runtime()?;
@@ -443,7 +445,7 @@ impl BenchClient {
                             }
                         }
                         sent_at.lock().unwrap().push(Instant::now());
-                        self.send(Time::from_nanos(first + (i as i64 + 1) * 1_000_000))?;
+                        self.send(Time::from_nanos(first + (i as i64 + 1) * stamp_step))?;
                         if let Some((pid, samples)) = &memory {
                             let t = start.elapsed().as_secs_f64();
                             if t - last_rss >= 1.0 {
@@ -473,7 +475,7 @@ impl BenchClient {
                         }
                     }
                     if let Ok(Some(Ok((m, _)))) = tokio::time::timeout(Duration::from_millis(50), stream.next()).await {
-                        let k = (m.header.stamp.as_nanos() - first) / 1_000_000 - 1;
+                        let k = (m.header.stamp.as_nanos() - first) / stamp_step - 1;
                         if (0..count as i64).contains(&k) {
                             answered += 1;
                             if let Some(at) = sent_at.lock().unwrap().get(k as usize) {
@@ -487,7 +489,7 @@ impl BenchClient {
             let rate = sender.join().map_err(|_| anyhow!("the sender thread panicked"))??;
             Ok((answered, latencies, rate))
         })?;
-        *STAMP.lock().unwrap() = first + (count as i64 + 1) * 1_000_000;
+        *STAMP.lock().unwrap() = first + (count as i64 + 1) * stamp_step;
         let (answered, mut latencies, send_rate) = result;
         latencies.sort();
         let pick = |p| if latencies.is_empty() { Duration::ZERO } else { percentile(&latencies, p) };

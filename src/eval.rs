@@ -11,7 +11,7 @@ use crate::data::split::{rebuild, Split, SplitPart};
 use crate::geometry::rotation_angle_between;
 use crate::layout::{condition, hand, NUM_JOINTS};
 use crate::model::fast::Scratch;
-use crate::sampler::{latents_for, video_stamp, GraspModel, HandSample};
+use crate::sampler::{video_stamp, GraspModel, HandSample};
 
 /// One evaluated frame: its raw camera-frame hand and condition, and what identifies it.
 pub struct EvalFrame<'a> {
@@ -136,9 +136,11 @@ pub fn mean_joints(train_hands_cam: &[f32]) -> [[f32; 3]; NUM_JOINTS] {
     acc.map(|a| a.map(|v| (v / rows.max(1) as f64) as f32))
 }
 
-/// Scores `k` prior samples per frame. Latents are those the node draws for the frame's video stamp
-/// (sequence ordinal in name order among the evaluated frames, 30 fps), with the node's seed.
-pub fn evaluate(model: &GraspModel, frames: &[EvalFrame], k: usize, seed: u64, baseline: &[[f32; 3]; NUM_JOINTS]) -> EvalReport {
+/// Scores the `k` samples per frame the node publishes for it: representatives of `k * oversample`
+/// prior draws (see [`GraspModel::sample`]), with the latents the node draws for the frame's video
+/// stamp (sequence ordinal in name order among the evaluated frames, 30 fps) and the node's seed.
+/// The one-sample figures are those of sample 0, a plain prior draw.
+pub fn evaluate(model: &GraspModel, frames: &[EvalFrame], k: usize, oversample: usize, seed: u64, baseline: &[[f32; 3]; NUM_JOINTS]) -> EvalReport {
     let k = k.max(1);
     let ordinals: BTreeMap<&str, usize> = {
         let mut names: Vec<&str> = frames.iter().map(|f| f.sequence).collect();
@@ -151,19 +153,17 @@ pub fn evaluate(model: &GraspModel, frames: &[EvalFrame], k: usize, seed: u64, b
     let mut per_object: BTreeMap<String, Sums> = BTreeMap::new();
     for f in frames {
         let (sec, nsec) = video_stamp(ordinals[f.sequence], f.frame_number);
-        let latents = latents_for(seed, sec, nsec, k, model.latent_dim());
-        let cond_std = model.standardised_condition(f.cond_cam);
-        let decoded = model.decode_standardised(&cond_std, &latents, &mut scratch);
+        let sampled = model.sample(f.cond_cam, seed, (sec, nsec), k, oversample, &mut scratch);
         let s = per_object.entry(f.object.to_string()).or_default();
         // the dissertation's metric: sample 0 against the truth, standardised, in the model's frame
         let (mut truth_std, _) = to_model_frame(frame, f.hand_cam, f.cond_cam);
         model.scalers().hand.standardise(&mut truth_std);
-        for (p, t) in decoded[..hand::DIM].iter().zip(&truth_std) {
+        for (p, t) in sampled.decoded_std[..hand::DIM].iter().zip(&truth_std) {
             s.sq += ((p - t) as f64).powi(2);
             s.abs += (p - t).abs() as f64;
         }
         s.values += hand::DIM;
-        let hands = model.hands_in_camera_frame(f.cond_cam, decoded);
+        let hands = sampled.hands;
         let errors: Vec<f64> = hands.iter().map(|h| mpjpe_mm(&h.joints, f.hand_cam, false)).collect();
         s.k1 += errors[0];
         s.best += errors.iter().copied().fold(f64::INFINITY, f64::min);
@@ -186,7 +186,7 @@ pub fn evaluate(model: &GraspModel, frames: &[EvalFrame], k: usize, seed: u64, b
 }
 
 /// Evaluates a model on one part of the split recorded in it, rebuilt on a prepared set.
-pub fn evaluate_part(model: &GraspModel, set: &PreparedSet, part: SplitPart, k: usize, seed: u64) -> Result<EvalReport, String> {
+pub fn evaluate_part(model: &GraspModel, set: &PreparedSet, part: SplitPart, k: usize, oversample: usize, seed: u64) -> Result<EvalReport, String> {
     let sequences: Vec<&str> = set.frames.iter().map(|f| f.sequence.as_str()).collect();
     let recorded = model.config().provenance.split.as_ref().map(|r| rebuild(r, &sequences));
     let split = match (recorded, part) {
@@ -218,7 +218,7 @@ pub fn evaluate_part(model: &GraspModel, set: &PreparedSet, part: SplitPart, k: 
             })
         })
         .collect::<Result<Vec<_>, String>>()?;
-    let mut report = evaluate(model, &frames, k, seed, &baseline);
+    let mut report = evaluate(model, &frames, k, oversample, seed, &baseline);
     report.part = format!("{part:?}").to_lowercase();
     report.mean_pose_from = mean_pose_from.into();
     Ok(report)

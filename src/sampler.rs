@@ -121,13 +121,6 @@ impl GraspModel {
         self.config.arch.latent_dim
     }
 
-    /// Decodes one hand per latent vector (`latents` is `[n, latent_dim]` row-major), as one batch.
-    pub fn generate(&self, object: &ObjectCondition, latents: &[f32], scratch: &mut Scratch) -> Vec<HandSample> {
-        let cond_cam = object.to_vector();
-        let decoded = self.decode_standardised(&self.standardised_condition(&cond_cam), latents, scratch);
-        self.hands_in_camera_frame(&cond_cam, decoded)
-    }
-
     /// The decoder's condition input for a raw camera-frame condition: in the model's frame, standardised.
     pub fn standardised_condition(&self, cond_cam: &[f32]) -> Vec<f32> {
         let mut cond = condition_in_model_frame(self.config.features.frame, cond_cam);
@@ -162,6 +155,82 @@ impl GraspModel {
     pub fn scalers(&self) -> &Scalers {
         &self.scalers
     }
+
+    /// The `k` grasps one request gets for a raw camera-frame condition: `k * oversample` prior
+    /// draws with the latents of (seed, stamp, draw index), decoded as one batch, of which `k`
+    /// [`representatives`] are kept (with `oversample` 1, the draws themselves). Draw 0 is always
+    /// sample 0, a plain prior sample.
+    pub fn sample(&self, cond_cam: &[f32], seed: u64, stamp: (i32, u32), k: usize, oversample: usize, scratch: &mut Scratch) -> Sampled {
+        let latents = latents_for(seed, stamp.0, stamp.1, k * oversample.max(1), self.latent_dim());
+        let decoded_std = self.decode_standardised(&self.standardised_condition(cond_cam), &latents, scratch);
+        let draws = self.hands_in_camera_frame(cond_cam, decoded_std.clone());
+        let hands = representatives(&draws, k).into_iter().map(|i| draws[i].clone()).collect();
+        Sampled { decoded_std, hands }
+    }
+}
+
+/// What [`GraspModel::sample`] gives: every draw as decoded (standardised, model frame) and the
+/// grasps kept, in camera-frame units.
+pub struct Sampled {
+    pub decoded_std: Vec<f32>,
+    pub hands: Vec<HandSample>,
+}
+
+/// Prior draws per published grasp, by default (the node's `oversample`, `eval --oversample`): 1,
+/// independent draws. 4 takes best-of-16 on held-out sequences from 20.8 to 17.4 mm, but decoding
+/// four times as many draws adds about 1 ms to each answer of 16 samples on one core, beyond the
+/// node's 2 ms latency budget; it is there for planners that can wait.
+pub const DEFAULT_OVERSAMPLE: usize = 1;
+
+/// Rounds of k-medoids refinement in [`representatives`].
+const MEDOID_ROUNDS: usize = 3;
+
+/// Indices of `k` representatives of `draws`: the medoids of a k-medoids clustering of their joints
+/// (seeded with draw 0 and then the draw farthest from those chosen, refined for a few rounds), draw
+/// 0 kept first. Independent draws bunch up where the prior is dense (one way of holding may get
+/// ten of sixteen samples); medoids of four times as many draws cover the ways of holding, and the
+/// hand sizes and approaches within each, more evenly, as a planner choosing among them wants
+/// (farthest points alone would pick outliers: 18.1 mm at 2x, 21.6 mm at 8x, against 17.8 and 17.7
+/// for medoids). With `k` draws or fewer, all of them.
+pub fn representatives(draws: &[HandSample], k: usize) -> Vec<usize> {
+    if draws.len() <= k {
+        return (0..draws.len()).collect();
+    }
+    // all pairwise distances once: the sum over joints of their Euclidean distances (21 x MPJPE)
+    let n = draws.len();
+    let mut table = vec![0f64; n * n];
+    for a in 0..n {
+        for b in a + 1..n {
+            let d: f64 = draws[a].joints.iter().zip(&draws[b].joints).map(|(p, q)| (0..3).map(|i| ((p[i] - q[i]) as f64).powi(2)).sum::<f64>().sqrt()).sum();
+            table[a * n + b] = d;
+            table[b * n + a] = d;
+        }
+    }
+    let distance = |a: usize, b: usize| table[a * n + b];
+    let mut chosen = vec![0usize];
+    let mut nearest: Vec<f64> = (0..draws.len()).map(|i| distance(i, 0)).collect();
+    while chosen.len() < k {
+        let next = (0..draws.len()).max_by(|&a, &b| nearest[a].total_cmp(&nearest[b]).then(b.cmp(&a))).expect("draws");
+        chosen.push(next);
+        for (i, d) in nearest.iter_mut().enumerate() {
+            *d = d.min(distance(i, next));
+        }
+    }
+    for _ in 0..MEDOID_ROUNDS {
+        let mut clusters: Vec<Vec<usize>> = vec![Vec::new(); k];
+        for i in 0..draws.len() {
+            let c = (0..k).min_by(|&a, &b| distance(i, chosen[a]).total_cmp(&distance(i, chosen[b]))).expect("k > 0");
+            clusters[c].push(i);
+        }
+        // cluster 0 keeps draw 0: sample 0 stays a plain prior sample (the k = 1 figures)
+        for (c, members) in clusters.iter().enumerate().skip(1) {
+            let cost = |m: usize| -> f64 { members.iter().map(|&j| distance(m, j)).sum() };
+            if let Some(&medoid) = members.iter().min_by(|&&a, &&b| cost(a).total_cmp(&cost(b))) {
+                chosen[c] = medoid;
+            }
+        }
+    }
+    chosen
 }
 
 /// The latent vector of one sample, from an RNG seeded by (seed, stamp, sample index) alone, so the
@@ -203,6 +272,24 @@ fn mix(words: &[u64]) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn hand_at(x: f32) -> HandSample {
+        HandSample { joints: [[x, 0.0, 0.0]; NUM_JOINTS], mano_pose: [0.0; MANO_POSE_DIM], mano_trans: [x, 0.0, 0.0] }
+    }
+
+    #[test]
+    fn representatives_cover_every_cluster_and_keep_draw_zero_first() {
+        // three tight groups of draws, the first holding most of them
+        let xs = [0.0, 0.001, 0.002, 0.003, 0.004, 0.005, 0.5, 0.501, 1.0, 1.001, 0.006, 0.007];
+        let draws: Vec<HandSample> = xs.iter().map(|&x| hand_at(x)).collect();
+        let chosen = representatives(&draws, 3);
+        assert_eq!(chosen[0], 0);
+        let mut groups: Vec<i32> = chosen.iter().map(|&i| (xs[i] * 2.0).round() as i32).collect();
+        groups.sort();
+        assert_eq!(groups, vec![0, 1, 2], "one representative per group: {chosen:?}");
+        assert_eq!(representatives(&draws, 3), chosen, "deterministic");
+        assert_eq!(representatives(&draws[..2], 3), vec![0, 1], "fewer draws than k: all of them");
+    }
 
     #[test]
     fn latents_depend_on_seed_stamp_and_index_only() {

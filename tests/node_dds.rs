@@ -39,12 +39,12 @@ fn a_pair_is_answered_with_every_sample_and_its_markers() {
 }
 
 /// What the node must answer for `t`, computed here without DDS.
-fn expected(seed: u64, num_samples: usize, t: Time) -> HandGraspArray {
+fn expected(seed: u64, num_samples: usize, oversample: usize, t: Time) -> HandGraspArray {
     let params = grasp_pose_gen::ros::params::NodeParams { model_path: model_dir(), ..Default::default() };
     let model = load_model(&params).unwrap();
     let (pose, object) = (good_pose(t), good_box(t));
     let condition = build_condition(&pose, &object, InputConvention::OpenGl, 0.5).unwrap();
-    let settings = AnswerSettings { num_samples, seed, convention: InputConvention::OpenGl, mano_betas: [0.0; 10] };
+    let settings = AnswerSettings { num_samples, oversample, seed, convention: InputConvention::OpenGl, mano_betas: [0.0; 10] };
     answer(&model, &settings, &Request { header: pose.header, object, condition }, &mut Scratch::default()).hands
 }
 
@@ -71,8 +71,23 @@ fn the_answer_depends_on_seed_and_input_alone() {
     node.stop();
     assert_eq!(first, second);
     // and it is exactly what the model gives for that input
-    assert_eq!(first, expected(42, 3, t));
-    assert_ne!(first.grasps, expected(43, 3, t).grasps);
+    assert_eq!(first, expected(42, 3, 1, t));
+    assert_ne!(first.grasps, expected(43, 3, 1, t).grasps);
+}
+
+#[test]
+fn with_oversampling_the_answer_is_representatives_of_more_draws() {
+    let t = stamp(FIRST_STAMP + 7);
+    let node = start_node(166, &["-p", "seed:=5", "-p", "num_samples:=4", "-p", "oversample:=4"]);
+    let client = TestClient::new(166);
+    client.warm_up();
+    client.send(&good_pose(t), &good_box(t));
+    let got = client.wait_for(t, ANSWER_TIMEOUT).expect("an answer");
+    node.stop();
+    assert_eq!(got, expected(5, 4, 4, t));
+    let independent = expected(5, 4, 1, t);
+    assert_eq!(got.grasps[0], independent.grasps[0], "sample 0 is the first draw either way");
+    assert_ne!(got.grasps, independent.grasps);
 }
 
 /// Sends `bad`, then a good pair; the good one must be answered and the bad one not.
@@ -132,7 +147,7 @@ fn non_unit_quaternions_are_normalised_and_answered() {
     (q.x, q.y, q.z, q.w) = (q.x * 3.0, q.y * 3.0, q.z * 3.0, q.w * 3.0);
     client.send(&p, &good_box(t));
     let a = client.wait_for(t, ANSWER_TIMEOUT).expect("a normalised quaternion is answered");
-    let want = expected(0, 2, t);
+    let want = expected(0, 2, 1, t);
     let worst = a.grasps.iter().zip(&want.grasps).flat_map(|(x, y)| x.joints.iter().zip(&y.joints)).map(|(p, q)| (p.x - q.x).abs().max((p.y - q.y).abs()).max((p.z - q.z).abs())).fold(0.0, f64::max);
     assert!(worst < 1e-5, "answer differs from the unit quaternion's by {worst}");
     let c = node.stop();

@@ -7,7 +7,7 @@ use anyhow::anyhow;
 use crate::data::prepared::PreparedSet;
 use crate::data::split::SplitPart;
 use crate::eval::{evaluate_part, EvalReport, Figures};
-use crate::sampler::GraspModel;
+use crate::sampler::{GraspModel, DEFAULT_OVERSAMPLE};
 
 /// Evaluate a model on a prepared file: by default on the test part of the split recorded in the
 /// model (rebuilt on this file). K prior samples per frame are drawn with the latents the node would
@@ -28,6 +28,10 @@ pub struct EvalArgs {
     pub samples: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Prior draws per sample: the K samples are representatives of K x oversample draws, as the
+    /// node's `oversample` parameter makes them (1: K independent draws).
+    #[arg(long, default_value_t = DEFAULT_OVERSAMPLE)]
+    pub oversample: usize,
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -35,9 +39,10 @@ pub struct EvalArgs {
 
 pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     anyhow::ensure!(a.samples > 0, "--samples must be at least 1");
+    anyhow::ensure!(a.oversample > 0, "--oversample must be at least 1");
     let model = GraspModel::load(&a.model)?;
     let set = PreparedSet::load(&a.data)?;
-    let report = evaluate_part(&model, &set, a.split, a.samples, a.seed).map_err(|e| anyhow!("{}: {e}", a.data.display()))?;
+    let report = evaluate_part(&model, &set, a.split, a.samples, a.oversample, a.seed).map_err(|e| anyhow!("{}: {e}", a.data.display()))?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

@@ -7,7 +7,7 @@ use serde::Serialize;
 
 use crate::layout::NUM_CORNERS;
 use crate::model::fast::Scratch;
-use crate::sampler::{latents_for, GraspModel, HandSample, ObjectCondition};
+use crate::sampler::{GraspModel, HandSample, ObjectCondition, DEFAULT_OVERSAMPLE};
 
 /// Generate K grasps for an object given by its pose and box corners, in an OpenGL-convention
 /// camera frame (HO-3D's), metres. Latents come from (seed, stamp 0, sample index), as the node
@@ -30,6 +30,10 @@ pub struct GenerateArgs {
     pub num: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Prior draws per grasp: the K grasps are representatives of K x oversample draws, as the
+    /// node makes them (1: K independent draws).
+    #[arg(long, default_value_t = DEFAULT_OVERSAMPLE)]
+    pub oversample: usize,
     #[arg(long)]
     pub json: bool,
 }
@@ -58,6 +62,7 @@ struct GraspJson<'a> {
 
 pub fn run(a: GenerateArgs) -> anyhow::Result<()> {
     anyhow::ensure!(a.num > 0, "-n must be at least 1");
+    anyhow::ensure!(a.oversample > 0, "--oversample must be at least 1");
     let trans = numbers("obj-trans", &a.obj_trans, 3)?;
     let rot = numbers("obj-rot", &a.obj_rot, 3)?;
     let corners = numbers("corners", &a.corners, 3 * NUM_CORNERS)?;
@@ -68,8 +73,7 @@ pub fn run(a: GenerateArgs) -> anyhow::Result<()> {
     for (c, v) in object.corners.iter_mut().zip(corners.chunks_exact(3)) {
         c.copy_from_slice(v);
     }
-    let latents = latents_for(a.seed, 0, 0, a.num, model.latent_dim());
-    let hands = model.generate(&object, &latents, &mut Scratch::default());
+    let hands = model.sample(&object.to_vector(), a.seed, (0, 0), a.num, a.oversample, &mut Scratch::default()).hands;
     if a.json {
         let out: Vec<GraspJson> = hands
             .iter()

@@ -11,7 +11,7 @@ use crate::data::split::{SplitKind, SplitPart, DEFAULT_SPLIT_SEED};
 use crate::eval::{evaluate_part, EvalReport};
 use crate::model::arch::{ArchSpec, DEFAULT_ARCH};
 use crate::model::bundle::{FeatureFrame, FeatureSpec, ModelBundle, ModelConfig, Provenance, FORMAT};
-use crate::sampler::GraspModel;
+use crate::sampler::{GraspModel, DEFAULT_OVERSAMPLE};
 use crate::train::{prepare_features, train, Augment, EngineKind, EpochMetrics, TrainOptions, TrainingData};
 
 /// Train a CVAE on a prepared file (see `prepare`) and write DIR/config.json, DIR/model.safetensors,
@@ -130,7 +130,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     };
     let mut bundle = ModelBundle { config, weights: trained.best };
     let model = GraspModel::from_bundle(bundle.clone()).map_err(|_| anyhow!("a trained model always has scalers"))?;
-    let report = evaluate_part(&model, &set, SplitPart::Test, a.eval_samples, 0).map_err(|e| anyhow!("{}: {e}", a.data.display()))?;
+    let report = evaluate_part(&model, &set, SplitPart::Test, a.eval_samples, DEFAULT_OVERSAMPLE, 0).map_err(|e| anyhow!("{}: {e}", a.data.display()))?;
     bundle.config.provenance.final_metrics = Some(serde_json::to_value(&report)?);
     bundle.save(&a.out)?;
     write_metrics_csv(&trained.history, &a.out.join("metrics.csv"))?;

@@ -7,7 +7,7 @@ use super::params::InputConvention;
 use crate::geometry::{opengl_from_optical, transform_hand};
 use crate::layout::MANO_BETAS_DIM;
 use crate::model::fast::Scratch;
-use crate::sampler::{latents_for, GraspModel, HandSample, ObjectCondition};
+use crate::sampler::{GraspModel, HandSample, ObjectCondition};
 
 /// What the decoder needs of one input pair.
 #[derive(Debug, Clone)]
@@ -23,6 +23,8 @@ pub struct Request {
 #[derive(Debug, Clone)]
 pub struct AnswerSettings {
     pub num_samples: usize,
+    /// Prior draws per published grasp (see [`GraspModel::sample`]).
+    pub oversample: usize,
     pub seed: u64,
     pub convention: InputConvention,
     pub mano_betas: [f32; MANO_BETAS_DIM],
@@ -46,9 +48,9 @@ pub fn answer(model: &GraspModel, settings: &AnswerSettings, req: &Request, scra
 /// The HandGraspArray of a request: `num_samples` hands decoded as one batch.
 pub fn hands(model: &GraspModel, settings: &AnswerSettings, req: &Request, scratch: &mut Scratch) -> HandGraspArray {
     let stamp = req.header.stamp;
-    let latents = latents_for(settings.seed, stamp.sec, stamp.nanosec, settings.num_samples, model.latent_dim());
-    let samples = model.generate(&req.condition, &latents, scratch);
-    let grasps: Vec<HandGrasp> = samples
+    let sampled = model.sample(&req.condition.to_vector(), settings.seed, (stamp.sec, stamp.nanosec), settings.num_samples, settings.oversample, scratch);
+    let grasps: Vec<HandGrasp> = sampled
+        .hands
         .iter()
         .enumerate()
         .map(|(i, s)| to_grasp(&in_convention(s, settings.convention), &settings.mano_betas, i as u32))
@@ -132,7 +134,7 @@ mod tests {
     }
 
     fn settings(convention: InputConvention) -> AnswerSettings {
-        AnswerSettings { num_samples: 5, seed: 11, convention, mano_betas: [0.5; 10] }
+        AnswerSettings { num_samples: 5, oversample: 4, seed: 11, convention, mano_betas: [0.5; 10] }
     }
 
     #[test]

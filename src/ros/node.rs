@@ -171,7 +171,7 @@ async fn serve(setup: &NodeSetup, model: GraspModel, shutdown: impl Future<Outpu
     announce(setup, &model);
     let stats: SharedStats = Arc::default();
     let queue = Arc::new(JobQueue::new(p.queue_size));
-    let settings = AnswerSettings { num_samples: p.num_samples, seed: p.seed, convention: p.input_convention, mano_betas: p.mano_betas };
+    let settings = AnswerSettings { num_samples: p.num_samples, oversample: p.oversample, seed: p.seed, convention: p.input_convention, mano_betas: p.mano_betas };
     let throttle = MarkerThrottle::new(p.markers_max_rate);
     let worker = {
         let (queue, stats) = (Arc::clone(&queue), Arc::clone(&stats));

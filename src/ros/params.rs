@@ -11,6 +11,7 @@ use ros2_client::ParameterValue;
 use serde_yaml::Value;
 
 use crate::layout::MANO_BETAS_DIM;
+use crate::sampler::DEFAULT_OVERSAMPLE;
 
 /// The camera-frame convention of the input (and therefore of the output).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -103,6 +104,9 @@ pub struct NodeParams {
     /// Model directory, relative to the working directory unless absolute.
     pub model_path: PathBuf,
     pub num_samples: usize,
+    /// Prior draws per published grasp: num_samples representatives of num_samples x oversample
+    /// draws (1: the draws themselves).
+    pub oversample: usize,
     pub seed: u64,
     pub input_convention: InputConvention,
     /// 0 pairs pose and box by exact stamp; > 0 pairs stamps at most this many seconds apart.
@@ -127,9 +131,10 @@ pub struct NodeParams {
 }
 
 /// The names of the parameters, in the order they are declared.
-pub const PARAMETER_NAMES: [&str; 15] = [
+pub const PARAMETER_NAMES: [&str; 16] = [
     "model_path",
     "num_samples",
+    "oversample",
     "seed",
     "input_convention",
     "sync_slop",
@@ -148,12 +153,14 @@ pub const PARAMETER_NAMES: [&str; 15] = [
 /// Limits that keep a typo from exhausting memory or the decoder.
 const MAX_NUM_SAMPLES: usize = 1024;
 const MAX_QUEUE: usize = 100_000;
+const MAX_OVERSAMPLE: usize = 16;
 
 impl Default for NodeParams {
     fn default() -> Self {
         Self {
             model_path: PathBuf::from("models/default"),
             num_samples: 16,
+            oversample: DEFAULT_OVERSAMPLE,
             seed: 0,
             input_convention: InputConvention::OpenGl,
             sync_slop: 0.0,
@@ -194,6 +201,7 @@ impl NodeParams {
         match o.name.as_str() {
             "model_path" => self.model_path = PathBuf::from(string(v)?),
             "num_samples" => self.num_samples = integer_in(v, 1, MAX_NUM_SAMPLES)?,
+            "oversample" => self.oversample = integer_in(v, 1, MAX_OVERSAMPLE)?,
             "seed" => self.seed = integer_in(v, 0, i64::MAX as usize)? as u64,
             "input_convention" => {
                 let s = string(v)?;
@@ -232,6 +240,7 @@ impl NodeParams {
         vec![
             ("model_path", String(self.model_path.display().to_string())),
             ("num_samples", Integer(self.num_samples as i64)),
+            ("oversample", Integer(self.oversample as i64)),
             ("seed", Integer(self.seed as i64)),
             ("input_convention", String(self.input_convention.name().into())),
             ("sync_slop", Double(self.sync_slop)),

@@ -20,24 +20,37 @@ use super::weights::{HostTensor, NamedTensors};
 /// `dst[m, n] (+)= lhs[m, k] * rhs[k, n]` with arbitrary strides (rs: row stride, cs: column stride).
 #[allow(clippy::too_many_arguments)]
 fn matmul(m: usize, n: usize, k: usize, dst: &mut [f32], accumulate: bool, lhs: (&[f32], usize, usize), rhs: (&[f32], usize, usize)) {
-    let (l, l_rs, l_cs) = lhs;
-    let (r, r_rs, r_cs) = rhs;
+    check_bounds(m, n, k, dst, lhs, rhs);
+    // SAFETY: bounds checked above; dst does not alias lhs or rhs (distinct borrows).
+    unsafe { gemm_columns(m, n, k, (dst.as_mut_ptr(), n), accumulate, lhs, rhs, 0..n) }
+}
+
+/// The asserts that keep every index gemm computes from the strides inside the slices.
+fn check_bounds(m: usize, n: usize, k: usize, dst: &[f32], lhs: (&[f32], usize, usize), rhs: (&[f32], usize, usize)) {
+    let ((l, l_rs, l_cs), (r, r_rs, r_cs)) = (lhs, rhs);
     assert!(dst.len() >= m * n);
     assert!(m == 0 || k == 0 || l.len() > (m - 1) * l_rs + (k - 1) * l_cs);
     assert!(k == 0 || n == 0 || r.len() > (k - 1) * r_rs + (n - 1) * r_cs);
-    // SAFETY: the asserts above keep every index gemm computes from the strides inside the slices,
-    // and dst does not alias lhs or rhs (distinct borrows).
-    unsafe {
-        gemm::gemm(
-            m, n, k,
-            dst.as_mut_ptr(), 1, n as isize, accumulate,
-            l.as_ptr(), l_cs as isize, l_rs as isize,
-            r.as_ptr(), r_cs as isize, r_rs as isize,
-            if accumulate { 1.0 } else { 0.0 }, 1.0,
-            // one thread: the batch is split across threads a level up, in shards
-            false, false, false, gemm::Parallelism::None,
-        )
-    }
+}
+
+/// Columns `cols` of `dst[m, n] (+)= lhs rhs`, on this thread (`dst` is a pointer and its row stride).
+///
+/// # Safety
+/// [`check_bounds`] must hold for the whole product, `dst` must not alias `lhs` or `rhs`, and no one
+/// else may access these columns of `dst` meanwhile.
+#[allow(clippy::too_many_arguments)]
+unsafe fn gemm_columns(m: usize, n: usize, k: usize, dst: (*mut f32, usize), accumulate: bool, lhs: (&[f32], usize, usize), rhs: (&[f32], usize, usize), cols: std::ops::Range<usize>) {
+    let ((l, l_rs, l_cs), (r, r_rs, r_cs)) = (lhs, rhs);
+    debug_assert!(cols.end <= n);
+    gemm::gemm(
+        m, cols.len(), k,
+        dst.0.add(cols.start), 1, dst.1 as isize, accumulate,
+        l.as_ptr(), l_cs as isize, l_rs as isize,
+        r.as_ptr().add(cols.start * r_cs), r_cs as isize, r_rs as isize,
+        if accumulate { 1.0 } else { 0.0 }, 1.0,
+        // one thread: `matmul_columns` shares products between threads a level up
+        false, false, false, gemm::Parallelism::None,
+    )
 }
 
 /// The fewest output columns worth a thread of their own in one product.
@@ -76,33 +89,17 @@ fn matmul_columns(threads: Threads, m: usize, n: usize, k: usize, dst: &mut [f32
         Some(pool) if parts > 1 => pool,
         _ => return matmul(m, n, k, dst, accumulate, lhs, rhs),
     };
-    let (l, l_rs, l_cs) = lhs;
-    let (r, r_rs, r_cs) = rhs;
-    assert!(dst.len() >= m * n);
-    assert!(m == 0 || k == 0 || l.len() > (m - 1) * l_rs + (k - 1) * l_cs);
-    assert!(k == 0 || r.len() > (k - 1) * r_rs + (n - 1) * r_cs);
+    check_bounds(m, n, k, dst, lhs, rhs);
     // whole AVX-512 vectors per part, except the last
     let per = n.div_ceil(parts).next_multiple_of(16);
     let d = SharedMut(dst.as_mut_ptr());
     pool.run(&|t| {
         let first = t * per;
-        if first >= n {
-            return;
-        }
-        let cols = per.min(n - first);
-        let d = d;
-        // SAFETY: the asserts above bound every index of the whole product; this part reads rhs
-        // columns and writes dst columns first..first + cols only, which no other part touches,
-        // and dst does not alias lhs or rhs.
-        unsafe {
-            gemm::gemm(
-                m, cols, k,
-                d.0.add(first), 1, n as isize, accumulate,
-                l.as_ptr(), l_cs as isize, l_rs as isize,
-                r.as_ptr().add(first * r_cs), r_cs as isize, r_rs as isize,
-                if accumulate { 1.0 } else { 0.0 }, 1.0,
-                false, false, false, gemm::Parallelism::None,
-            )
+        if first < n {
+            let d = d;
+            // SAFETY: bounds checked above for the whole product; this part writes dst columns
+            // first..first + per only, which no other part touches, and dst does not alias lhs or rhs.
+            unsafe { gemm_columns(m, n, k, (d.0, n), accumulate, lhs, rhs, first..(first + per).min(n)) }
         }
     });
 }

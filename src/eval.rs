@@ -158,7 +158,7 @@ pub fn evaluate(model: &GraspModel, frames: &[EvalFrame], k: usize, oversample: 
         // the dissertation's metric: sample 0 against the truth, standardised, in the model's frame
         let (mut truth_std, _) = to_model_frame(frame, f.hand_cam, f.cond_cam);
         model.scalers().hand.standardise(&mut truth_std);
-        for (p, t) in sampled.decoded_std[..hand::DIM].iter().zip(&truth_std) {
+        for (p, t) in sampled.first_draw_std.iter().zip(&truth_std) {
             s.sq += ((p - t) as f64).powi(2);
             s.abs += (p - t).abs() as f64;
         }

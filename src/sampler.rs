@@ -163,16 +163,20 @@ impl GraspModel {
     pub fn sample(&self, cond_cam: &[f32], seed: u64, stamp: (i32, u32), k: usize, oversample: usize, scratch: &mut Scratch) -> Sampled {
         let latents = latents_for(seed, stamp.0, stamp.1, k * oversample.max(1), self.latent_dim());
         let decoded_std = self.decode_standardised(&self.standardised_condition(cond_cam), &latents, scratch);
-        let draws = self.hands_in_camera_frame(cond_cam, decoded_std.clone());
-        let hands = representatives(&draws, k).into_iter().map(|i| draws[i].clone()).collect();
-        Sampled { decoded_std, hands }
+        let first_draw_std = decoded_std[..hand::DIM].to_vec();
+        let draws = self.hands_in_camera_frame(cond_cam, decoded_std);
+        let hands = match draws.len() > k {
+            true => representatives(&draws, k).into_iter().map(|i| draws[i].clone()).collect(),
+            false => draws,
+        };
+        Sampled { first_draw_std, hands }
     }
 }
 
-/// What [`GraspModel::sample`] gives: every draw as decoded (standardised, model frame) and the
-/// grasps kept, in camera-frame units.
+/// What [`GraspModel::sample`] gives: the grasps kept, in camera-frame units, and sample 0 as
+/// decoded (standardised, in the model's frame: the dissertation's metric is taken there).
 pub struct Sampled {
-    pub decoded_std: Vec<f32>,
+    pub first_draw_std: Vec<f32>,
     pub hands: Vec<HandSample>,
 }
 

@@ -200,12 +200,18 @@ mod tests {
         assert_eq!(&h[hand::LOCAL_ROT.range()], &moved[hand::LOCAL_ROT.range()]);
     }
 
-    #[test]
-    fn object_in_its_own_frame_sits_at_the_origin() {
+    /// A condition with an object pose in front of the camera (corners still zero), and that pose.
+    fn posed_condition() -> (Vec<f32>, RigidTransform) {
         let mut c = vec![0.0f32; condition::DIM];
         c[0..3].copy_from_slice(&[0.1, 0.2, -0.7]);
         c[3..6].copy_from_slice(&[0.3, 0.2, -0.9]);
         let pose = object_pose(&c);
+        (c, pose)
+    }
+
+    #[test]
+    fn object_in_its_own_frame_sits_at_the_origin() {
+        let (mut c, pose) = posed_condition();
         let rest = [[0.05f32, 0.1, 0.02], [-0.05, 0.1, 0.02]];
         for (k, r) in rest.iter().cycle().take(NUM_CORNERS).enumerate() {
             write3(&mut c, condition::CORNERS.start + 3 * k, pose.apply(*r));
@@ -219,10 +225,7 @@ mod tests {
 
     #[test]
     fn the_box_frame_is_centred_on_the_corners() {
-        let mut c = vec![0.0f32; condition::DIM];
-        c[0..3].copy_from_slice(&[0.1, 0.2, -0.7]);
-        c[3..6].copy_from_slice(&[0.3, 0.2, -0.9]);
-        let pose = object_pose(&c);
+        let (mut c, pose) = posed_condition();
         // a box whose centre is off the model's origin
         for k in 0..NUM_CORNERS {
             let corner = [if k & 1 == 0 { 0.01 } else { 0.09 }, if k & 2 == 0 { -0.1 } else { 0.1 }, if k & 4 == 0 { 0.0 } else { 0.04 }];

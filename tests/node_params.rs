@@ -11,7 +11,20 @@ use ros2_client::rcl_interfaces::{
     GetParametersRequest, GetParametersResponse, ListParametersRequest, ListParametersResponse, SetParametersRequest,
     SetParametersResponse,
 };
-use ros2_client::{Name, NodeName, NodeOptions, ParameterValue, QosProfile, ServiceMapping, ServiceTypeName};
+use ros2_client::{Client, Message, Name, Node, NodeName, NodeOptions, ParameterValue, QosProfile, ServiceMapping, ServiceTypeName};
+
+/// A client of the node's rcl_interfaces service `service` (type `type_name`), as `ros2 param` makes it.
+fn service_client<Req: Message + Clone + 'static, Resp: Message + 'static>(node: &mut Node, target: &str, service: &str, type_name: &str) -> Client<Req, Resp> {
+    let qos = QosProfile::publisher_default().history(ros2_client::qos::History::KeepLast { depth: 10 });
+    node.create_client::<Req, Resp>(
+        ServiceMapping::Enhanced,
+        &Name::new(target, service).unwrap(),
+        &ServiceTypeName::new("rcl_interfaces", type_name),
+        qos.clone(),
+        qos,
+    )
+    .unwrap()
+}
 
 async fn with_timeout<T>(what: &str, f: impl std::future::Future<Output = T>) -> T {
     tokio::time::timeout(Duration::from_secs(20), f).await.unwrap_or_else(|_| panic!("{what} timed out"))
@@ -24,35 +37,10 @@ fn parameters_are_listed_read_and_protected() {
     let mut client_node = context
         .new_node(NodeName::new("/", "param_client").unwrap(), NodeOptions::new().enable_rosout(false).start_parameter_services(false))
         .unwrap();
-    let qos = QosProfile::publisher_default().history(ros2_client::qos::History::KeepLast { depth: 10 });
     let target = "/robot/grasp_pose_gen";
-    let list = client_node
-        .create_client::<ListParametersRequest, ListParametersResponse>(
-            ServiceMapping::Enhanced,
-            &Name::new(target, "list_parameters").unwrap(),
-            &ServiceTypeName::new("rcl_interfaces", "ListParameters"),
-            qos.clone(),
-            qos.clone(),
-        )
-        .unwrap();
-    let get = client_node
-        .create_client::<GetParametersRequest, GetParametersResponse>(
-            ServiceMapping::Enhanced,
-            &Name::new(target, "get_parameters").unwrap(),
-            &ServiceTypeName::new("rcl_interfaces", "GetParameters"),
-            qos.clone(),
-            qos.clone(),
-        )
-        .unwrap();
-    let set = client_node
-        .create_client::<SetParametersRequest, SetParametersResponse>(
-            ServiceMapping::Enhanced,
-            &Name::new(target, "set_parameters").unwrap(),
-            &ServiceTypeName::new("rcl_interfaces", "SetParameters"),
-            qos.clone(),
-            qos,
-        )
-        .unwrap();
+    let list = service_client::<ListParametersRequest, ListParametersResponse>(&mut client_node, target, "list_parameters", "ListParameters");
+    let get = service_client::<GetParametersRequest, GetParametersResponse>(&mut client_node, target, "get_parameters", "GetParameters");
+    let set = service_client::<SetParametersRequest, SetParametersResponse>(&mut client_node, target, "set_parameters", "SetParameters");
     let spinner = client_node.spinner().unwrap();
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
     let spin = spinner.spin().fuse();

@@ -10,7 +10,10 @@ SIGKILL) by the fixture's finalizer; a failing test prints the node's log.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
+import subprocess
 import sys
 from pathlib import Path
 
@@ -22,6 +25,28 @@ HO3D_MINI = REPO / "tests" / "fixtures" / "ho3d_mini"
 
 if str(HARNESS_DIR) not in sys.path:
     sys.path.insert(0, str(HARNESS_DIR))
+
+
+@contextlib.contextmanager
+def bag_recording(bag_dir: Path, domain_id: int, *extra: str):
+    """`launch_scripts/bag.sh record bag_dir` on the domain for the body of the `with`, then
+    stopped with Ctrl-C as a user would; asserts it exited cleanly and returns the bag's
+    metadata.yaml in the yielded dict under "meta"."""
+    import yaml
+    recorder = subprocess.Popen([str(REPO / "launch_scripts" / "bag.sh"), "record", str(bag_dir), *extra],
+                                env=dict(os.environ, ROS_DOMAIN_ID=str(domain_id)),
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    out: dict = {}
+    try:
+        yield out
+        recorder.send_signal(signal.SIGINT)
+        _, stderr = recorder.communicate(timeout=30)
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+            recorder.wait()
+    assert recorder.returncode == 0, stderr
+    out["meta"] = yaml.safe_load((bag_dir / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
 
 
 def _ros_import_hint(err: Exception) -> str:

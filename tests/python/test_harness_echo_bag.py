@@ -4,7 +4,6 @@ and subscribers of the test's own (no node needed)."""
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import threading
 import time
@@ -13,7 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import REPO
+from conftest import REPO, bag_recording
 
 
 class Publishing:
@@ -126,25 +125,16 @@ def test_record_writes_a_rosbag2_bag_of_the_nodes_topics(ros_context, domain_id,
             Publishing(ros_context, "/object/box", ObjectBox, _box),
             Publishing(ros_context, "/grasp/hands", HandGraspArray, _hands)]
     from grasp_harness.env import wait_until
-    recorder = subprocess.Popen(
-        [str(REPO / "launch_scripts" / "bag.sh"), "record", str(bag_dir), "--storage", storage],
-        env=dict(os.environ, ROS_DOMAIN_ID=str(domain_id)), stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True)
     try:
-        # until the recorder subscribed to all three, then 20 more messages each; Ctrl-C stops it
-        assert wait_until(lambda: all(p.pub.get_subscription_count() > 0 for p in pubs), 60)
-        marks = [p.published for p in pubs]
-        assert wait_until(lambda: all(p.published >= m + 20 for p, m in zip(pubs, marks)), 30)
-        recorder.send_signal(signal.SIGINT)
-        _, stderr = recorder.communicate(timeout=30)
+        with bag_recording(bag_dir, domain_id, "--storage", storage) as bag:
+            # until the recorder subscribed to all three, then 20 more messages each; Ctrl-C stops it
+            assert wait_until(lambda: all(p.pub.get_subscription_count() > 0 for p in pubs), 60)
+            marks = [p.published for p in pubs]
+            assert wait_until(lambda: all(p.published >= m + 20 for p, m in zip(pubs, marks)), 30)
     finally:
-        if recorder.poll() is None:
-            recorder.kill()
-            recorder.wait()
         for p in pubs:
             p.close()
-    assert recorder.returncode == 0, stderr
-    meta = yaml.safe_load((bag_dir / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    meta = bag["meta"]
     assert meta["version"] == 9 and meta["storage_identifier"] == storage
     topics = {t["topic_metadata"]["name"]: t for t in meta["topics_with_message_count"]}
     assert set(topics) == {"/object/pose", "/object/box", "/grasp/hands"}

@@ -128,18 +128,10 @@ def test_unknown_parameter_fails_at_start_with_a_clear_message(start_node, defau
 def test_bag_record_of_a_live_node(start_node, client_factory, default_model, ho3d_mini_frames,
                                    domain_id, tmp_path):
     """bag.sh record beside a running node and a replay: one message per pair on each topic."""
-    import os
-    import signal
-    import subprocess
-    import yaml
-    from conftest import REPO
+    from conftest import bag_recording
     from grasp_harness.env import wait_until
     node, client = _connect(start_node, client_factory, {"num_samples": 2})
-    bag_dir = tmp_path / "bag"
-    recorder = subprocess.Popen([str(REPO / "launch_scripts" / "bag.sh"), "record", str(bag_dir)],
-                                env=dict(os.environ, ROS_DOMAIN_ID=str(domain_id)),
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
+    with bag_recording(tmp_path / "bag", domain_id) as bag:
         # the recorder is up once it subscribes to the node's outputs and our inputs
         assert wait_until(lambda: client.pose_pub.get_subscription_count() >= 2
                           and client.node.count_subscribers("/grasp/markers") >= 1, 60)
@@ -147,13 +139,6 @@ def test_bag_record_of_a_live_node(start_node, client_factory, default_model, ho
         results = _ask(client, ho3d_mini_frames[:5], k=2)
         assert all(r.answered for r in results)
         time.sleep(0.5)  # the last markers reach the recorder
-        recorder.send_signal(signal.SIGINT)
-        _, stderr = recorder.communicate(timeout=30)
-    finally:
-        if recorder.poll() is None:
-            recorder.kill()
-            recorder.wait()
-    assert recorder.returncode == 0, stderr
-    meta = yaml.safe_load((bag_dir / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    meta = bag["meta"]
     counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
     assert counts == {"/object/pose": 5, "/object/box": 5, "/grasp/hands": 5, "/grasp/markers": 5}

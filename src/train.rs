@@ -22,7 +22,7 @@ use crate::model::arch::ArchSpec;
 use crate::model::bundle::{FeatureFrame, Scalers};
 use crate::model::cvae::{initial_weights, loss, Cvae, Mode, Trainer};
 use crate::model::fast::Scratch;
-use crate::model::native::{Adam, BatchLoss, NativeCvae};
+use crate::model::native::{Adam, BatchLoss, Coverage, NativeCvae};
 use crate::model::weights::NamedTensors;
 use crate::sampler::HandSample;
 
@@ -35,6 +35,10 @@ pub struct TrainingData<'a> {
     pub sequences: Vec<&'a str>,
     pub objects: Vec<&'a str>,
 }
+
+/// Prior candidates per row of the coverage term by default (8 did as well as 16 and 32 and
+/// costs least; see [`Coverage`]).
+pub const DEFAULT_COVERAGE_CANDIDATES: usize = 8;
 
 #[derive(Debug, Clone, Serialize)]
 pub struct TrainOptions {
@@ -51,13 +55,26 @@ pub struct TrainOptions {
     pub engine: EngineKind,
     /// Threads of the native engine.
     pub threads: usize,
+    /// Prior candidates per row of the coverage term (0: the dissertation's loss alone; see
+    /// [`Coverage`]).
+    pub coverage_candidates: usize,
+    /// Weight of the coverage term.
+    pub coverage_weight: f64,
+}
+
+impl TrainOptions {
+    /// The coverage term these options ask for, if any.
+    pub fn coverage(&self) -> Option<Coverage> {
+        (self.coverage_candidates > 0).then(|| Coverage { candidates: self.coverage_candidates, weight: self.coverage_weight as f32 })
+    }
 }
 
 /// One row of metrics.csv. Validation figures are in standardised units, per value.
 #[derive(Debug, Clone, Serialize)]
 pub struct EpochMetrics {
     pub epoch: usize,
-    /// Mean per-sample loss (summed squared error + beta * KL) over the epoch's batches.
+    /// Mean per-sample loss (summed squared error + beta * KL, + the coverage term's weighted
+    /// squared error when training with one) over the epoch's batches.
     pub train_loss: f64,
     pub val_loss: f64,
     /// Mean squared error of the reconstruction over all 114 values.
@@ -244,11 +261,14 @@ pub enum Engine {
 }
 
 impl Engine {
-    /// Builds an engine from initial weights. `threads` applies to the native engine; candle reads
-    /// RAYON_NUM_THREADS once per process.
-    pub fn new(kind: EngineKind, arch: &ArchSpec, w: &NamedTensors, lr: f64, beta: f64, threads: usize) -> Result<Engine, String> {
+    /// Builds an engine from initial weights. `threads` and `coverage` apply to the native engine;
+    /// candle reads RAYON_NUM_THREADS once per process.
+    pub fn new(kind: EngineKind, arch: &ArchSpec, w: &NamedTensors, lr: f64, beta: f64, threads: usize, coverage: Option<Coverage>) -> Result<Engine, String> {
+        if kind == EngineKind::Candle && coverage.is_some() {
+            return Err("the candle engine has no coverage term: train with --coverage-candidates 0".into());
+        }
         Ok(match kind {
-            EngineKind::Native => Engine::Native(NativeCvae::new(arch, w, Adam::with_lr(lr), threads)?),
+            EngineKind::Native => Engine::Native(NativeCvae::new(arch, w, Adam::with_lr(lr), threads)?.with_coverage(coverage)),
             EngineKind::Candle => {
                 let model = Cvae::from_weights(arch, w, &Device::Cpu).map_err(candle_err)?;
                 Engine::Candle(Trainer::new(model, lr, beta).map_err(candle_err)?)
@@ -263,7 +283,7 @@ impl Engine {
             Engine::Candle(t) => {
                 let (xt, ct) = tensors(x, c, rows).map_err(candle_err)?;
                 let (reconstruction, kl) = t.step(&xt, &ct, rng).map_err(candle_err)?;
-                Ok(BatchLoss { reconstruction, kl })
+                Ok(BatchLoss { reconstruction, kl, coverage: 0.0 })
             }
         }
     }
@@ -278,7 +298,7 @@ impl Engine {
                     let out = t.model.forward(&xt, &ct, Mode::Eval, rng)?;
                     let terms = loss(&out, &xt, 1.0)?;
                     let rec = out.reconstruction.flatten_all()?.to_vec1()?;
-                    Ok((BatchLoss { reconstruction: terms.reconstruction, kl: terms.kl }, rec))
+                    Ok((BatchLoss { reconstruction: terms.reconstruction, kl: terms.kl, coverage: 0.0 }, rec))
                 };
                 run().map_err(candle_err)
             }
@@ -339,7 +359,7 @@ pub fn train(features: &PreparedFeatures, opts: &TrainOptions, mut on_epoch: imp
     let arch = ArchSpec::named(&opts.arch, opts.latent).ok_or_else(|| format!("unknown architecture {:?}", opts.arch))?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let init = initial_weights(&arch, &mut rng);
-    let mut engine = Engine::new(opts.engine, &arch, &init, opts.lr, opts.beta, opts.threads)?;
+    let mut engine = Engine::new(opts.engine, &arch, &init, opts.lr, opts.beta, opts.threads, opts.coverage())?;
     engine.on_every_thread(&flush_denormals_on_this_thread);
     // Validation falls back to the training part when a tiny split has none.
     let val_rows = if features.split.val.is_empty() { &features.split.train } else { &features.split.val };
@@ -357,7 +377,7 @@ pub fn train(features: &PreparedFeatures, opts: &TrainOptions, mut on_epoch: imp
                 None => (gather(&features.hands, hand::DIM, rows), gather(&features.conds, condition::DIM, rows)),
             };
             let l = engine.step(&x, &c, rows.len(), opts.beta, &mut rng)?;
-            total += l.reconstruction as f64 + opts.beta * l.kl as f64;
+            total += l.reconstruction as f64 + opts.beta * l.kl as f64 + opts.coverage_weight * l.coverage as f64;
         }
         let mut m = validate(&mut engine, features, val_rows, opts, epoch)?;
         let weights = engine.weights()?;
@@ -453,7 +473,7 @@ fn generation_error(arch: &ArchSpec, weights: &NamedTensors, f: &PreparedFeature
 pub fn training_throughput(kind: EngineKind, arch: &ArchSpec, batch: usize, steps: usize, threads: usize) -> Result<f64, String> {
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let w = initial_weights(arch, &mut rng);
-    let mut engine = Engine::new(kind, arch, &w, 5e-4, 1.0, threads)?;
+    let mut engine = Engine::new(kind, arch, &w, 5e-4, 1.0, threads, None)?;
     let random = |n: usize, rng: &mut ChaCha8Rng| -> Vec<f32> { (0..n).map(|_| StandardNormal.sample(rng)).collect() };
     let x = random(batch * (steps + 1) * arch.hand_dim, &mut rng);
     let c = random(batch * (steps + 1) * arch.condition_dim, &mut rng);

@@ -12,7 +12,7 @@ use crate::eval::{evaluate_part, EvalReport};
 use crate::model::arch::{ArchSpec, DEFAULT_ARCH};
 use crate::model::bundle::{FeatureFrame, FeatureSpec, ModelBundle, ModelConfig, Provenance, FORMAT};
 use crate::sampler::{GraspModel, DEFAULT_OVERSAMPLE};
-use crate::train::{prepare_features, train, Augment, EngineKind, EpochMetrics, TrainOptions, TrainingData};
+use crate::train::{prepare_features, train, Augment, EngineKind, EpochMetrics, TrainOptions, TrainingData, DEFAULT_COVERAGE_CANDIDATES};
 
 /// Train a CVAE on a prepared file (see `prepare`) and write DIR/config.json, DIR/model.safetensors,
 /// DIR/metrics.csv and DIR/training_curves.png. The weights of the epoch with the lowest validation
@@ -63,6 +63,16 @@ pub struct TrainArgs {
     /// weights do not depend on the count). Default: the machine's cores, at most 4.
     #[arg(long, default_value_t = default_training_threads())]
     pub threads: usize,
+    /// Prior candidates per training row of the coverage term: each row's condition is decoded
+    /// with this many latents drawn from N(0, I), and the decode nearest the row's hand is pulled
+    /// toward it, so that a few prior samples cover every way of holding an object (held-out
+    /// best-of-16 on the synthetic set about 1.5 mm better; training takes about 1.7x as long).
+    /// 0: the dissertation's loss alone. The native engine only (cvae_03 trains without it).
+    #[arg(long, default_value_t = DEFAULT_COVERAGE_CANDIDATES)]
+    pub coverage_candidates: usize,
+    /// Weight of the coverage term (beside the reconstruction's 1).
+    #[arg(long, default_value_t = 1.0)]
+    pub coverage_weight: f64,
     /// Identifier published with every answer (default: the directory name).
     #[arg(long)]
     pub model_id: Option<String>,
@@ -84,6 +94,14 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     };
     let features = prepare_features(&data, a.frame, a.split, a.split_seed, a.augment).map_err(|e| anyhow!("{}: {e}", a.data.display()))?;
     let engine = a.engine.unwrap_or(if arch.batch_norm || arch.dropout > 0.0 { EngineKind::Candle } else { EngineKind::Native });
+    let coverage_candidates = match engine {
+        EngineKind::Native => a.coverage_candidates,
+        EngineKind::Candle if a.coverage_candidates > 0 => {
+            eprintln!("note: the candle engine ({}) has no coverage term; training with the dissertation's loss alone", a.arch);
+            0
+        }
+        EngineKind::Candle => 0,
+    };
     let opts = TrainOptions {
         arch: a.arch.clone(),
         epochs: a.epochs,
@@ -97,11 +115,14 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         seed: a.seed,
         engine,
         threads: a.threads,
+        coverage_candidates,
+        coverage_weight: a.coverage_weight,
     };
     let s = &features.split;
     eprintln!(
-        "training {} (latent {}) on {}: {} train / {} val / {} test frames, {:?} split, {:?} frame, {:?} engine",
-        a.arch, a.latent, a.data.display(), s.train.len(), s.val.len(), s.test.len(), a.split, a.frame, engine
+        "training {} (latent {}) on {}: {} train / {} val / {} test frames, {:?} split, {:?} frame, {:?} engine, coverage {}",
+        a.arch, a.latent, a.data.display(), s.train.len(), s.val.len(), s.test.len(), a.split, a.frame, engine,
+        if coverage_candidates > 0 { format!("{coverage_candidates} prior candidates x {}", a.coverage_weight) } else { "off".into() }
     );
     let progress = progress_bar(a.epochs);
     let trained = train(&features, &opts, |m| report_epoch(&progress, m, a.epochs)).map_err(|e| anyhow!(e))?;

@@ -249,6 +249,10 @@ pub struct NativeCvae {
     eps: Vec<f32>,
     adam: Adam,
     step_count: i32,
+    /// The prior-coverage term, when training with one.
+    coverage: Option<Coverage>,
+    /// The decoded prior candidates of the last batch (values only).
+    prior_tape: Tape,
     /// Shares each product, and then the layers' gradients, between threads (None: one thread).
     pool: Option<WorkerPool>,
 }
@@ -258,6 +262,22 @@ pub struct NativeCvae {
 pub struct BatchLoss {
     pub reconstruction: f32,
     pub kl: f32,
+    /// Squared error of each row's nearest prior candidate, summed (0 without [`Coverage`]).
+    pub coverage: f32,
+}
+
+/// The prior-coverage term of the loss: for every row, `candidates` latents are drawn from the
+/// prior N(0, I) and decoded with the row's condition, and the decode nearest the row's hand (in
+/// standardised units) is pulled toward it, weighted by `weight`.
+///
+/// Why: the dissertation's loss trains the decoder only on latents from the encoder, so nothing
+/// asks that K draws from the prior land near every way of holding an object, which is what a
+/// best-of-K figure (and a planner choosing among K grasps) needs. This term asks exactly that,
+/// as implicit maximum likelihood estimation does; the encoder and the KL term are unchanged.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Coverage {
+    pub candidates: usize,
+    pub weight: f32,
 }
 
 impl NativeCvae {
@@ -284,8 +304,16 @@ impl NativeCvae {
             eps: Vec::new(),
             adam,
             step_count: 0,
+            coverage: None,
+            prior_tape: Tape::default(),
             pool,
         })
+    }
+
+    /// Adds the prior-coverage term to the training loss (validation is unchanged).
+    pub fn with_coverage(mut self, coverage: Option<Coverage>) -> NativeCvae {
+        self.coverage = coverage.filter(|c| c.candidates > 0);
+        self
     }
 
     pub fn weights(&self) -> NamedTensors {
@@ -316,14 +344,16 @@ impl NativeCvae {
 
     /// Forward pass of a batch (`hand` [b, 114], `cond` [b, 30], standardised), with noise drawn
     /// from `rng` as the candle model draws it; fills the tapes and returns the summed loss.
-    fn forward(&mut self, hand: &[f32], cond: &[f32], batch: usize, rng: &mut ChaCha8Rng) -> BatchLoss {
+    fn forward(&mut self, hand: &[f32], cond: &[f32], batch: usize, training: bool, rng: &mut ChaCha8Rng) -> BatchLoss {
         let (hd, cd, l) = (self.arch.hand_dim, self.arch.condition_dim, self.arch.latent_dim);
         self.eps.clear();
         self.eps.extend((0..batch * l).map(|_| -> f32 { StandardNormal.sample(rng) }));
+        let coverage = self.coverage.filter(|_| training);
+        let coverage_rows = if coverage.is_some() { batch } else { 0 };
         let threads = Threads { pool: self.pool.as_ref() };
         let (enc, dec) = (&mut self.encoder_tape, &mut self.decoder_tape);
         enc.size_for(&self.encoder, batch);
-        dec.size_for(&self.decoder, batch);
+        dec.size_for(&self.decoder, batch + coverage_rows);
         if self.arch.encoder_sees_condition {
             interleave_into(&mut enc.values[0], hand, hd, cond, cd);
         } else {
@@ -341,10 +371,13 @@ impl NativeCvae {
             }
             dec_in[b * (l + cd) + l..(b + 1) * (l + cd)].copy_from_slice(&cond[b * cd..(b + 1) * cd]);
         }
-        dec.forward(&self.decoder, batch, threads);
-        let reconstruction = &dec.values[self.decoder.len()];
-        let rec_loss = reconstruction.iter().zip(hand).map(|(r, x)| (r - x) * (r - x)).sum();
-        BatchLoss { reconstruction: rec_loss, kl: -0.5 * kl }
+        if let Some(c) = coverage {
+            nearest_prior_candidates(&self.decoder, &mut self.prior_tape, c.candidates, hand, cond, batch, threads, rng, &mut dec.values[0][batch * (l + cd)..]);
+        }
+        dec.forward(&self.decoder, batch + coverage_rows, threads);
+        let decoded = &dec.values[self.decoder.len()];
+        let squared_error = |rows: &[f32]| -> f32 { rows.iter().zip(hand).map(|(r, x)| (r - x) * (r - x)).sum() };
+        BatchLoss { reconstruction: squared_error(&decoded[..batch * hd]), kl: -0.5 * kl, coverage: squared_error(&decoded[batch * hd..]) }
     }
 
     /// The backward pass of the last forward pass to every layer's output gradient.
@@ -353,11 +386,18 @@ impl NativeCvae {
         let threads = Threads { pool: self.pool.as_ref() };
         let (enc, dec) = (&mut self.encoder_tape, &mut self.decoder_tape);
         let (n_enc, n_dec) = (self.encoder.len(), self.decoder.len());
-        let (reconstruction, grad_rec) = (&dec.values[n_dec], &mut dec.grads[n_dec - 1]);
-        for ((g, r), x) in grad_rec.iter_mut().zip(reconstruction).zip(hand) {
-            *g = 2.0 * (r - x);
+        let (decoded, grad_out) = (&dec.values[n_dec], &mut dec.grads[n_dec - 1]);
+        let hd = self.arch.hand_dim;
+        // the posterior rows, then (when training with coverage) each row's nearest prior candidate
+        let decoded_rows = decoded.len() / hd;
+        let coverage_weight = self.coverage.map_or(0.0, |c| c.weight);
+        for (i, (g, r)) in grad_out.chunks_exact_mut(hd).zip(decoded.chunks_exact(hd)).enumerate() {
+            let (truth, w) = if i < batch { (i, 1.0) } else { (i - batch, coverage_weight) };
+            for ((g, r), x) in g.iter_mut().zip(r).zip(&hand[truth * hd..(truth + 1) * hd]) {
+                *g = 2.0 * w * (r - x);
+            }
         }
-        let grad_dec_in = dec.backward(&self.decoder, batch, true, threads);
+        let grad_dec_in = dec.backward(&self.decoder, decoded_rows, true, threads);
         let (enc_out, grad_enc_out) = (&enc.values[n_enc], &mut enc.grads[n_enc - 1]);
         for b in 0..batch {
             for j in 0..l {
@@ -373,7 +413,7 @@ impl NativeCvae {
     /// Every layer's weight gradient over the batch of the last backward pass, each followed by
     /// its Adam update when `adam` gives the bias corrections (while the gradient is still in
     /// cache); layers run side by side on the pool.
-    fn parameter_gradients(&mut self, batch: usize, adam: Option<(f32, f32)>) {
+    fn parameter_gradients(&mut self, adam: Option<(f32, f32)>) {
         let a = self.adam;
         let mut tasks: Vec<(&mut Dense, &[f32], &[f32])> = Vec::new();
         for (layers, tape) in [(&mut self.encoder, &self.encoder_tape), (&mut self.decoder, &self.decoder_tape)] {
@@ -384,7 +424,8 @@ impl NativeCvae {
         // largest first, so that the threads end at about the same time
         tasks.sort_by_key(|(l, _, _)| std::cmp::Reverse(l.weight.len()));
         let work = |(layer, x, dy): (&mut Dense, &[f32], &[f32])| {
-            layer.parameter_gradient(x, dy, batch);
+            // the decoder's tape holds the coverage rows too
+            layer.parameter_gradient(x, dy, dy.len() / layer.outputs);
             if let Some((scale_m, scale_v)) = adam {
                 layer.adam_update(&a, scale_m, scale_v);
             }
@@ -407,16 +448,16 @@ impl NativeCvae {
 
     /// Loss and reconstruction of a batch without touching the gradients (validation).
     pub fn evaluate(&mut self, hand: &[f32], cond: &[f32], batch: usize, rng: &mut ChaCha8Rng) -> (BatchLoss, Vec<f32>) {
-        let loss = self.forward(hand, cond, batch, rng);
+        let loss = self.forward(hand, cond, batch, false, rng);
         let n = self.decoder.len();
         (loss, self.decoder_tape.values[n][..batch * self.arch.hand_dim].to_vec())
     }
 
     /// Forward and backward pass of one batch; leaves the gradients in the layers.
     pub fn forward_backward(&mut self, hand: &[f32], cond: &[f32], batch: usize, beta: f32, rng: &mut ChaCha8Rng) -> BatchLoss {
-        let loss = self.forward(hand, cond, batch, rng);
+        let loss = self.forward(hand, cond, batch, true, rng);
         self.backward(hand, batch, beta);
-        self.parameter_gradients(batch, None);
+        self.parameter_gradients(None);
         loss
     }
 
@@ -439,15 +480,43 @@ impl NativeCvae {
     /// Adam update.
     pub fn step(&mut self, hand: &[f32], cond: &[f32], batch: usize, beta: f32, rng: &mut ChaCha8Rng) -> BatchLoss {
         let corrections = self.next_bias_corrections();
-        let loss = self.forward(hand, cond, batch, rng);
+        let loss = self.forward(hand, cond, batch, true, rng);
         self.backward(hand, batch, beta);
-        self.parameter_gradients(batch, Some(corrections));
+        self.parameter_gradients(Some(corrections));
         loss
     }
 
     /// The gradient of every parameter after the last backward pass, PyTorch-named (for tests).
     pub fn gradients(&self) -> NamedTensors {
         self.named(|l| (&l.grad_weight, &l.grad_bias))
+    }
+}
+
+/// For each of the `batch` rows, decodes `candidates` prior latents with the row's condition and
+/// writes the decoder input of the one nearest the row's hand into `chosen` ([batch, latent +
+/// condition]). Latents are drawn row by row, candidate by candidate, from `rng`.
+#[allow(clippy::too_many_arguments)]
+fn nearest_prior_candidates(decoder: &[Dense], tape: &mut Tape, candidates: usize, hand: &[f32], cond: &[f32], batch: usize, threads: Threads, rng: &mut ChaCha8Rng, chosen: &mut [f32]) {
+    let (width, cd) = (decoder[0].inputs, cond.len() / batch);
+    let (l, hd) = (width - cd, hand.len() / batch);
+    let rows = batch * candidates;
+    tape.size_for(decoder, rows);
+    for (i, input) in tape.values[0].chunks_exact_mut(width).enumerate() {
+        input[..l].iter_mut().for_each(|z| *z = StandardNormal.sample(rng));
+        let b = i / candidates;
+        input[l..].copy_from_slice(&cond[b * cd..(b + 1) * cd]);
+    }
+    tape.forward(decoder, rows, threads);
+    let decoded = &tape.values[decoder.len()];
+    for b in 0..batch {
+        let truth = &hand[b * hd..(b + 1) * hd];
+        let distance = |k: usize| -> f32 {
+            let r = &decoded[(b * candidates + k) * hd..(b * candidates + k + 1) * hd];
+            r.iter().zip(truth).map(|(a, x)| (a - x) * (a - x)).sum()
+        };
+        let nearest = (0..candidates).min_by(|&i, &j| distance(i).total_cmp(&distance(j))).expect("candidates > 0");
+        let row = b * candidates + nearest;
+        chosen[b * width..(b + 1) * width].copy_from_slice(&tape.values[0][row * width..(row + 1) * width]);
     }
 }
 
@@ -471,12 +540,13 @@ mod tests {
         (0..rows * cols).map(|_| StandardNormal.sample(&mut rng)).collect()
     }
 
-    /// Gradients of the native engine equal candle's autograd gradients for the same batch and noise.
-    fn compare_with_candle(arch_name: &str, batch: usize) {
+    /// Gradients of the native engine equal candle's autograd gradients for the same batch and noise
+    /// (with the coverage term, of the same loss on the decodes of the prior candidates it chose).
+    fn compare_with_candle(arch_name: &str, batch: usize, coverage: Option<Coverage>) {
         let arch = ArchSpec::named(arch_name, 16).unwrap();
         let w = initial_weights(&arch, &mut ChaCha8Rng::seed_from_u64(3));
         let (x, c) = (random(batch, 114, 4), random(batch, 30, 5));
-        let mut native = NativeCvae::new(&arch, &w, Adam::with_lr(1e-3), 2).unwrap();
+        let mut native = NativeCvae::new(&arch, &w, Adam::with_lr(1e-3), 2).unwrap().with_coverage(coverage);
         let ours = native.forward_backward(&x, &c, batch, 1.0, &mut ChaCha8Rng::seed_from_u64(6));
 
         let dev = Device::Cpu;
@@ -485,9 +555,18 @@ mod tests {
         let ct = Tensor::from_vec(c.clone(), (batch, 30), &dev).unwrap();
         let out = reference.forward(&xt, &ct, Mode::Train, &mut ChaCha8Rng::seed_from_u64(6)).unwrap();
         let terms = loss(&out, &xt, 1.0).unwrap();
-        assert!((terms.reconstruction - ours.reconstruction).abs() < 1e-3 * terms.reconstruction.abs().max(1.0));
-        assert!((terms.kl - ours.kl).abs() < 1e-3 * terms.kl.abs().max(1.0));
-        let grads = terms.total.backward().unwrap();
+        let close = |a: f32, b: f32| (a - b).abs() < 1e-3 * a.abs().max(1.0);
+        assert!(close(terms.reconstruction, ours.reconstruction));
+        assert!(close(terms.kl, ours.kl));
+        let mut total = terms.total;
+        if let Some(cov) = coverage {
+            let chosen = chosen_prior_latents(&native, &x, batch);
+            let decoded = reference.decode(&Tensor::from_vec(chosen, (batch, 16), &dev).unwrap(), &ct, Mode::Train, &mut ChaCha8Rng::seed_from_u64(0)).unwrap();
+            let squared = (decoded - &xt).unwrap().sqr().unwrap().sum_all().unwrap();
+            assert!(close(squared.to_scalar::<f32>().unwrap(), ours.coverage));
+            total = (total + (squared * cov.weight as f64).unwrap()).unwrap();
+        }
+        let grads = total.backward().unwrap();
         let theirs = reference.vars();
         let names: Vec<String> = reference.weights().unwrap().keys().cloned().collect();
         let mine = native.gradients();
@@ -503,19 +582,44 @@ mod tests {
         }
     }
 
+    /// The prior latents the last forward pass chose, [batch, latent], after checking that each
+    /// is the candidate whose decode lies nearest its row's hand (`truth`).
+    fn chosen_prior_latents(native: &NativeCvae, truth: &[f32], batch: usize) -> Vec<f32> {
+        let (l, width, hd) = (native.arch.latent_dim, native.decoder[0].inputs, native.arch.hand_dim);
+        let candidates = native.coverage.unwrap().candidates;
+        let (inputs, decoded) = (&native.prior_tape.values[0], &native.prior_tape.values[native.decoder.len()]);
+        let candidate = |data: &[f32], stride: usize, b: usize, k: usize| -> Vec<f32> { data[(b * candidates + k) * stride..][..stride].to_vec() };
+        let mut chosen = Vec::new();
+        for b in 0..batch {
+            // the coverage rows follow the batch's posterior rows in the decoder's tape
+            let row = &native.decoder_tape.values[0][(batch + b) * width..][..width];
+            let k = (0..candidates).position(|k| candidate(inputs, width, b, k) == row).expect("the chosen input is a candidate");
+            let distance = |k: usize| -> f32 { candidate(decoded, hd, b, k).iter().zip(&truth[b * hd..]).map(|(a, x)| (a - x) * (a - x)).sum() };
+            assert!((0..candidates).all(|j| distance(k) <= distance(j)), "row {b}: candidate {k} is not the nearest");
+            chosen.extend_from_slice(&row[..l]);
+        }
+        chosen
+    }
+
     #[test]
     fn gradients_match_candle_autograd_for_cvae_02_3() {
-        compare_with_candle("cvae_02_3", 8);
+        compare_with_candle("cvae_02_3", 8, None);
     }
 
     #[test]
     fn gradients_of_products_split_between_threads_match_candle_autograd() {
-        compare_with_candle("cvae_02_3", 70);
+        compare_with_candle("cvae_02_3", 70, None);
+    }
+
+    #[test]
+    fn gradients_with_the_coverage_term_match_candle_autograd() {
+        compare_with_candle("cvae_02_3", 8, Some(Coverage { candidates: 5, weight: 0.5 }));
+        compare_with_candle("cvae_01", 40, Some(Coverage { candidates: 3, weight: 2.0 }));
     }
 
     #[test]
     fn gradients_match_candle_autograd_when_the_encoder_sees_the_condition() {
-        compare_with_candle("cvae_01", 8);
+        compare_with_candle("cvae_01", 8, None);
     }
 
     #[test]
@@ -528,23 +632,26 @@ mod tests {
 
     #[test]
     fn steps_reduce_the_loss_and_repeat_exactly() {
-        let run = |threads| {
-            let arch = ArchSpec::named("cvae_02", 8).unwrap();
-            let w = initial_weights(&arch, &mut ChaCha8Rng::seed_from_u64(1));
-            let mut m = NativeCvae::new(&arch, &w, Adam::with_lr(1e-3), threads).unwrap();
-            let (x, c) = (random(64, 114, 2), random(64, 30, 3));
-            let mut rng = ChaCha8Rng::seed_from_u64(4);
-            let first = m.step(&x, &c, 64, 1.0, &mut rng);
-            let mut last = first;
-            for _ in 0..40 {
-                last = m.step(&x, &c, 64, 1.0, &mut rng);
-            }
-            (first, last, m.weights())
-        };
-        let (first, last, w1) = run(1);
-        assert!(last.reconstruction < 0.7 * first.reconstruction);
-        assert_eq!(w1, run(1).2);
-        assert_eq!(w1, run(2).2, "thread count must not change the weights");
-        assert_eq!(w1, run(3).2, "thread count must not change the weights");
+        for coverage in [None, Some(Coverage { candidates: 8, weight: 1.0 })] {
+            let run = |threads| {
+                let arch = ArchSpec::named("cvae_02", 8).unwrap();
+                let w = initial_weights(&arch, &mut ChaCha8Rng::seed_from_u64(1));
+                let mut m = NativeCvae::new(&arch, &w, Adam::with_lr(1e-3), threads).unwrap().with_coverage(coverage);
+                let (x, c) = (random(64, 114, 2), random(64, 30, 3));
+                let mut rng = ChaCha8Rng::seed_from_u64(4);
+                let first = m.step(&x, &c, 64, 1.0, &mut rng);
+                let mut last = first;
+                for _ in 0..40 {
+                    last = m.step(&x, &c, 64, 1.0, &mut rng);
+                }
+                (first, last, m.weights())
+            };
+            let (first, last, w1) = run(1);
+            assert!(last.reconstruction < 0.7 * first.reconstruction, "{coverage:?}");
+            assert!(last.coverage <= 0.7 * first.coverage, "{coverage:?}: the nearest prior decodes must come closer");
+            assert_eq!(w1, run(1).2);
+            assert_eq!(w1, run(2).2, "{coverage:?}: thread count must not change the weights");
+            assert_eq!(w1, run(3).2, "{coverage:?}: thread count must not change the weights");
+        }
     }
 }

@@ -67,9 +67,10 @@ pub struct TrainArgs {
     /// with this many latents drawn from N(0, I), and the decode nearest the row's hand is pulled
     /// toward it, so that a few prior samples cover every way of holding an object (held-out
     /// best-of-16 on the synthetic set about 1.5 mm better; training takes about 1.7x as long).
-    /// 0: the dissertation's loss alone. The native engine only (cvae_03 trains without it).
-    #[arg(long, default_value_t = DEFAULT_COVERAGE_CANDIDATES)]
-    pub coverage_candidates: usize,
+    /// 0: the dissertation's loss alone. Default: 8 in the object frame, 0 in the camera frame
+    /// (which reproduces the dissertation). The native engine only (cvae_03 trains without it).
+    #[arg(long)]
+    pub coverage_candidates: Option<usize>,
     /// Weight of the coverage term (beside the reconstruction's 1).
     #[arg(long, default_value_t = 1.0)]
     pub coverage_weight: f64,
@@ -94,13 +95,17 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     };
     let features = prepare_features(&data, a.frame, a.split, a.split_seed, a.augment).map_err(|e| anyhow!("{}: {e}", a.data.display()))?;
     let engine = a.engine.unwrap_or(if arch.batch_norm || arch.dropout > 0.0 { EngineKind::Candle } else { EngineKind::Native });
-    let coverage_candidates = match engine {
-        EngineKind::Native => a.coverage_candidates,
-        EngineKind::Candle if a.coverage_candidates > 0 => {
+    let coverage_candidates = match (engine, a.coverage_candidates) {
+        (EngineKind::Native, Some(k)) => k,
+        (EngineKind::Native, None) => match a.frame {
+            FeatureFrame::Object => DEFAULT_COVERAGE_CANDIDATES,
+            FeatureFrame::Camera => 0,
+        },
+        (EngineKind::Candle, Some(k)) if k > 0 => {
             eprintln!("note: the candle engine ({}) has no coverage term; training with the dissertation's loss alone", a.arch);
             0
         }
-        EngineKind::Candle => 0,
+        (EngineKind::Candle, _) => 0,
     };
     let opts = TrainOptions {
         arch: a.arch.clone(),

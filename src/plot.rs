@@ -44,13 +44,15 @@ fn panel<DB: DrawingBackend>(
     let lo = values().fold(f64::INFINITY, f64::min).max(1e-6);
     let hi = values().fold(0.0, f64::max).max(lo * 10.0);
     let epochs = history.len().max(2);
+    let bottom = log_axis_bottom(lo * 0.8);
     let mut chart = ChartBuilder::on(area)
         .margin(12)
         .x_label_area_size(36)
         .y_label_area_size(60)
-        .build_cartesian_2d(1..epochs, (lo * 0.8..hi * 1.25).log_scale())
+        .build_cartesian_2d(1..epochs, (bottom..hi * 1.25).log_scale())
         .map_err(err)?;
-    chart.configure_mesh().x_desc("epoch").y_desc(y_label).y_label_formatter(&|v| tick(*v)).draw().map_err(err)?;
+    // enough labels that plotters also writes 2..9 times each power of ten over two decades
+    chart.configure_mesh().x_desc("epoch").y_desc(y_label).y_labels(20).y_label_formatter(&|v| tick(*v)).draw().map_err(err)?;
     for (name, f, color) in series {
         let color = *color;
         chart
@@ -60,12 +62,19 @@ fn panel<DB: DrawingBackend>(
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
     }
     chart
-        .draw_series(std::iter::once(PathElement::new(vec![(best_epoch, lo * 0.8), (best_epoch, hi * 1.25)], BLACK.mix(0.3))))
+        .draw_series(std::iter::once(PathElement::new(vec![(best_epoch, bottom), (best_epoch, hi * 1.25)], BLACK.mix(0.3))))
         .map_err(err)?
         .label(format!("kept: epoch {best_epoch}"))
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK.mix(0.3)));
     chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(err)?;
     Ok(())
+}
+
+/// Where a log axis showing values from `lo` up starts. plotters labels a log axis from the first
+/// power of ten inside it, so the axis starts just under the power of ten at or below `lo`: curves
+/// under the first power of ten (a best-of-16 error of 18 mm) would get no labels otherwise.
+fn log_axis_bottom(lo: f64) -> f64 {
+    0.99 * 10f64.powf(lo.log10().floor())
 }
 
 /// A tick value with at most three significant digits (log-scale ticks such as 0.7 otherwise print
@@ -81,7 +90,17 @@ fn tick(v: f64) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::tick;
+    use super::{log_axis_bottom, tick};
+
+    #[test]
+    fn log_axes_start_under_a_power_of_ten_below_the_data() {
+        for (lo, power) in [(14.7, 10.0), (0.04, 0.01), (70.0, 10.0), (100.0, 100.0), (0.5, 0.1)] {
+            let bottom = log_axis_bottom(lo);
+            // plotters' first label is the power of ten at the ceiling of the bottom's logarithm
+            let first_label = 10f64.powf(bottom.log10().ceil());
+            assert!(bottom < power && (first_label - power).abs() < 1e-9 * power, "{lo}: axis from {bottom}, first label {first_label}");
+        }
+    }
 
     #[test]
     fn ticks_are_short() {

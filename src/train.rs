@@ -36,8 +36,8 @@ pub struct TrainingData<'a> {
     pub objects: Vec<&'a str>,
 }
 
-/// Prior candidates per row of the coverage term by default (8 did as well as 16 and 32 and
-/// costs least; see [`Coverage`]).
+/// Prior candidates per row of the coverage term by default in the object frame (8 did as well
+/// as 16 and 32 and costs least; see [`Coverage`]).
 pub const DEFAULT_COVERAGE_CANDIDATES: usize = 8;
 
 #[derive(Debug, Clone, Serialize)]

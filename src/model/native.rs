@@ -514,7 +514,8 @@ fn nearest_prior_candidates(decoder: &[Dense], tape: &mut Tape, candidates: usiz
             let r = &decoded[(b * candidates + k) * hd..(b * candidates + k + 1) * hd];
             r.iter().zip(truth).map(|(a, x)| (a - x) * (a - x)).sum()
         };
-        let nearest = (0..candidates).min_by(|&i, &j| distance(i).total_cmp(&distance(j))).expect("candidates > 0");
+        // the first of equally near candidates, so that the choice never depends on sort order
+        let (nearest, _) = (0..candidates).map(|k| (k, distance(k))).fold((0, f32::INFINITY), |best, c| if c.1 < best.1 { c } else { best });
         let row = b * candidates + nearest;
         chosen[b * width..(b + 1) * width].copy_from_slice(&tape.values[0][row * width..(row + 1) * width]);
     }

@@ -10,7 +10,7 @@
     num_samples: 16
     # > 1: the num_samples grasps are representatives (k-medoids of their joints) of
     # num_samples x oversample prior draws, which cover the ways of holding the object more evenly
-    # than independent draws (held-out best-of-16 20.8 mm -> 17.4 mm at 4), at the cost of decoding
+    # than independent draws (held-out best-of-16 18.4 mm -> 17.9 mm at 4), at the cost of decoding
     # that many more (about +1 ms per answer of 16 at 4). 1: independent draws. Sample 0 is always
     # a plain prior draw.
     oversample: 1

@@ -181,7 +181,8 @@ pub struct Sampled {
 }
 
 /// Prior draws per published grasp, by default (the node's `oversample`, `eval --oversample`): 1,
-/// independent draws. 4 takes best-of-16 on held-out sequences from 20.8 to 17.4 mm, but decoding
+/// independent draws. 4 takes best-of-16 on held-out sequences from 18.4 to 17.9 mm with the
+/// default model (from 20.8 to 17.4 mm with one trained without the coverage term), but decoding
 /// four times as many draws adds about 1 ms to each answer of 16 samples on one core, beyond the
 /// node's 2 ms latency budget; it is there for planners that can wait.
 pub const DEFAULT_OVERSAMPLE: usize = 1;

@@ -66,7 +66,8 @@ pub struct TrainArgs {
     /// Prior candidates per training row of the coverage term: each row's condition is decoded
     /// with this many latents drawn from N(0, I), and the decode nearest the row's hand is pulled
     /// toward it, so that a few prior samples cover every way of holding an object (held-out
-    /// best-of-16 on the synthetic set 20.8 -> 18.4 mm; training takes about 1.8x as long).
+    /// best-of-16 on two synthetic sets 20.8 -> 18.4 and 21.3 -> 21.0 mm, best-of-4 5 to 8 mm
+    /// better; training takes about 1.8x as long).
     /// 0: the dissertation's loss alone. Default: 8 in the object frame, 0 in the camera frame
     /// (which reproduces the dissertation). The native engine only (cvae_03 trains without it).
     #[arg(long)]

@@ -371,6 +371,8 @@ impl NativeCvae {
             }
             dec_in[b * (l + cd) + l..(b + 1) * (l + cd)].copy_from_slice(&cond[b * cd..(b + 1) * cd]);
         }
+        // The chosen candidates join the decoder's batch and are decoded again there (1/K of the
+        // candidates' work): simpler than copying every layer's values of the chosen rows.
         if let Some(c) = coverage {
             nearest_prior_candidates(&self.decoder, &mut self.prior_tape, c.candidates, hand, cond, batch, threads, rng, &mut dec.values[0][batch * (l + cd)..]);
         }

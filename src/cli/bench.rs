@@ -58,6 +58,8 @@ struct DecodeFigure {
     batch: usize,
     p50_us: f64,
     p99_us: f64,
+    /// The dense decode's floating-point operations over p50. The kernel skips inputs that are zero
+    /// after a ReLU, so this can exceed what the core computes.
     gflops_at_p50: f64,
 }
 
@@ -146,22 +148,34 @@ fn repetitions(batch: usize) -> usize {
     }
 }
 
+/// How many different inputs a decode measurement cycles through: 64, or fewer so that they take
+/// at most 8 MB (batch 1024 of cvae_02_3 is 0.4 MB an input).
+fn distinct_inputs(floats: usize) -> usize {
+    ((8 << 20) / (4 * floats.max(1))).clamp(2, 64)
+}
+
 fn decode_figures(decoder: &FastMlp, arch: &ArchSpec, threads: usize, batches: &[usize]) -> Vec<DecodeFigure> {
     let pool = WorkerPool::new(threads);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     batches
         .iter()
         .map(|&batch| {
-            let input: Vec<f32> = (0..batch * arch.decoder_input_dim()).map(|_| StandardNormal.sample(&mut rng)).collect();
+            // Distinct inputs in turn: the kernel skips inputs that are zero after a ReLU, so one
+            // input repeated would keep its few active weights in cache, unlike a stream of requests.
+            let width = batch * arch.decoder_input_dim();
+            let inputs: Vec<Vec<f32>> = (0..distinct_inputs(width)).map(|_| (0..width).map(|_| StandardNormal.sample(&mut rng)).collect()).collect();
             let mut scratch = Scratch::default();
             let mut out = Vec::new();
-            for _ in 0..50 {
-                decoder.forward_parallel(&input, batch, &pool, &mut scratch, &mut out);
+            for input in inputs.iter().cycle().take(50) {
+                decoder.forward_parallel(input, batch, &pool, &mut scratch, &mut out);
             }
-            let mut times: Vec<f64> = (0..repetitions(batch))
-                .map(|_| {
+            let mut times: Vec<f64> = inputs
+                .iter()
+                .cycle()
+                .take(repetitions(batch))
+                .map(|input| {
                     let t0 = Instant::now();
-                    decoder.forward_parallel(&input, batch, &pool, &mut scratch, &mut out);
+                    decoder.forward_parallel(input, batch, &pool, &mut scratch, &mut out);
                     t0.elapsed().as_secs_f64() * 1e6
                 })
                 .collect();
@@ -218,6 +232,7 @@ fn print_table(r: &Report) {
     for d in &r.decode {
         println!("{:>7} {:>6} {:>12} {:>12} {:>9.1}", d.threads, d.batch, duration(d.p50_us), duration(d.p99_us), d.gflops_at_p50);
     }
+    println!("(GFLOP/s: the dense decode's operations over p50; inputs that are zero after a ReLU are skipped)");
     for t in &r.training {
         let what = format!("training ({} engine), {} threads, batch {}, Adam", engine_name(t.engine), t.threads, t.batch);
         match (t.samples_per_s, &t.note) {

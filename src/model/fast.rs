@@ -12,6 +12,10 @@
 //!   the whole dot product, so at large batch every weight loaded serves 6 rows.
 //! - Large batches run the whole network on chunks of [`CHUNK_ROWS`] rows, so a chunk's activations
 //!   stay in the core's L2 cache while the weights stream past.
+//! - Inputs that are exactly zero in every row of a tile are skipped, with their weights
+//!   ([`ActiveInputs`]). After a ReLU most activations of a trained decoder are zero (in the shipped
+//!   model 48 % of the first hidden layer's and 89 % of the last's, for one sample), so at batch 1
+//!   a decode reads about a quarter of the weights.
 //! - With a [`WorkerPool`] of several threads, a large batch is split by rows (no synchronisation);
 //!   a small one has each layer's panels split between threads, with a spin barrier between layers.
 //!   Each core then reads only its share of the weights, and that share stays in its own L2 between
@@ -20,6 +24,7 @@
 //! The instruction set is chosen at run time ([`Isa::best`]): AVX-512F, AVX2 + FMA, or portable code,
 //! so one binary runs on any x86_64 (and elsewhere) and uses what the CPU has.
 
+use std::cell::RefCell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use super::pool::WorkerPool;
@@ -55,6 +60,17 @@ impl Isa {
             Isa::Portable => true,
             #[allow(unreachable_patterns)]
             _ => false,
+        }
+    }
+
+    /// Rows of a batch one micro-kernel call computes together.
+    fn tile_rows(self) -> usize {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => avx512::MR,
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2Fma => avx2::MR,
+            _ => 1,
         }
     }
 
@@ -170,6 +186,116 @@ struct LayerIo {
     ldc: usize,
 }
 
+/// For each tile of a layer's rows (consecutive groups of [`Isa::tile_rows`], the last one possibly
+/// shorter), the inputs that are non-zero in at least one row of the tile, in increasing order.
+///
+/// An input that is zero in every row of a tile adds nothing to any of its sums, so the kernels skip
+/// it and never load its weights: at small batch, loading weights is most of a decode's time. The
+/// sums over the remaining inputs are formed in the same order, so results are those of the dense
+/// loop (weights are finite, checked at load, so 0 x w is 0).
+#[derive(Default)]
+struct ActiveInputs {
+    inputs: usize,
+    /// Tile `t`'s inputs are `indices[ends[t - 1]..ends[t]]`, or all of them where `dense[t]`.
+    indices: Vec<u32>,
+    ends: Vec<usize>,
+    dense: Vec<bool>,
+    /// One tile's non-zero masks, 64 inputs each.
+    masks: Vec<u64>,
+}
+
+/// The inputs a micro-kernel sums over.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Inputs<'a> {
+    /// `0..n`.
+    All(usize),
+    /// These, in increasing order.
+    Listed(&'a [u32]),
+}
+
+impl<'a> Inputs<'a> {
+    /// The inputs in turn. The kernels' hot loops match on the variant instead, so that the loop
+    /// over all inputs is the plain counted loop.
+    fn iter(self) -> impl Iterator<Item = usize> + 'a {
+        let (all, listed) = match self {
+            Inputs::All(n) => (n, &[][..]),
+            Inputs::Listed(list) => (0, list),
+        };
+        (0..all).chain(listed.iter().map(|&k| k as usize))
+    }
+}
+
+impl ActiveInputs {
+    /// # Safety
+    /// `io.a` must be readable for `io.rows` rows of `io.lda >= inputs` floats; `isa` must be
+    /// supported by this CPU.
+    unsafe fn fill(&mut self, isa: Isa, io: &LayerIo, inputs: usize, tile_rows: usize) {
+        let needed = io.rows.div_ceil(tile_rows) * inputs;
+        if self.indices.len() < needed {
+            self.indices.resize(needed, 0);
+        }
+        self.inputs = inputs;
+        self.ends.clear();
+        self.dense.clear();
+        let mut n = 0;
+        for first in (0..io.rows).step_by(tile_rows) {
+            let tile = first..io.rows.min(first + tile_rows);
+            self.masks.clear();
+            for base in (0..inputs).step_by(64) {
+                let width = 64.min(inputs - base);
+                let rows = tile.clone().map(|r| nonzero_mask(isa, io.a.add(r * io.lda + base), width));
+                self.masks.push(rows.fold(0, |all, row| all | row));
+            }
+            let active: usize = self.masks.iter().map(|m| m.count_ones() as usize).sum();
+            // Most inputs active: the plain loop over all of them costs less than the indirection
+            // saves (a large tile of a network with random weights); no list is written.
+            let dense = 4 * active >= 3 * inputs;
+            if !dense {
+                for (chunk, &mask) in self.masks.iter().enumerate() {
+                    let mut rest = mask;
+                    while rest != 0 {
+                        self.indices[n] = (64 * chunk + rest.trailing_zeros() as usize) as u32;
+                        n += 1;
+                        rest &= rest - 1;
+                    }
+                }
+            }
+            self.ends.push(n);
+            self.dense.push(dense);
+        }
+    }
+
+    /// What tile `t` sums over: its active inputs, or all of them where at least three quarters are
+    /// active.
+    fn tile(&self, t: usize) -> Inputs<'_> {
+        if self.dense[t] {
+            return Inputs::All(self.inputs);
+        }
+        let start = if t == 0 { 0 } else { self.ends[t - 1] };
+        Inputs::Listed(&self.indices[start..self.ends[t]])
+    }
+}
+
+/// Bit `i` set where `x[i]` is not zero (NaN included), for `i < width <= 64`.
+///
+/// # Safety
+/// `x` must be readable for `width` floats; `isa` must be supported by this CPU.
+unsafe fn nonzero_mask(isa: Isa, x: *const f32, width: usize) -> u64 {
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => avx512::nonzero_mask(x, width),
+        _ => {
+            let values = std::slice::from_raw_parts(x, width);
+            values.iter().enumerate().fold(0, |mask, (i, &v)| mask | (u64::from(v != 0.0) << i))
+        }
+    }
+}
+
+thread_local! {
+    // per thread, so that the threads splitting a layer's panels each read their own lists
+    static ACTIVE_INPUTS: RefCell<ActiveInputs> = RefCell::new(ActiveInputs::default());
+}
+
 /// Computes panels `panels` of a layer.
 ///
 /// # Safety
@@ -178,13 +304,16 @@ struct LayerIo {
 /// multiple of 16; no one else may access the columns of these panels meanwhile; the ISA must be
 /// supported by this CPU.
 unsafe fn run_panels(isa: Isa, layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>) {
-    match isa {
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => avx512::panels(layer, io, panels),
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx2Fma => avx2::panels(layer, io, panels),
-        _ => portable::panels(layer, io, panels),
-    }
+    ACTIVE_INPUTS.with_borrow_mut(|active| {
+        active.fill(isa, &io, layer.inputs, isa.tile_rows());
+        match isa {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => avx512::panels(layer, io, panels, active),
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2Fma => avx2::panels(layer, io, panels, active),
+            _ => portable::panels(layer, io, panels, active),
+        }
+    })
 }
 
 /// Runs a whole layer on slices, checking every bound the kernels rely on.
@@ -199,34 +328,50 @@ fn run_layer(isa: Isa, layer: &PackedLinear, a: &[f32], lda: usize, rows: usize,
 
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use super::{LayerIo, PackedLinear, PANEL};
+    use super::{ActiveInputs, Inputs, LayerIo, PackedLinear, PANEL};
     use std::arch::x86_64::*;
 
     /// Tile height: 6 rows x 4 vectors = 24 accumulators, leaving registers for 4 weights and 1 broadcast.
-    const MR: usize = 6;
+    pub const MR: usize = 6;
 
     #[target_feature(enable = "avx512f")]
-    pub unsafe fn panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>) {
+    pub unsafe fn panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>, active: &ActiveInputs) {
         let k = layer.inputs;
+        let full_tiles = io.rows / MR;
         for p in panels {
             let w = layer.weights.as_slice().as_ptr().add(p * k * PANEL);
             let bias = layer.bias.as_slice().as_ptr().add(p * PANEL);
             let (a, c) = (io.a, io.c.add(p * PANEL));
-            let mut r = 0;
-            while r + MR <= io.rows {
-                tile::<MR>(a.add(r * io.lda), io.lda, k, w, bias, layer.relu, c.add(r * io.ldc), io.ldc);
-                r += MR;
+            for t in 0..full_tiles {
+                let r = t * MR;
+                tile::<MR>(a.add(r * io.lda), io.lda, active.tile(t), w, bias, layer.relu, c.add(r * io.ldc), io.ldc);
             }
+            let r = full_tiles * MR;
             let (a, c) = (a.add(r * io.lda), c.add(r * io.ldc));
+            let ks = if r < io.rows { active.tile(full_tiles) } else { Inputs::All(0) };
             match io.rows - r {
                 0 => {}
-                1 => row(a, k, w, bias, layer.relu, c),
-                2 => tile::<2>(a, io.lda, k, w, bias, layer.relu, c, io.ldc),
-                3 => tile::<3>(a, io.lda, k, w, bias, layer.relu, c, io.ldc),
-                4 => tile::<4>(a, io.lda, k, w, bias, layer.relu, c, io.ldc),
-                _ => tile::<5>(a, io.lda, k, w, bias, layer.relu, c, io.ldc),
+                1 => row(a, ks, w, bias, layer.relu, c),
+                2 => tile::<2>(a, io.lda, ks, w, bias, layer.relu, c, io.ldc),
+                3 => tile::<3>(a, io.lda, ks, w, bias, layer.relu, c, io.ldc),
+                4 => tile::<4>(a, io.lda, ks, w, bias, layer.relu, c, io.ldc),
+                _ => tile::<5>(a, io.lda, ks, w, bias, layer.relu, c, io.ldc),
             }
         }
+    }
+
+    /// See [`super::nonzero_mask`]: four masked compares, reading nothing past `width`.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn nonzero_mask(x: *const f32, width: usize) -> u64 {
+        let mut mask = 0u64;
+        for v in 0..width.div_ceil(16) {
+            let lanes = (width - 16 * v).min(16);
+            let valid: __mmask16 = if lanes == 16 { 0xffff } else { (1u16 << lanes) - 1 };
+            let values = _mm512_maskz_loadu_ps(valid, x.add(16 * v));
+            let nonzero = _mm512_mask_cmp_ps_mask::<_CMP_NEQ_UQ>(valid, values, _mm512_setzero_ps());
+            mask |= u64::from(nonzero) << (16 * v);
+        }
+        mask
     }
 
     #[inline]
@@ -244,13 +389,24 @@ mod avx512 {
         }
     }
 
-    /// `R` rows x one panel, accumulators seeded with the bias.
+    /// `R` rows x one panel over the inputs `ks`, accumulators seeded with the bias.
     #[inline]
     #[target_feature(enable = "avx512f")]
     #[allow(clippy::too_many_arguments)]
-    unsafe fn tile<const R: usize>(a: *const f32, lda: usize, k: usize, w: *const f32, bias: *const f32, relu: bool, c: *mut f32, ldc: usize) {
+    unsafe fn tile<const R: usize>(a: *const f32, lda: usize, ks: Inputs, w: *const f32, bias: *const f32, relu: bool, c: *mut f32, ldc: usize) {
+        // one instance of the loop for each kind of input set, each compiled on its own
+        match ks {
+            Inputs::All(k) => tile_over::<R, _>(a, lda, 0..k, w, bias, relu, c, ldc),
+            Inputs::Listed(list) => tile_over::<R, _>(a, lda, list.iter().map(|&k| k as usize), w, bias, relu, c, ldc),
+        }
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn tile_over<const R: usize, I: Iterator<Item = usize>>(a: *const f32, lda: usize, ks: I, w: *const f32, bias: *const f32, relu: bool, c: *mut f32, ldc: usize) {
         let mut acc = [load_panel_row(bias); R];
-        for kk in 0..k {
+        for kk in ks {
             let wk = load_panel_row(w.add(kk * PANEL));
             for (r, acc_r) in acc.iter_mut().enumerate() {
                 let x = _mm512_set1_ps(*a.add(r * lda + kk));
@@ -264,11 +420,47 @@ mod avx512 {
         }
     }
 
-    /// One row (a matrix-vector product): two interleaved sums over even and odd inputs give eight
-    /// independent FMA chains, enough to hide FMA latency while weights stream in.
+    /// One row (a matrix-vector product) over the inputs `ks`: two interleaved sums (the 1st, 3rd,
+    /// ... input and the 2nd, 4th, ...) give eight independent FMA chains, enough to hide FMA latency
+    /// while weights stream in.
     #[inline]
     #[target_feature(enable = "avx512f")]
-    unsafe fn row(a: *const f32, k: usize, w: *const f32, bias: *const f32, relu: bool, c: *mut f32) {
+    unsafe fn row(a: *const f32, ks: Inputs, w: *const f32, bias: *const f32, relu: bool, c: *mut f32) {
+        let ks = match ks {
+            Inputs::All(k) => return dense_row(a, k, w, bias, relu, c),
+            Inputs::Listed(ks) => ks,
+        };
+        let mut even = load_panel_row(bias);
+        let mut odd = [_mm512_setzero_ps(); 4];
+        let pairs = ks.chunks_exact(2);
+        let last = pairs.remainder().first().copied();
+        for pair in pairs {
+            let (k0, k1) = (pair[0] as usize, pair[1] as usize);
+            let (w0, w1) = (load_panel_row(w.add(k0 * PANEL)), load_panel_row(w.add(k1 * PANEL)));
+            let (x0, x1) = (_mm512_set1_ps(*a.add(k0)), _mm512_set1_ps(*a.add(k1)));
+            for v in 0..4 {
+                even[v] = _mm512_fmadd_ps(x0, w0[v], even[v]);
+                odd[v] = _mm512_fmadd_ps(x1, w1[v], odd[v]);
+            }
+        }
+        if let Some(k0) = last {
+            let k0 = k0 as usize;
+            let w0 = load_panel_row(w.add(k0 * PANEL));
+            let x0 = _mm512_set1_ps(*a.add(k0));
+            for v in 0..4 {
+                even[v] = _mm512_fmadd_ps(x0, w0[v], even[v]);
+            }
+        }
+        for v in 0..4 {
+            even[v] = _mm512_add_ps(even[v], odd[v]);
+        }
+        store(even, relu, c);
+    }
+
+    /// [`row`] over all `k` inputs, without the index list.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn dense_row(a: *const f32, k: usize, w: *const f32, bias: *const f32, relu: bool, c: *mut f32) {
         let mut even = load_panel_row(bias);
         let mut odd = [_mm512_setzero_ps(); 4];
         let mut kk = 0;
@@ -297,32 +489,33 @@ mod avx512 {
 
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{LayerIo, PackedLinear, PANEL};
+    use super::{ActiveInputs, Inputs, LayerIo, PackedLinear, PANEL};
     use std::arch::x86_64::*;
 
     /// A panel is done as two halves of 32 columns (4 vectors of 8); 3 rows x 4 = 12 accumulators of
     /// the 16 registers.
-    const MR: usize = 3;
+    pub const MR: usize = 3;
     const HALF: usize = PANEL / 2;
 
     #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>) {
+    pub unsafe fn panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>, active: &ActiveInputs) {
         let k = layer.inputs;
+        let full_tiles = io.rows / MR;
         for p in panels {
             for half in 0..2 {
                 let w = layer.weights.as_slice().as_ptr().add(p * k * PANEL + half * HALF);
                 let bias = layer.bias.as_slice().as_ptr().add(p * PANEL + half * HALF);
                 let (a, c) = (io.a, io.c.add(p * PANEL + half * HALF));
-                let mut r = 0;
-                while r + MR <= io.rows {
-                    tile::<MR>(a.add(r * io.lda), io.lda, k, w, bias, layer.relu, c.add(r * io.ldc), io.ldc);
-                    r += MR;
+                for t in 0..full_tiles {
+                    let r = t * MR;
+                    tile::<MR>(a.add(r * io.lda), io.lda, active.tile(t), w, bias, layer.relu, c.add(r * io.ldc), io.ldc);
                 }
+                let r = full_tiles * MR;
                 let (a, c) = (a.add(r * io.lda), c.add(r * io.ldc));
                 match io.rows - r {
                     0 => {}
-                    1 => tile::<1>(a, io.lda, k, w, bias, layer.relu, c, io.ldc),
-                    _ => tile::<2>(a, io.lda, k, w, bias, layer.relu, c, io.ldc),
+                    1 => tile::<1>(a, io.lda, active.tile(full_tiles), w, bias, layer.relu, c, io.ldc),
+                    _ => tile::<2>(a, io.lda, active.tile(full_tiles), w, bias, layer.relu, c, io.ldc),
                 }
             }
         }
@@ -337,9 +530,19 @@ mod avx2 {
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     #[allow(clippy::too_many_arguments)]
-    unsafe fn tile<const R: usize>(a: *const f32, lda: usize, k: usize, w: *const f32, bias: *const f32, relu: bool, c: *mut f32, ldc: usize) {
+    unsafe fn tile<const R: usize>(a: *const f32, lda: usize, ks: Inputs, w: *const f32, bias: *const f32, relu: bool, c: *mut f32, ldc: usize) {
+        match ks {
+            Inputs::All(k) => tile_over::<R, _>(a, lda, 0..k, w, bias, relu, c, ldc),
+            Inputs::Listed(list) => tile_over::<R, _>(a, lda, list.iter().map(|&k| k as usize), w, bias, relu, c, ldc),
+        }
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn tile_over<const R: usize, I: Iterator<Item = usize>>(a: *const f32, lda: usize, ks: I, w: *const f32, bias: *const f32, relu: bool, c: *mut f32, ldc: usize) {
         let mut acc = [load_half_row(bias); R];
-        for kk in 0..k {
+        for kk in ks {
             let wk = load_half_row(w.add(kk * PANEL));
             for (r, acc_r) in acc.iter_mut().enumerate() {
                 let x = _mm256_set1_ps(*a.add(r * lda + kk));
@@ -358,11 +561,11 @@ mod avx2 {
 }
 
 mod portable {
-    use super::{LayerIo, PackedLinear, PANEL};
+    use super::{ActiveInputs, LayerIo, PackedLinear, PANEL};
 
-    /// Plain Rust over the same panels; the compiler vectorises the 64-wide inner loop with whatever
-    /// the build target guarantees (SSE2 on x86_64).
-    pub unsafe fn panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>) {
+    /// Plain Rust over the same panels, one row per tile; the compiler vectorises the 64-wide inner
+    /// loop with whatever the build target guarantees (SSE2 on x86_64).
+    pub unsafe fn panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>, active: &ActiveInputs) {
         let k = layer.inputs;
         let w_all = layer.weights.as_slice();
         let bias_all = layer.bias.as_slice();
@@ -375,7 +578,8 @@ mod portable {
                 let c = std::slice::from_raw_parts_mut(io.c.add(r * io.ldc + p * PANEL), PANEL);
                 let mut acc = [0.0f32; PANEL];
                 acc.copy_from_slice(bias);
-                for (&x, wk) in a.iter().zip(w.chunks_exact(PANEL)) {
+                for kk in active.tile(r).iter() {
+                    let (x, wk) = (a[kk], &w[kk * PANEL..(kk + 1) * PANEL]);
                     for (s, &wv) in acc.iter_mut().zip(wk) {
                         *s += x * wv;
                     }
@@ -671,6 +875,12 @@ mod tests {
         }
     }
 
+    /// Half the values exactly zero, and input 1 zero in every row, as after a ReLU.
+    fn sparse_input(len: usize, width: usize, seed: u64) -> Vec<f32> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        (0..len).map(|i| if i % width == 1 || rng.gen_bool(0.5) { 0.0 } else { rng.gen_range(-2.0..2.0) }).collect()
+    }
+
     /// The decoder of cvae_02_3, latent 64, and an odd shape that exercises partial panels and tiles.
     const SHAPES: [&[usize]; 2] = [&[94, 128, 256, 512, 1024, 114], &[7, 65, 1, 130, 3]];
 
@@ -686,10 +896,11 @@ mod tests {
                 let mlp = FastMlp::new(&linears).with_isa(isa);
                 let mut scratch = Scratch::default();
                 for batch in [1, 2, 3, 5, 7, 16, 97, 1024] {
-                    let input = random_input(batch * dims[0], batch as u64);
-                    let mut out = Vec::new();
-                    mlp.forward(&input, batch, &mut scratch, &mut out);
-                    assert_close(&out, &reference(&linears, &input, batch), &format!("{} {dims:?} batch {batch}", isa.name()));
+                    for (kind, input) in [("dense", random_input(batch * dims[0], batch as u64)), ("sparse", sparse_input(batch * dims[0], dims[0], batch as u64))] {
+                        let mut out = Vec::new();
+                        mlp.forward(&input, batch, &mut scratch, &mut out);
+                        assert_close(&out, &reference(&linears, &input, batch), &format!("{} {dims:?} batch {batch}, {kind} input", isa.name()));
+                    }
                 }
             }
         }
@@ -710,6 +921,52 @@ mod tests {
                 assert_close(&many, &one, &format!("{threads} threads, batch {batch}"));
             }
         }
+    }
+
+    #[test]
+    fn active_inputs_are_those_non_zero_in_some_row_of_each_tile() {
+        #[rustfmt::skip]
+        let a: [f32; 7 * 4] = [
+            0.0, 1.0, 0.0, 0.0,
+            0.0, 0.0, 0.0, -0.0,
+            0.0, 0.0, 2.0, 0.0,  // tile 0: inputs 1 and 2
+            0.0, 0.0, 0.0, 0.0,
+            0.0, 0.0, 0.0, 0.0,
+            0.0, 0.0, 0.0, 0.0,  // tile 1: none
+            f32::NAN, 0.0, 0.0, 3.0, // tile 2 (one row): a NaN is not zero and must reach the output
+        ];
+        let io = LayerIo { a: a.as_ptr(), lda: 4, rows: 7, c: std::ptr::null_mut(), ldc: 0 };
+        let mut active = ActiveInputs::default();
+        // SAFETY: `a` holds 7 rows of 4 floats.
+        unsafe { active.fill(Isa::Portable, &io, 4, 3) };
+        let listed = |t| match active.tile(t) {
+            Inputs::Listed(list) => list.to_vec(),
+            all => panic!("tile {t}: {all:?}, expected a list"),
+        };
+        assert_eq!((listed(0), listed(1), listed(2)), (vec![1, 2], vec![], vec![0, 3]));
+        // three of four active: the plain loop
+        let dense = [1.0f32, 0.0, 2.0, 3.0];
+        let io = LayerIo { a: dense.as_ptr(), lda: 4, rows: 1, c: std::ptr::null_mut(), ldc: 0 };
+        // SAFETY: `dense` holds one row of 4 floats.
+        unsafe { active.fill(Isa::Portable, &io, 4, 3) };
+        assert_eq!(active.tile(0), Inputs::All(4));
+    }
+
+    #[test]
+    fn every_isa_finds_the_same_non_zero_inputs() {
+        let mut values: Vec<f32> = sparse_input(70, 70, 3);
+        values[69] = f32::NAN;
+        values[17] = -0.0;
+        for width in [1, 15, 16, 17, 40, 64] {
+            let want: u64 = (0..width).filter(|&i| values[i] != 0.0).map(|i| 1u64 << i).sum();
+            for isa in supported_isas() {
+                // SAFETY: `values` holds 70 >= width floats.
+                let got = unsafe { nonzero_mask(isa, values.as_ptr(), width) };
+                assert_eq!(got, want, "{} width {width}", isa.name());
+            }
+        }
+        // SAFETY: as above.
+        assert_eq!(unsafe { nonzero_mask(Isa::best(), values.as_ptr().add(6), 64) } >> 63, 1, "a NaN is not zero");
     }
 
     #[test]

@@ -190,9 +190,10 @@ struct LayerIo {
 /// shorter), the inputs that are non-zero in at least one row of the tile, in increasing order.
 ///
 /// An input that is zero in every row of a tile adds nothing to any of its sums, so the kernels skip
-/// it and never load its weights: at small batch, loading weights is most of a decode's time. The
-/// sums over the remaining inputs are formed in the same order, so results are those of the dense
-/// loop (weights are finite, checked at load, so 0 x w is 0).
+/// it and never load its weights: at small batch, loading weights is most of a decode's time. A
+/// tile sums the remaining inputs in the same order, so its results are the dense loop's bit for bit
+/// (weights are finite, checked at load, so 0 x w is 0); a lone row's two interleaved partial sums
+/// (see `row`) may split the terms differently and round differently.
 #[derive(Default)]
 struct ActiveInputs {
     inputs: usize,

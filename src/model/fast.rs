@@ -427,58 +427,26 @@ mod avx512 {
     #[inline]
     #[target_feature(enable = "avx512f")]
     unsafe fn row(a: *const f32, ks: Inputs, w: *const f32, bias: *const f32, relu: bool, c: *mut f32) {
-        let ks = match ks {
-            Inputs::All(k) => return dense_row(a, k, w, bias, relu, c),
-            Inputs::Listed(ks) => ks,
-        };
-        let mut even = load_panel_row(bias);
-        let mut odd = [_mm512_setzero_ps(); 4];
-        let pairs = ks.chunks_exact(2);
-        let last = pairs.remainder().first().copied();
-        for pair in pairs {
-            let (k0, k1) = (pair[0] as usize, pair[1] as usize);
-            let (w0, w1) = (load_panel_row(w.add(k0 * PANEL)), load_panel_row(w.add(k1 * PANEL)));
-            let (x0, x1) = (_mm512_set1_ps(*a.add(k0)), _mm512_set1_ps(*a.add(k1)));
-            for v in 0..4 {
-                even[v] = _mm512_fmadd_ps(x0, w0[v], even[v]);
-                odd[v] = _mm512_fmadd_ps(x1, w1[v], odd[v]);
-            }
+        match ks {
+            Inputs::All(k) => row_over(a, 0..k, w, bias, relu, c),
+            Inputs::Listed(list) => row_over(a, list.iter().map(|&k| k as usize), w, bias, relu, c),
         }
-        if let Some(k0) = last {
-            let k0 = k0 as usize;
-            let w0 = load_panel_row(w.add(k0 * PANEL));
-            let x0 = _mm512_set1_ps(*a.add(k0));
-            for v in 0..4 {
-                even[v] = _mm512_fmadd_ps(x0, w0[v], even[v]);
-            }
-        }
-        for v in 0..4 {
-            even[v] = _mm512_add_ps(even[v], odd[v]);
-        }
-        store(even, relu, c);
     }
 
-    /// [`row`] over all `k` inputs, without the index list.
     #[inline]
     #[target_feature(enable = "avx512f")]
-    unsafe fn dense_row(a: *const f32, k: usize, w: *const f32, bias: *const f32, relu: bool, c: *mut f32) {
+    unsafe fn row_over(a: *const f32, mut ks: impl Iterator<Item = usize>, w: *const f32, bias: *const f32, relu: bool, c: *mut f32) {
         let mut even = load_panel_row(bias);
         let mut odd = [_mm512_setzero_ps(); 4];
-        let mut kk = 0;
-        while kk + 2 <= k {
-            let (w0, w1) = (load_panel_row(w.add(kk * PANEL)), load_panel_row(w.add((kk + 1) * PANEL)));
-            let (x0, x1) = (_mm512_set1_ps(*a.add(kk)), _mm512_set1_ps(*a.add(kk + 1)));
+        while let Some(k0) = ks.next() {
+            let (w0, x0) = (load_panel_row(w.add(k0 * PANEL)), _mm512_set1_ps(*a.add(k0)));
             for v in 0..4 {
                 even[v] = _mm512_fmadd_ps(x0, w0[v], even[v]);
-                odd[v] = _mm512_fmadd_ps(x1, w1[v], odd[v]);
             }
-            kk += 2;
-        }
-        if kk < k {
-            let w0 = load_panel_row(w.add(kk * PANEL));
-            let x0 = _mm512_set1_ps(*a.add(kk));
+            let Some(k1) = ks.next() else { break };
+            let (w1, x1) = (load_panel_row(w.add(k1 * PANEL)), _mm512_set1_ps(*a.add(k1)));
             for v in 0..4 {
-                even[v] = _mm512_fmadd_ps(x0, w0[v], even[v]);
+                odd[v] = _mm512_fmadd_ps(x1, w1[v], odd[v]);
             }
         }
         for v in 0..4 {

@@ -293,7 +293,8 @@ unsafe fn nonzero_mask(isa: Isa, x: *const f32, width: usize) -> u64 {
 }
 
 thread_local! {
-    // per thread, so that the threads splitting a layer's panels each read their own lists
+    // per thread, so that the threads splitting a layer's panels each read their own lists (each
+    // builds the same lists: cheaper than one thread building them while the others wait)
     static ACTIVE_INPUTS: RefCell<ActiveInputs> = RefCell::new(ActiveInputs::default());
 }
 

@@ -378,8 +378,7 @@ impl NativeCvae {
         }
         dec.forward(&self.decoder, batch + coverage_rows, threads);
         let decoded = &dec.values[self.decoder.len()];
-        let squared_error = |rows: &[f32]| -> f32 { rows.iter().zip(hand).map(|(r, x)| (r - x) * (r - x)).sum() };
-        BatchLoss { reconstruction: squared_error(&decoded[..batch * hd]), kl: -0.5 * kl, coverage: squared_error(&decoded[batch * hd..]) }
+        BatchLoss { reconstruction: squared_distance(&decoded[..batch * hd], hand), kl: -0.5 * kl, coverage: squared_distance(&decoded[batch * hd..], hand) }
     }
 
     /// The backward pass of the last forward pass to every layer's output gradient.
@@ -512,15 +511,17 @@ fn nearest_prior_candidates(decoder: &[Dense], tape: &mut Tape, candidates: usiz
     let decoded = &tape.values[decoder.len()];
     for b in 0..batch {
         let truth = &hand[b * hd..(b + 1) * hd];
-        let distance = |k: usize| -> f32 {
-            let r = &decoded[(b * candidates + k) * hd..(b * candidates + k + 1) * hd];
-            r.iter().zip(truth).map(|(a, x)| (a - x) * (a - x)).sum()
-        };
+        let distance = |k: usize| squared_distance(&decoded[(b * candidates + k) * hd..(b * candidates + k + 1) * hd], truth);
         // the first of equally near candidates, so that the choice never depends on sort order
         let (nearest, _) = (0..candidates).map(|k| (k, distance(k))).fold((0, f32::INFINITY), |best, c| if c.1 < best.1 { c } else { best });
         let row = b * candidates + nearest;
         chosen[b * width..(b + 1) * width].copy_from_slice(&tape.values[0][row * width..(row + 1) * width]);
     }
+}
+
+/// Summed squared differences of `a` and `b`, over the shorter of the two.
+fn squared_distance(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(p, q)| (p - q) * (p - q)).sum()
 }
 
 /// Rows of `a` [rows, wa] and `b` [rows, wb] side by side into `out` [rows, wa + wb].
@@ -597,7 +598,7 @@ mod tests {
             // the coverage rows follow the batch's posterior rows in the decoder's tape
             let row = &native.decoder_tape.values[0][(batch + b) * width..][..width];
             let k = (0..candidates).position(|k| candidate(inputs, width, b, k) == row).expect("the chosen input is a candidate");
-            let distance = |k: usize| -> f32 { candidate(decoded, hd, b, k).iter().zip(&truth[b * hd..]).map(|(a, x)| (a - x) * (a - x)).sum() };
+            let distance = |k: usize| squared_distance(&candidate(decoded, hd, b, k), &truth[b * hd..]);
             assert!((0..candidates).all(|j| distance(k) <= distance(j)), "row {b}: candidate {k} is not the nearest");
             chosen.extend_from_slice(&row[..l]);
         }

@@ -73,6 +73,10 @@ pub const JOINT_PARENTS: [Option<usize>; NUM_JOINTS] = [
     Some(15), Some(3), Some(6), Some(12), Some(9), // tips: thumb, index, middle, ring, little
 ];
 
+/// Each finger's joints from its knuckle out: its three rotating joints (whose MANO local rotations
+/// are pose entries 1..=15, in joint order) and its tip. Index, middle, little, ring, thumb.
+pub const FINGER_CHAINS: [[usize; 4]; 5] = [[1, 2, 3, 17], [4, 5, 6, 18], [7, 8, 9, 20], [10, 11, 12, 19], [13, 14, 15, 16]];
+
 /// The 20 bones of the skeleton as (parent, child) pairs, for drawing.
 pub fn skeleton_edges() -> impl Iterator<Item = (usize, usize)> {
     JOINT_PARENTS.iter().enumerate().filter_map(|(child, parent)| parent.map(|p| (p, child)))
@@ -94,6 +98,17 @@ mod tests {
         }
         assert_eq!(hand::JOINTS.len, NUM_JOINTS * 3);
         assert_eq!(condition::CORNERS.len, NUM_CORNERS * 3);
+    }
+
+    #[test]
+    fn finger_chains_run_from_the_wrist_to_the_tips() {
+        for chain in FINGER_CHAINS {
+            assert_eq!(JOINT_PARENTS[chain[0]], Some(0));
+            for w in chain.windows(2) {
+                assert_eq!(JOINT_PARENTS[w[1]], Some(w[0]), "{} is not the parent of {}", JOINT_NAMES[w[0]], JOINT_NAMES[w[1]]);
+            }
+            assert!(JOINT_NAMES[chain[3]].ends_with("_tip"));
+        }
     }
 
     #[test]

@@ -13,10 +13,10 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::Serialize;
 
 use crate::data::features::matrices_in_frame;
+use crate::data::grasp_transfer;
 use crate::data::scaler::LayoutScaler;
 use crate::data::split::{make_split, Split, SplitKind, SplitRecord};
 use crate::eval::mpjpe_mm;
-use crate::geometry::{transform_hand, RigidTransform};
 use crate::layout::{condition, hand};
 use crate::model::arch::ArchSpec;
 use crate::model::bundle::{FeatureFrame, Scalers};
@@ -126,7 +126,8 @@ pub enum Augment {
     None,
     /// Object frame only: in each epoch, most training grasps are shown on another training object
     /// (its box, each size jittered by up to 10 %, and its pose in the box frame), the hand moved
-    /// with the face it holds.
+    /// with the face it holds and its fingers curled to touch the new box as they touched the old
+    /// (see `data::grasp_transfer`).
     /// A way of holding one box then teaches the same way of holding every box: the grasps of a new
     /// sequence are far more often like another object's grasp than like another grasp of the
     /// same object.
@@ -144,21 +145,6 @@ fn half_extents(cond: &[f32]) -> [f64; 3] {
         (0..3).for_each(|i| h[i] = h[i].max(corner[i].abs() as f64));
     }
     h.map(|v| v.max(1e-4))
-}
-
-/// The palm centre (wrist and the four finger bases) of a raw hand vector.
-fn palm_centre(hand_vec: &[f32]) -> [f64; 3] {
-    const PALM: [usize; 5] = [0, 1, 4, 7, 10];
-    let mut p = [0f64; 3];
-    for j in PALM {
-        (0..3).for_each(|i| p[i] += hand_vec[hand::JOINTS.start + 3 * j + i] as f64 / PALM.len() as f64);
-    }
-    p
-}
-
-/// The axis of the box face a hand holds: the one its palm is farthest out on, relative to the box.
-fn held_axis(palm: [f64; 3], h: [f64; 3]) -> usize {
-    (0..3).max_by(|&a, &b| (palm[a].abs() / h[a]).total_cmp(&(palm[b].abs() / h[b]))).expect("three axes")
 }
 
 /// On-the-fly `ResizedBoxes` augmentation: the raw box-frame rows and the training boxes.
@@ -188,8 +174,8 @@ impl BoxResizer {
     }
 
     /// Row `r` on another object: its box with half extents `new_h` (corners scaled) and its pose
-    /// in the box frame `object_pose` (trans, rot), the hand shifted along the axis of the face it
-    /// holds.
+    /// in the box frame `object_pose` (trans, rot), the hand moved onto it by
+    /// [`grasp_transfer::move_to_box`].
     ///
     /// The object pose matters: in the box frame it is where the object's model origin lies, a
     /// constant of each object. Left at the source object's, it tells the model which object a
@@ -200,11 +186,7 @@ impl BoxResizer {
         let hand_vec = &self.raw_hands[r * hand::DIM..(r + 1) * hand::DIM];
         let mut cond = self.raw_conds[r * condition::DIM..(r + 1) * condition::DIM].to_vec();
         let h = half_extents(&cond);
-        let palm = palm_centre(hand_vec);
-        let axis = held_axis(palm, h);
-        let mut shift = nalgebra::Vector3::zeros();
-        shift[axis] = palm[axis].signum() * (new_h[axis] - h[axis]);
-        let moved = transform_hand(&RigidTransform { rotation: nalgebra::Rotation3::identity(), translation: shift }, hand_vec);
+        let moved = grasp_transfer::move_to_box(hand_vec, h, new_h);
         for (k, v) in cond[condition::CORNERS.range()].iter_mut().enumerate() {
             *v = (*v as f64 * new_h[k % 3] / h[k % 3]) as f32;
         }

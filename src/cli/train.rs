@@ -56,7 +56,7 @@ pub struct TrainArgs {
     pub engine: Option<EngineKind>,
     /// Training-set augmentation (object frame only): `resized-boxes` shows, in each epoch, most
     /// training grasps on another training object (its box and pose), the hand moved with the face
-    /// it holds.
+    /// it holds and its fingers curled to touch the new box as they touched the old.
     #[arg(long, value_enum, default_value_t = Augment::ResizedBoxes)]
     pub augment: Augment,
     /// Threads of the native engine (each product's output columns are split between them; the
@@ -66,8 +66,8 @@ pub struct TrainArgs {
     /// Prior candidates per training row of the coverage term: each row's condition is decoded
     /// with this many latents drawn from N(0, I), and the decode nearest the row's hand is pulled
     /// toward it, so that a few prior samples cover every way of holding an object (held-out
-    /// best-of-16 on two synthetic sets 20.8 -> 18.4 and 21.3 -> 21.0 mm, best-of-4 5 to 8 mm
-    /// better; training takes about 1.8x as long).
+    /// best-of-4 5 to 8 mm better on two synthetic sets, best-of-16 0.3 to 2.4 mm; training takes
+    /// about 1.8x as long).
     /// 0: the dissertation's loss alone. Default: 8 in the object frame, 0 in the camera frame
     /// (which reproduces the dissertation). The native engine only (cvae_03 trains without it).
     #[arg(long)]

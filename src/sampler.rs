@@ -158,10 +158,11 @@ impl GraspModel {
 
     /// The `k` grasps one request gets for a raw camera-frame condition: `k * oversample` prior
     /// draws with the latents of (seed, stamp, draw index), decoded as one batch, of which `k`
-    /// [`representatives`] are kept (with `oversample` 1, the draws themselves). Draw 0 is always
-    /// sample 0, a plain prior sample.
+    /// [`representatives`] are kept (with `oversample` 1, or `k` 1, the draws themselves). Draw 0 is
+    /// always sample 0, a plain prior sample.
     pub fn sample(&self, cond_cam: &[f32], seed: u64, stamp: (i32, u32), k: usize, oversample: usize, scratch: &mut Scratch) -> Sampled {
-        let latents = latents_for(seed, stamp.0, stamp.1, k * oversample.max(1), self.latent_dim());
+        let draws = if k > 1 { k * oversample.max(1) } else { k };
+        let latents = latents_for(seed, stamp.0, stamp.1, draws, self.latent_dim());
         let decoded_std = self.decode_standardised(&self.standardised_condition(cond_cam), &latents, scratch);
         let first_draw_std = decoded_std[..hand::DIM].to_vec();
         let draws = self.hands_in_camera_frame(cond_cam, decoded_std);
@@ -180,12 +181,12 @@ pub struct Sampled {
     pub hands: Vec<HandSample>,
 }
 
-/// Prior draws per published grasp, by default (the node's `oversample`, `eval --oversample`): 1,
-/// independent draws. 4 takes best-of-16 on held-out sequences from 18.4 to 17.9 mm with the
-/// default model (from 20.8 to 17.4 mm with one trained without the coverage term), but decoding
-/// four times as many draws adds about 1 ms to each answer of 16 samples on one core, beyond the
-/// node's 2 ms latency budget; it is there for planners that can wait.
-pub const DEFAULT_OVERSAMPLE: usize = 1;
+/// Prior draws per published grasp, by default (the node's `oversample`, `eval --oversample`): 2.
+/// Medoids of twice as many draws take held-out best-of-16 from 15.1 to 14.5 mm with the default
+/// model (18.8 instead of 19.5 mm on a second synthetic set; 4 gives 14.7 mm), for about 0.2 ms
+/// more per answer of 16 on one core (`bench-node`: p99 1.39 against 1.16 ms). One sample is always
+/// a plain draw: nothing to choose among.
+pub const DEFAULT_OVERSAMPLE: usize = 2;
 
 /// Rounds of k-medoids refinement in [`representatives`].
 const MEDOID_ROUNDS: usize = 3;

@@ -134,8 +134,11 @@ pub enum Augment {
     ResizedBoxes,
 }
 
-/// Share of the training rows of an epoch shown on another box, and the size jitter.
-const RESIZE_PROBABILITY: f64 = 0.9;
+/// Share of the training rows of an epoch shown on another box, and the size jitter. With the
+/// fingers kept on the box (`grasp_transfer`), 0.8 did better than 0.9 at 40 epochs on two
+/// synthetic sets (held-out best-of-16 16.6 -> 16.2 and 20.9 -> 19.4 mm; 0.6, 0.7 and 0.95 gave
+/// 16.5 / 19.4, 16.7 / 18.7 and 17.3 / 21.8 mm).
+const RESIZE_PROBABILITY: f64 = 0.8;
 const RESIZE_JITTER: f64 = 0.1;
 
 /// Half extents of a box given by its corners in the box frame.

@@ -12,6 +12,7 @@ use grasp_pose_gen::ros::node::load_model;
 use grasp_pose_gen::ros::params::InputConvention;
 use grasp_pose_gen::ros::sync::DropReason;
 use grasp_pose_gen::ros::validate::{build_condition, Reason};
+use grasp_pose_gen::sampler::DEFAULT_OVERSAMPLE;
 use node_support::*;
 
 const ANSWER_TIMEOUT: Duration = Duration::from_secs(5);
@@ -71,8 +72,8 @@ fn the_answer_depends_on_seed_and_input_alone() {
     node.stop();
     assert_eq!(first, second);
     // and it is exactly what the model gives for that input
-    assert_eq!(first, expected(42, 3, 1, t));
-    assert_ne!(first.grasps, expected(43, 3, 1, t).grasps);
+    assert_eq!(first, expected(42, 3, DEFAULT_OVERSAMPLE, t));
+    assert_ne!(first.grasps, expected(43, 3, DEFAULT_OVERSAMPLE, t).grasps);
 }
 
 #[test]
@@ -147,7 +148,7 @@ fn non_unit_quaternions_are_normalised_and_answered() {
     (q.x, q.y, q.z, q.w) = (q.x * 3.0, q.y * 3.0, q.z * 3.0, q.w * 3.0);
     client.send(&p, &good_box(t));
     let a = client.wait_for(t, ANSWER_TIMEOUT).expect("a normalised quaternion is answered");
-    let want = expected(0, 2, 1, t);
+    let want = expected(0, 2, DEFAULT_OVERSAMPLE, t);
     let worst = a.grasps.iter().zip(&want.grasps).flat_map(|(x, y)| x.joints.iter().zip(&y.joints)).map(|(p, q)| (p.x - q.x).abs().max((p.y - q.y).abs()).max((p.z - q.z).abs())).fold(0.0, f64::max);
     assert!(worst < 1e-5, "answer differs from the unit quaternion's by {worst}");
     let c = node.stop();

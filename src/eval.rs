@@ -11,7 +11,7 @@ use crate::data::split::{rebuild, Split, SplitPart};
 use crate::geometry::rotation_angle_between;
 use crate::layout::{condition, hand, NUM_JOINTS};
 use crate::model::fast::Scratch;
-use crate::sampler::{video_stamp, GraspModel, HandSample};
+use crate::sampler::{effective_oversample, video_stamp, GraspModel, HandSample};
 
 /// One evaluated frame: its raw camera-frame hand and condition, and what identifies it.
 pub struct EvalFrame<'a> {
@@ -40,6 +40,8 @@ pub struct EvalReport {
     #[serde(flatten)]
     pub all: Figures,
     pub k: usize,
+    /// Prior draws per sample: the `k` samples were representatives of `k * oversample` draws.
+    pub oversample: usize,
     pub seed: u64,
     /// Which part of the model's split was scored (`test`, `val`, `train` or `all`).
     pub part: String,
@@ -178,6 +180,7 @@ pub fn evaluate(model: &GraspModel, frames: &[EvalFrame], k: usize, oversample: 
     EvalReport {
         all: all.figures(),
         k,
+        oversample: effective_oversample(k, oversample),
         seed,
         part: String::new(),
         mean_pose_from: String::new(),

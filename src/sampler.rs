@@ -161,8 +161,7 @@ impl GraspModel {
     /// [`representatives`] are kept (with `oversample` 1, or `k` 1, the draws themselves). Draw 0 is
     /// always sample 0, a plain prior sample.
     pub fn sample(&self, cond_cam: &[f32], seed: u64, stamp: (i32, u32), k: usize, oversample: usize, scratch: &mut Scratch) -> Sampled {
-        let draws = if k > 1 { k * oversample.max(1) } else { k };
-        let latents = latents_for(seed, stamp.0, stamp.1, draws, self.latent_dim());
+        let latents = latents_for(seed, stamp.0, stamp.1, k * effective_oversample(k, oversample), self.latent_dim());
         let decoded_std = self.decode_standardised(&self.standardised_condition(cond_cam), &latents, scratch);
         let first_draw_std = decoded_std[..hand::DIM].to_vec();
         let draws = self.hands_in_camera_frame(cond_cam, decoded_std);
@@ -187,6 +186,16 @@ pub struct Sampled {
 /// more per answer of 16 on one core (`bench-node`: p99 1.39 against 1.16 ms). One sample is always
 /// a plain draw: nothing to choose among.
 pub const DEFAULT_OVERSAMPLE: usize = 2;
+
+/// The prior draws per kept sample that [`GraspModel::sample`] makes: `oversample`, except for a
+/// single sample, which is always a plain draw.
+pub fn effective_oversample(k: usize, oversample: usize) -> usize {
+    if k > 1 {
+        oversample.max(1)
+    } else {
+        1
+    }
+}
 
 /// Rounds of k-medoids refinement in [`representatives`].
 const MEDOID_ROUNDS: usize = 3;

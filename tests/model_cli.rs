@@ -74,6 +74,7 @@ fn a_short_training_run_generates_far_better_than_the_mean_pose() {
         assert!(num(&r, key).is_finite(), "{key}");
     }
     assert_eq!(r["k"], 16);
+    assert_eq!(r["oversample"], grasp_pose_gen::sampler::DEFAULT_OVERSAMPLE, "the node's default draws are scored");
     assert_eq!(r["frames"], 54, "a fifth of the 270 frames is the test part");
     assert!(r["per_object"].as_object().unwrap().len() >= 5);
     let (best, mean_pose) = (num(&r, "mpjpe_mm_best_of_k"), num(&r, "mean_pose_mpjpe_mm"));

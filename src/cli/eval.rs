@@ -59,7 +59,11 @@ fn row(name: &str, f: &Figures) -> String {
 }
 
 fn print_table(r: &EvalReport) {
-    println!("{} part, K = {}, seed {} (millimetres, degrees; std = standardised units)", r.part, r.k, r.seed);
+    let draws = match r.oversample {
+        1 => "independent draws".to_string(),
+        n => format!("medoids of {} draws", n * r.k),
+    };
+    println!("{} part, K = {} ({draws}), seed {} (millimetres, degrees; std = standardised units)", r.part, r.k, r.seed);
     println!(
         "{:<22} {:>6} {:>8} {:>8} {:>9} {:>9} {:>9} {:>8} {:>10}",
         "object", "frames", "std_mse", "std_mae", "mpjpe_k1", "best_of_k", "root_rel", "pose_deg", "mean_pose"

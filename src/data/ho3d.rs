@@ -335,7 +335,10 @@ mod tests {
 
     impl TempHo3d {
         fn new(name: &str) -> TempHo3d {
-            let root = std::env::temp_dir().join(format!("gpg-ho3d-{}-{name}", std::process::id()));
+            // the clock too, not only the process id: a CI run once found its directory removed
+            // under it, and a name no other process can hold rules that out
+            let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
+            let root = std::env::temp_dir().join(format!("gpg-ho3d-{}-{nanos}-{name}", std::process::id()));
             std::fs::remove_dir_all(&root).ok();
             std::fs::create_dir_all(root.join("train")).unwrap();
             TempHo3d(root)

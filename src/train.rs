@@ -124,10 +124,10 @@ pub fn prepare_features(data: &TrainingData, frame: FeatureFrame, split: SplitKi
 #[serde(rename_all = "kebab-case")]
 pub enum Augment {
     None,
-    /// Object frame only: in each epoch, most training grasps are shown on another training object
-    /// (its box, each size jittered by up to 10 %, and its pose in the box frame), the hand moved
-    /// with the face it holds and its fingers curled to touch the new box as they touched the old
-    /// (see `data::grasp_transfer`).
+    /// Object frame only: in each epoch, most training grasps are shown on a training object's
+    /// box (its own or another's, boxes of similar size more often; each size jittered by up to
+    /// 10 %; with that object's pose in the box frame), the hand moved with the face it holds and
+    /// its fingers curled to touch the new box as they touched the old (see `data::grasp_transfer`).
     /// A way of holding one box then teaches the same way of holding every box: the grasps of a new
     /// sequence are far more often like another object's grasp than like another grasp of the
     /// same object.
@@ -140,6 +140,12 @@ pub enum Augment {
 /// 16.5 / 19.4, 16.7 / 18.7 and 17.3 / 21.8 mm).
 const RESIZE_PROBABILITY: f64 = 0.8;
 const RESIZE_JITTER: f64 = 0.1;
+/// A row goes to a training box with a weight exp(-d / RESIZE_SIMILARITY), d the sum over the three
+/// axes of |ln(new half extent / old)|: a box twice as long on one axis gets 0.71 of the weight of
+/// the row's own, one 8 times as long 0.35. Grasps move better onto similar boxes. At 40 epochs on
+/// two synthetic sets (held-out best-of-16, oversample 2), uniform choice gave 15.6 / 18.5 mm, and
+/// 0.5 / 1 / 2 gave 15.1 / 18.4, 15.6 / 17.5 and 15.1 / 17.6 mm (noise about 0.5 to 1 mm).
+const RESIZE_SIMILARITY: f64 = 2.0;
 
 /// Half extents of a box given by its corners in the box frame.
 fn half_extents(cond: &[f32]) -> [f64; 3] {
@@ -198,13 +204,28 @@ impl BoxResizer {
         (moved, cond)
     }
 
+    /// A training box for row `r`, drawn with the weights of RESIZE_SIMILARITY.
+    fn similar_box(&self, r: usize, rng: &mut ChaCha8Rng) -> usize {
+        let own = half_extents(&self.raw_conds[r * condition::DIM..(r + 1) * condition::DIM]);
+        let weight = |h: &[f64; 3]| (-(0..3).map(|i| (h[i] / own[i]).ln().abs()).sum::<f64>() / RESIZE_SIMILARITY).exp();
+        let weights: Vec<f64> = self.boxes.iter().map(|(h, _)| weight(h)).collect();
+        let mut u = rng.gen::<f64>() * weights.iter().sum::<f64>();
+        for (i, w) in weights.iter().enumerate() {
+            if u < *w {
+                return i;
+            }
+            u -= w;
+        }
+        weights.len() - 1
+    }
+
     /// A standardised batch in which each row is, with probability RESIZE_PROBABILITY, shown on
-    /// a random training box.
+    /// a training box chosen by [`BoxResizer::similar_box`].
     fn batch(&self, rows: &[usize], scalers: &Scalers, rng: &mut ChaCha8Rng) -> (Vec<f32>, Vec<f32>) {
         let (mut x, mut c) = (Vec::with_capacity(rows.len() * hand::DIM), Vec::with_capacity(rows.len() * condition::DIM));
         for &r in rows {
             let (h, k) = if rng.gen_bool(RESIZE_PROBABILITY) {
-                let (target, pose) = self.boxes[rng.gen_range(0..self.boxes.len())];
+                let (target, pose) = self.boxes[self.similar_box(r, rng)];
                 let new_h: [f64; 3] = std::array::from_fn(|i| target[i] * rng.gen_range(1.0 - RESIZE_JITTER..1.0 + RESIZE_JITTER));
                 self.resized(r, new_h, pose)
             } else {
@@ -504,6 +525,25 @@ mod tests {
         for j in 0..21 {
             let p = &hand[hand::JOINTS.start + 3 * j..][..3];
             assert!((p[0] - 0.09).abs() < 1e-6 && (p[1] - 0.01 * j as f32).abs() < 1e-6 && p[2].abs() < 1e-6, "joint {j}: {p:?}");
+        }
+    }
+
+    #[test]
+    fn rows_go_mostly_to_boxes_like_their_own() {
+        // boxes 1, 2 and 8 times as long in x as row 0's: weights 1, 2^-1/2 and 8^-1/2 at similarity 2
+        let conds: Vec<f32> = [0.05, 0.1, 0.4].iter().flat_map(|&x| box_condition([x, 0.05, 0.05], [0.0; 6])).collect();
+        let resizer = BoxResizer::new(vec![0f32; 3 * hand::DIM], conds, &[0, 1, 2]);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut counts = [0usize; 3];
+        for _ in 0..20_000 {
+            let h = resizer.boxes[resizer.similar_box(0, &mut rng)].0;
+            counts[[0.05, 0.1, 0.4].iter().position(|&x| (h[0] - x).abs() < 1e-6).unwrap()] += 1;
+        }
+        let share = counts.map(|c| c as f64 / 20_000.0);
+        let total = 1.0 + 0.5f64.sqrt() + 0.125f64.sqrt();
+        let want = [1.0, 0.5f64.sqrt(), 0.125f64.sqrt()].map(|w| w / total);
+        for i in 0..3 {
+            assert!((share[i] - want[i]).abs() < 0.015, "box {i}: {share:?} against {want:?}");
         }
     }
 

@@ -55,8 +55,9 @@ pub struct TrainArgs {
     #[arg(long, value_enum)]
     pub engine: Option<EngineKind>,
     /// Training-set augmentation (object frame only): `resized-boxes` shows, in each epoch, most
-    /// training grasps on another training object (its box and pose), the hand moved with the face
-    /// it holds and its fingers curled to touch the new box as they touched the old.
+    /// training grasps on a training object's box (their own or another's, similar sizes more often)
+    /// with its pose, the hand moved with the face it holds and its fingers curled to touch the new
+    /// box as they touched the old.
     #[arg(long, value_enum, default_value_t = Augment::ResizedBoxes)]
     pub augment: Augment,
     /// Threads of the native engine (each product's output columns are split between them; the

@@ -86,11 +86,11 @@ fn keep_finger_contact(source: &[f32], from: HalfExtents, mut moved: Vec<f32>, t
     for (f, chain) in FINGER_CHAINS.iter().enumerate() {
         let is_thumb = f == FINGER_CHAINS.len() - 1;
         let Some(axis) = axes[f].or(if is_thumb { None } else { fallback }) else { continue };
-        let target = chain[1..].iter().map(|&j| signed_distance(&source_joints[j], from)).collect::<Vec<_>>();
+        // the distances to keep: middle joint, last joint (its pad) and tip, to the old box
+        let target = [1, 2, 3].map(|k| signed_distance(&source_joints[chain[k]], from));
         if target[2] > CONTACT_REACH {
             continue;
         }
-        let target = [target[0], target[1], target[2]];
         let chain_now: [Vector3<f64>; 4] = chain.map(|j| joint(&moved, j));
         let (knuckle, middle) = best_curl(&chain_now, axis, to, target);
         if knuckle != 0.0 || middle != 0.0 {

@@ -6,12 +6,17 @@ use plotters::prelude::*;
 
 use crate::train::EpochMetrics;
 
+/// Every text is set in a monospaced face: plotters (0.3) draws each glyph in a box from its pen
+/// position, and the proportional DejaVu Sans' J and j reach left of it and lose most of their
+/// strokes ("MPJPE" came out as "MP_PE"); the monospaced face keeps every glyph inside its box.
+const FONT: &str = "monospace";
+
 /// Draws the loss curves (left), the validation errors by group (middle) and the validation
 /// generation error the kept epoch is chosen by (right), log-scaled.
 pub fn training_curves(history: &[EpochMetrics], best_epoch: usize, title: &str, path: &Path) -> Result<(), String> {
     let root = BitMapBackend::new(path, (1650, 480)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| e.to_string())?;
-    let root = root.titled(title, ("sans-serif", 20)).map_err(|e| e.to_string())?;
+    let root = root.titled(title, (FONT, 20)).map_err(|e| e.to_string())?;
     let (left, rest) = root.split_horizontally(550);
     let (middle, right) = rest.split_horizontally(550);
     let losses: [(&str, fn(&EpochMetrics) -> f64, RGBColor); 2] =
@@ -52,7 +57,16 @@ fn panel<DB: DrawingBackend>(
         .build_cartesian_2d(1..epochs, (bottom..hi * 1.25).log_scale())
         .map_err(err)?;
     // enough labels that plotters also writes 2..9 times each power of ten over two decades
-    chart.configure_mesh().x_desc("epoch").y_desc(y_label).y_labels(20).y_label_formatter(&|v| tick(*v)).draw().map_err(err)?;
+    chart
+        .configure_mesh()
+        .label_style((FONT, 12))
+        .axis_desc_style((FONT, 14))
+        .x_desc("epoch")
+        .y_desc(y_label)
+        .y_labels(20)
+        .y_label_formatter(&|v| tick(*v))
+        .draw()
+        .map_err(err)?;
     for (name, f, color) in series {
         let color = *color;
         chart
@@ -66,7 +80,7 @@ fn panel<DB: DrawingBackend>(
         .map_err(err)?
         .label(format!("kept: epoch {best_epoch}"))
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK.mix(0.3)));
-    chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(err)?;
+    chart.configure_series_labels().label_font((FONT, 13)).background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(err)?;
     Ok(())
 }
 

@@ -13,7 +13,7 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::Serialize;
 
 use crate::data::features::matrices_in_frame;
-use crate::data::grasp_transfer;
+use crate::data::grasp_transfer::{self, FacePlacement};
 use crate::data::scaler::LayoutScaler;
 use crate::data::split::{make_split, Split, SplitKind, SplitRecord};
 use crate::eval::mpjpe_mm;
@@ -126,8 +126,9 @@ pub enum Augment {
     None,
     /// Object frame only: in each epoch, most training grasps are shown on a training object's
     /// box (its own or another's, boxes of similar size more often; each size jittered by up to
-    /// 10 %; with that object's pose in the box frame), the hand moved with the face it holds and
-    /// its fingers curled to touch the new box as they touched the old (see `data::grasp_transfer`).
+    /// 10 %; with that object's pose in the box frame), the hand moved with the face it holds, slid
+    /// along it to where the training grasps hold faces of the new length, and its fingers curled
+    /// to touch the new box as they touched the old (see `data::grasp_transfer`).
     /// A way of holding one box then teaches the same way of holding every box: the grasps of a new
     /// sequence are far more often like another object's grasp than like another grasp of the
     /// same object.
@@ -163,6 +164,8 @@ pub struct BoxResizer {
     /// Half extents of each training box, and the object pose in its box frame (where the
     /// object's model origin lies relative to the box centre).
     boxes: Vec<([f64; 3], [f32; 6])>,
+    /// Where the training grasps hold faces of each length.
+    placement: FacePlacement,
 }
 
 impl BoxResizer {
@@ -179,7 +182,8 @@ impl BoxResizer {
             .collect();
         boxes.sort_by(|a, b| a.0.partial_cmp(&b.0).expect("finite extents"));
         boxes.dedup_by(|a, b| (0..3).all(|i| (a.0[i] - b.0[i]).abs() < 1e-4));
-        BoxResizer { raw_hands, raw_conds, boxes }
+        let placement = FacePlacement::fit(train.iter().map(|&r| (&raw_hands[r * hand::DIM..(r + 1) * hand::DIM], half_extents(&raw_conds[r * condition::DIM..(r + 1) * condition::DIM]))));
+        BoxResizer { raw_hands, raw_conds, boxes, placement }
     }
 
     /// Row `r` on another object: its box with half extents `new_h` (corners scaled) and its pose
@@ -195,7 +199,7 @@ impl BoxResizer {
         let hand_vec = &self.raw_hands[r * hand::DIM..(r + 1) * hand::DIM];
         let mut cond = self.raw_conds[r * condition::DIM..(r + 1) * condition::DIM].to_vec();
         let h = half_extents(&cond);
-        let moved = grasp_transfer::move_to_box(hand_vec, h, new_h);
+        let moved = grasp_transfer::move_to_box(hand_vec, h, new_h, &self.placement);
         for (k, v) in cond[condition::CORNERS.range()].iter_mut().enumerate() {
             *v = (*v as f64 * new_h[k % 3] / h[k % 3]) as f32;
         }

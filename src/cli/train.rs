@@ -56,8 +56,9 @@ pub struct TrainArgs {
     pub engine: Option<EngineKind>,
     /// Training-set augmentation (object frame only): `resized-boxes` shows, in each epoch, most
     /// training grasps on a training object's box (their own or another's, similar sizes more often)
-    /// with its pose, the hand moved with the face it holds and its fingers curled to touch the new
-    /// box as they touched the old.
+    /// with its pose, the hand moved with the face it holds, slid along it to where the training
+    /// grasps hold faces of that length, and its fingers curled to touch the new box as they touched
+    /// the old.
     #[arg(long, value_enum, default_value_t = Augment::ResizedBoxes)]
     pub augment: Augment,
     /// Threads of the native engine (each product's output columns are split between them; the

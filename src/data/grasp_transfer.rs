@@ -2,19 +2,24 @@
 //!
 //! A grasp recorded on one object teaches how to hold another only if it is moved onto the other's
 //! box plausibly. Hands are raw 114-value vectors in the box frame (origin at the box centre, axes
-//! along its edges), and the move has two steps:
+//! along its edges), and the move has three parts:
 //! 1. the whole hand shifts with the face its palm holds: that face moves out or in by the change of
 //!    half extent along its normal, and the hand's rotation is kept;
-//! 2. each finger whose tip touched the source box is curled or opened, at its knuckle and at its
+//! 2. it also slides along that face, in the direction its fingers point, by what the training
+//!    grasps themselves say about palms on faces of the two lengths ([`FacePlacement`]): where hands
+//!    hold a short face and where they hold a long one is a property of the data, learned from it;
+//! 3. each finger whose tip touched the source box is curled or opened, at its knuckle and at its
 //!    middle joint (the last joint following), about its own bending axis, until its tip and last
 //!    pad lie as far from the new box's surface as they lay from the old one's, without entering it
 //!    further. A finger wrapped round the edge of a thin box would otherwise float off a thick one
 //!    or sink into it, and the model would learn those hands.
 //!
-//! Step 2 is what a grasp keeps across sizes: its contacts. On the synthetic set of the README
-//! (seed 1), a model that sampled the augmented training hands perfectly would reach a best-of-16
-//! MPJPE of 19.3 mm on the held-out sequences with step 1 alone and 16.3 mm with both (the
-//! generator's own finger rule, applied to the moved hands, gives 16.1 mm).
+//! What this buys, measured apart from any model: for each held-out sequence, 16 hands drawn from
+//! the moved training grasps, best-of-16 MPJPE against its frames (what a model that sampled the
+//! augmented training set perfectly would get). On two synthetic sets of the README (seeds 1 and 7):
+//! step 1 alone 19.3 / 19.8 mm, steps 1 and 3 16.3 / 18.1 mm, all three 15.2 / 16.5 mm; the
+//! generator's own placement and finger rule on the new box, the best any move could do, 12.7 /
+//! 14.3 mm.
 
 use nalgebra::{Rotation3, Unit, Vector3};
 
@@ -41,14 +46,119 @@ const FINE: (f64, usize) = (0.05, 4);
 /// Bending below this (the sum of the sines of a finger's two bends) leaves the axis undefined.
 const MIN_BEND: f64 = 0.2;
 
-/// Row `hand_vec`, held on a box of half extents `from`, moved onto a box of half extents `to`.
-pub fn move_to_box(hand_vec: &[f32], from: HalfExtents, to: HalfExtents) -> Vec<f32> {
-    let palm = palm_centre(hand_vec);
-    let axis = held_axis(palm, from);
+/// Row `hand_vec`, held on a box of half extents `from`, moved onto a box of half extents `to`,
+/// sliding along the held face as `placement` says.
+pub fn move_to_box(hand_vec: &[f32], from: HalfExtents, to: HalfExtents, placement: &FacePlacement) -> Vec<f32> {
+    let grip = Grip::of(hand_vec, from);
     let mut shift = Vector3::zeros();
-    shift[axis] = palm[axis].signum() * (to[axis] - from[axis]);
+    shift[grip.held_axis] = grip.palm[grip.held_axis].signum() * (to[grip.held_axis] - from[grip.held_axis]);
+    let along = grip.finger_axis;
+    shift[along] = grip.finger_sign * (placement.palm_offset(to[along]) - placement.palm_offset(from[along]));
     let moved = transform_hand(&RigidTransform { rotation: Rotation3::identity(), translation: shift }, hand_vec);
     keep_finger_contact(hand_vec, from, moved, to)
+}
+
+/// How a hand sits on a box: the palm centre, the axis of the face it holds, and the box axis its
+/// fingers point along on that face (with its sign).
+struct Grip {
+    palm: Vector3<f64>,
+    held_axis: usize,
+    finger_axis: usize,
+    finger_sign: f64,
+}
+
+impl Grip {
+    fn of(hand_vec: &[f32], h: HalfExtents) -> Grip {
+        let palm = palm_centre(hand_vec);
+        let held_axis = held_axis(palm, h);
+        // from the wrist to the middle finger's knuckle, across the face
+        let mut pointing = joint(hand_vec, 4) - joint(hand_vec, 0);
+        pointing[held_axis] = 0.0;
+        let finger_axis = (0..3).max_by(|&a, &b| pointing[a].abs().total_cmp(&pointing[b].abs())).expect("three axes");
+        Grip { palm, held_axis, finger_axis, finger_sign: if pointing[finger_axis] < 0.0 { -1.0 } else { 1.0 } }
+    }
+
+    /// The palm centre's coordinate along the fingers' direction (m; positive: towards the edge
+    /// the fingers point at).
+    fn palm_along(&self) -> f64 {
+        self.finger_sign * self.palm[self.finger_axis]
+    }
+}
+
+/// Where along a held face the palm lies, as a function of the face's half length in the fingers'
+/// direction: a kernel average over training grasps, tabulated in ln(half length). A grasp moved
+/// to a face of another length slides by the difference of this function at the two lengths, and
+/// keeps its own offset from it. With grasps that sit wherever on faces of every length, the
+/// function is flat and the move leaves the palm where it was.
+///
+/// Why learned: hands hold a short face near its back edge, so that the fingers reach over the far
+/// one, and a long face nearer its middle. A grasp moved rigidly from a long face to a short one has
+/// its fingers out past the end of the box (on the README's synthetic sets, the probe of the module
+/// comment gains 1.1 and 1.6 mm). The rule differs between data sets; the data says which.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FacePlacement {
+    /// ln(half length) of the first entry, the step between entries, and the palm offsets (m).
+    first_ln_half: f64,
+    step: f64,
+    offsets: Vec<f64>,
+}
+
+/// Bandwidth of the kernel in ln(half length): faces within about 20 % of each other's length
+/// count as alike (0.1 and 0.2 did as well in the probe, 0.4 worse).
+const PLACEMENT_BANDWIDTH: f64 = 0.2;
+/// Table step in ln(half length), and how far it reaches beyond the training faces (boxes are
+/// jittered by 10 % in training; beyond the table the end values hold).
+const PLACEMENT_STEP: f64 = 0.01;
+const PLACEMENT_MARGIN: f64 = 0.5;
+
+impl FacePlacement {
+    /// No slide: palms stay where they were along the face (a single length, or no grasps).
+    pub fn flat() -> FacePlacement {
+        FacePlacement { first_ln_half: 0.0, step: PLACEMENT_STEP, offsets: Vec::new() }
+    }
+
+    /// Fitted on grasps (raw box-frame hand vectors) and the half extents of the boxes they hold.
+    pub fn fit<'a>(grasps: impl IntoIterator<Item = (&'a [f32], HalfExtents)>) -> FacePlacement {
+        let points: Vec<(f64, f64)> = grasps
+            .into_iter()
+            .map(|(hand_vec, h)| {
+                let grip = Grip::of(hand_vec, h);
+                (h[grip.finger_axis].ln(), grip.palm_along())
+            })
+            .collect();
+        let (lo, hi) = points.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| (lo.min(p.0), hi.max(p.0)));
+        if points.is_empty() || hi - lo < PLACEMENT_STEP {
+            return FacePlacement::flat();
+        }
+        let first_ln_half = lo - PLACEMENT_MARGIN;
+        let entries = ((hi - lo + 2.0 * PLACEMENT_MARGIN) / PLACEMENT_STEP).ceil() as usize + 1;
+        let offsets = (0..entries)
+            .map(|i| {
+                let at = first_ln_half + i as f64 * PLACEMENT_STEP;
+                let z = |ln_half: f64| ((ln_half - at) / PLACEMENT_BANDWIDTH).powi(2);
+                // weights relative to the nearest face's, so that they cannot all underflow
+                let nearest = points.iter().map(|p| z(p.0)).fold(f64::INFINITY, f64::min);
+                let (sum, weight) = points.iter().fold((0.0, 0.0), |(s, w), &(ln_half, along)| {
+                    let k = (-0.5 * (z(ln_half) - nearest)).exp();
+                    (s + k * along, w + k)
+                });
+                sum / weight
+            })
+            .collect();
+        FacePlacement { first_ln_half, step: PLACEMENT_STEP, offsets }
+    }
+
+    /// The palm's offset along a face of this half length (m), linearly between table entries.
+    pub fn palm_offset(&self, half_length: f64) -> f64 {
+        if self.offsets.is_empty() {
+            return 0.0;
+        }
+        let x = ((half_length.max(1e-9).ln() - self.first_ln_half) / self.step).clamp(0.0, (self.offsets.len() - 1) as f64);
+        let i = (x.floor() as usize).min(self.offsets.len() - 1);
+        let j = (i + 1).min(self.offsets.len() - 1);
+        let t = x - i as f64;
+        self.offsets[i] * (1.0 - t) + self.offsets[j] * t
+    }
 }
 
 /// Signed distance (m) of a point to the surface of a box: negative inside.
@@ -285,7 +395,7 @@ mod tests {
     #[test]
     fn a_hand_moved_onto_its_own_box_is_unchanged() {
         let (hand, h) = hand_on_box();
-        assert_eq!(move_to_box(&hand, h, h), hand);
+        assert_eq!(move_to_box(&hand, h, h, &FacePlacement::flat()), hand);
     }
 
     #[test]
@@ -294,7 +404,7 @@ mod tests {
         // 1 cm longer under the fingers (they would sink into it), 5 mm thicker under the palm
         let to = [h[0] + 0.01, h[1] + 0.005, h[2]];
         let rigid = transform_hand(&RigidTransform { rotation: Rotation3::identity(), translation: Vector3::new(0.0, 0.005, 0.0) }, &hand);
-        let moved = move_to_box(&hand, h, to);
+        let moved = move_to_box(&hand, h, to, &FacePlacement::flat());
         assert_ne!(moved, rigid);
         for (f, chain) in FINGER_CHAINS.iter().enumerate() {
             let before = signed_distance(&joint(&hand, chain[3]), h);
@@ -316,6 +426,54 @@ mod tests {
         for (j, p) in recomputed.iter().enumerate() {
             assert!((p - joint(&moved, j)).norm() < 1e-5, "joint {j}: {p:?} by kinematics, {:?} stored", joint(&moved, j));
         }
+    }
+
+    /// A hand like [`hand_on_box`]'s on the +y face of a box `half_x` long in the fingers' direction
+    /// (+x), its palm centre at `palm_x`.
+    fn hand_with_palm_at(palm_x: f64, half_x: f64) -> (Vec<f32>, HalfExtents) {
+        let offset = palm_centre(&curled_hand(0.8, Vector3::zeros()))[0];
+        (curled_hand(0.8, Vector3::new(palm_x - offset, 0.05, 0.0)), [half_x, 0.040, 0.05])
+    }
+
+    #[test]
+    fn placement_learns_where_palms_hold_short_and_long_faces() {
+        // short faces held 2 cm behind the middle, long ones 1 cm in front of it, +-2 mm
+        let grasps: Vec<(Vec<f32>, HalfExtents)> = [(0.030, -0.022), (0.030, -0.018), (0.034, -0.020), (0.10, 0.012), (0.11, 0.008), (0.12, 0.010)]
+            .into_iter()
+            .map(|(half_x, palm_x)| hand_with_palm_at(palm_x, half_x))
+            .collect();
+        for (hand_vec, h) in &grasps {
+            let grip = Grip::of(hand_vec, *h);
+            assert_eq!((grip.held_axis, grip.finger_axis, grip.finger_sign), (1, 0, 1.0), "the test hands hold +y, fingers along +x");
+        }
+        let placement = FacePlacement::fit(grasps.iter().map(|(v, h)| (v.as_slice(), *h)));
+        assert!((placement.palm_offset(0.031) + 0.020).abs() < 0.002, "short face: {}", placement.palm_offset(0.031));
+        assert!((placement.palm_offset(0.11) - 0.010).abs() < 0.002, "long face: {}", placement.palm_offset(0.11));
+        // beyond the faces seen, the nearest ones' placement holds
+        assert!((placement.palm_offset(0.5) - placement.palm_offset(0.12)).abs() < 0.001);
+        // a grasp of a short face, moved to a long one, slides forward by the difference, keeping
+        // its own 2 mm behind the short faces' average
+        let (hand_vec, h) = &grasps[0];
+        let to = [0.11, h[1], h[2]];
+        let moved = move_to_box(hand_vec, *h, to, &placement);
+        let slide = joint(&moved, 0)[0] - joint(hand_vec, 0)[0];
+        let expected = placement.palm_offset(0.11) - placement.palm_offset(0.030);
+        assert!((slide - expected).abs() < 1e-6 && slide > 0.025, "slid {slide:.4} m, expected {expected:.4}");
+        assert!((palm_centre(&moved)[0] - (0.010 - 0.002)).abs() < 0.003, "palm at {:.4}", palm_centre(&moved)[0]);
+    }
+
+    #[test]
+    fn palms_placed_alike_on_every_face_length_do_not_slide() {
+        let grasps: Vec<(Vec<f32>, HalfExtents)> = [0.03, 0.05, 0.08, 0.12].into_iter().map(|half_x| hand_with_palm_at(-0.004, half_x)).collect();
+        let placement = FacePlacement::fit(grasps.iter().map(|(v, h)| (v.as_slice(), *h)));
+        let (hand_vec, h) = &grasps[0];
+        let to = [0.12, h[1], h[2]];
+        let slid = move_to_box(hand_vec, *h, to, &placement);
+        let kept = move_to_box(hand_vec, *h, to, &FacePlacement::flat());
+        assert!((joint(&slid, 0) - joint(&kept, 0)).norm() < 1e-9);
+        // nothing to learn from: no grasps, or faces of one length
+        assert_eq!(FacePlacement::fit(std::iter::empty()), FacePlacement::flat());
+        assert_eq!(FacePlacement::fit(grasps[..1].iter().map(|(v, h)| (v.as_slice(), *h))), FacePlacement::flat());
     }
 
     #[test]

@@ -10,7 +10,7 @@
     num_samples: 16
     # > 1: the num_samples grasps are representatives (k-medoids of their joints) of
     # num_samples x oversample prior draws, which cover the ways of holding the object more evenly
-    # than independent draws (held-out best-of-16 15.4 mm -> 14.7 mm at 2, 14.8 mm at 4), at the
+    # than independent draws (held-out best-of-16 15.0 mm -> 14.2 mm at 2, 14.3 mm at 4), at the
     # cost of decoding that many more (about +0.2 ms per answer of 16 at 2, +1 ms at 4).
     # 1: independent draws. Sample 0 is always a plain prior draw (and a single sample is one draw).
     oversample: 2

@@ -181,8 +181,8 @@ pub struct Sampled {
 }
 
 /// Prior draws per published grasp, by default (the node's `oversample`, `eval --oversample`): 2.
-/// Medoids of twice as many draws take held-out best-of-16 from 15.4 to 14.7 mm with the default
-/// model (17.9 instead of 18.7 mm on a second synthetic set; 4 gives 14.8 mm), for about 0.2 ms
+/// Medoids of twice as many draws take held-out best-of-16 from 15.0 to 14.2 mm with the default
+/// model (16.6 instead of 17.1 mm on a second synthetic set; 4 gives 14.3 mm), for about 0.2 ms
 /// more per answer of 16 on one core (`bench-node`: p99 1.39 against 1.16 ms). One sample is always
 /// a plain draw: nothing to choose among.
 pub const DEFAULT_OVERSAMPLE: usize = 2;

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -228,6 +229,7 @@ def play(context, path: Path, timing: str = "as_fast_as_possible", namespace: st
             _wait_for(lambda: answers.sub.get_publisher_count() > 0, connect_timeout_s,
                       f"no publisher on {_absolute(namespace, HANDS_TOPIC)}")
         stamps = _publish_in_order(publishers, messages, timing)
+        _wait_for_delivery(publishers.values(), connect_timeout_s)
         report = {"published": len(messages), "pairs": len(stamps)}
         if answers is not None:
             report["answered"] = answers.wait(stamps, answers_timeout_s)
@@ -258,6 +260,15 @@ def _wait_for(predicate, timeout_s: float, what: str) -> None:
         if time.monotonic() >= deadline:
             raise TimeoutError(f"{what} after {timeout_s:.0f} s")
         time.sleep(0.05)
+
+
+def _wait_for_delivery(publishers, timeout_s: float) -> None:
+    """Waits until every subscriber has acknowledged every message (reliable QoS). Without it the
+    player can exit with messages still unacknowledged, and a subscriber that missed a packet (a
+    busy machine) never gets it resent: a CI run once saw a play lose messages that way."""
+    for pub in publishers:
+        if not pub.wait_for_all_acked(Duration(seconds=timeout_s)):
+            raise TimeoutError(f"{pub.topic_name}: messages still unacknowledged after {timeout_s:.0f} s")
 
 
 def _wait_for_subscribers(publishers, timeout_s: float) -> None:

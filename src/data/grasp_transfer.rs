@@ -97,9 +97,8 @@ impl Grip {
 /// comment gains 1.1 and 1.6 mm). The rule differs between data sets; the data says which.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FacePlacement {
-    /// ln(half length) of the first entry, the step between entries, and the palm offsets (m).
+    /// ln(half length) of the first entry, and the palm offsets (m), PLACEMENT_STEP apart.
     first_ln_half: f64,
-    step: f64,
     offsets: Vec<f64>,
 }
 
@@ -114,7 +113,7 @@ const PLACEMENT_MARGIN: f64 = 0.5;
 impl FacePlacement {
     /// No slide: palms stay where they were along the face (a single length, or no grasps).
     pub fn flat() -> FacePlacement {
-        FacePlacement { first_ln_half: 0.0, step: PLACEMENT_STEP, offsets: Vec::new() }
+        FacePlacement { first_ln_half: 0.0, offsets: Vec::new() }
     }
 
     /// Fitted on grasps (raw box-frame hand vectors) and the half extents of the boxes they hold.
@@ -145,7 +144,7 @@ impl FacePlacement {
                 sum / weight
             })
             .collect();
-        FacePlacement { first_ln_half, step: PLACEMENT_STEP, offsets }
+        FacePlacement { first_ln_half, offsets }
     }
 
     /// The palm's offset along a face of this half length (m), linearly between table entries.
@@ -153,7 +152,7 @@ impl FacePlacement {
         if self.offsets.is_empty() {
             return 0.0;
         }
-        let x = ((half_length.max(1e-9).ln() - self.first_ln_half) / self.step).clamp(0.0, (self.offsets.len() - 1) as f64);
+        let x = ((half_length.max(1e-9).ln() - self.first_ln_half) / PLACEMENT_STEP).clamp(0.0, (self.offsets.len() - 1) as f64);
         let i = (x.floor() as usize).min(self.offsets.len() - 1);
         let j = (i + 1).min(self.offsets.len() - 1);
         let t = x - i as f64;

@@ -4,18 +4,19 @@
 # with -r __ns:=/robot use "/robot/grasp_pose_gen:" (or "/**/grasp_pose_gen:" for any namespace).
 /**/grasp_pose_gen:
   ros__parameters:
-    # Model directory (config.json + model.safetensors), relative to the working directory.
+    # Model directory (config.json + model.safetensors, and latent_bank.safetensors: the training
+    # posteriors latents are drawn from; N(0, I) without one), relative to the working directory.
     model_path: models/default
     # Grasps generated per input pair, decoded as one batch.
     num_samples: 16
     # > 1: the num_samples grasps are representatives (k-medoids of their joints) of
-    # num_samples x oversample prior draws, which cover the ways of holding the object more evenly
-    # than independent draws (held-out best-of-16 15.0 mm -> 14.2 mm at 2, 14.3 mm at 4), at the
+    # num_samples x oversample draws, which cover the ways of holding the object more evenly
+    # than independent draws (held-out best-of-16 14.3 mm -> 12.5 mm at 2, 12.35 mm at 4), at the
     # cost of decoding that many more (about +0.2 ms per answer of 16 at 2, +1 ms at 4).
-    # 1: independent draws. Sample 0 is always a plain prior draw (and a single sample is one draw).
+    # 1: independent draws. Sample 0 is always draw 0 (and a single sample is one draw).
     oversample: 2
-    # Latents are drawn from an RNG seeded by (seed, input stamp, sample index): the same input
-    # always gets the same answer.
+    # Latents (which bank entry, and the normal draw) come from an RNG seeded by (seed, input
+    # stamp, sample index): the same input always gets the same answer.
     seed: 0
     # Camera-frame convention of the input, and of the output:
     #   opengl  - x right, y up, z backwards (HO-3D's frame, the model's own);

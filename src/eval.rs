@@ -43,6 +43,9 @@ pub struct EvalReport {
     /// Prior draws per sample: the `k` samples were representatives of `k * oversample` draws.
     pub oversample: usize,
     pub seed: u64,
+    /// Where the latents of the `k` samples came from: `a bank of N training posteriors` or `N(0, I)`
+    /// (the one-sample std_mse and std_mae always use z ~ N(0, I), as the dissertation did).
+    pub latents: String,
     /// Which part of the model's split was scored (`test`, `val`, `train` or `all`).
     pub part: String,
     /// Where the mean-pose baseline's mean comes from: `train part`, or `evaluated frames` when
@@ -155,17 +158,16 @@ pub fn evaluate(model: &GraspModel, frames: &[EvalFrame], k: usize, oversample: 
     let mut per_object: BTreeMap<String, Sums> = BTreeMap::new();
     for f in frames {
         let (sec, nsec) = video_stamp(ordinals[f.sequence], f.frame_number);
-        let sampled = model.sample(f.cond_cam, seed, (sec, nsec), k, oversample, &mut scratch);
+        let hands = model.sample(f.cond_cam, seed, (sec, nsec), k, oversample, &mut scratch);
         let s = per_object.entry(f.object.to_string()).or_default();
-        // the dissertation's metric: sample 0 against the truth, standardised, in the model's frame
+        // the dissertation's metric: one z ~ N(0, I) against the truth, standardised, in the model's frame
         let (mut truth_std, _) = to_model_frame(frame, f.hand_cam, f.cond_cam);
         model.scalers().hand.standardise(&mut truth_std);
-        for (p, t) in sampled.first_draw_std.iter().zip(&truth_std) {
+        for (p, t) in model.standard_draw_standardised(f.cond_cam, seed, (sec, nsec), &mut scratch).iter().zip(&truth_std) {
             s.sq += ((p - t) as f64).powi(2);
             s.abs += (p - t).abs() as f64;
         }
         s.values += hand::DIM;
-        let hands = sampled.hands;
         let errors: Vec<f64> = hands.iter().map(|h| mpjpe_mm(&h.joints, f.hand_cam, false)).collect();
         s.k1 += errors[0];
         s.best += errors.iter().copied().fold(f64::INFINITY, f64::min);
@@ -182,6 +184,7 @@ pub fn evaluate(model: &GraspModel, frames: &[EvalFrame], k: usize, oversample: 
         k,
         oversample: effective_oversample(k, oversample),
         seed,
+        latents: model.latent_source(),
         part: String::new(),
         mean_pose_from: String::new(),
         per_object: per_object.into_iter().map(|(o, s)| (o, s.figures())).collect(),

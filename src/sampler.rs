@@ -14,6 +14,7 @@ use crate::data::features::{condition_in_model_frame, hand_to_camera_frame};
 use crate::layout::{condition, hand, MANO_POSE_DIM, NUM_CORNERS, NUM_JOINTS};
 use crate::model::bundle::{ModelBundle, ModelConfig, ModelError, Scalers};
 use crate::model::fast::{FastMlp, Scratch};
+use crate::model::latent_bank::LatentBank;
 
 /// The object the decoder is conditioned on, in an OpenGL-convention camera frame, metres.
 #[derive(Debug, Clone, PartialEq)]
@@ -88,11 +89,13 @@ pub enum SamplerError {
     NoScalers(String),
 }
 
-/// A model ready to serve: decoder kernel plus scalers and feature frame.
+/// A model ready to serve: decoder kernel plus scalers, feature frame and latent prior.
 pub struct GraspModel {
     config: ModelConfig,
     scalers: Scalers,
     decoder: FastMlp,
+    /// Where latents come from: the model's bank of training posteriors, or N(0, I) without one.
+    latent_bank: Option<LatentBank>,
 }
 
 impl GraspModel {
@@ -106,7 +109,25 @@ impl GraspModel {
     pub fn from_bundle(bundle: ModelBundle) -> Result<GraspModel, ModelBundle> {
         let Some(scalers) = bundle.config.scalers.clone() else { return Err(bundle) };
         let decoder = crate::model::decoder_kernel(&bundle.config.arch, &bundle.weights);
-        Ok(GraspModel { config: bundle.config, scalers, decoder })
+        Ok(GraspModel { config: bundle.config, scalers, decoder, latent_bank: bundle.latent_bank })
+    }
+
+    /// The same model sampling N(0, I) even if it has a latent bank (`eval --latents standard`).
+    pub fn with_standard_prior(self) -> GraspModel {
+        GraspModel { latent_bank: None, ..self }
+    }
+
+    /// Entries of the latent bank the model samples from; 0 when it samples N(0, I).
+    pub fn latent_bank_entries(&self) -> usize {
+        self.latent_bank.as_ref().map_or(0, LatentBank::entries)
+    }
+
+    /// Where its latents come from, in words: `a bank of N training posteriors` or `N(0, I)`.
+    pub fn latent_source(&self) -> String {
+        match self.latent_bank_entries() {
+            0 => "N(0, I)".into(),
+            n => format!("a bank of {n} training posteriors"),
+        }
     }
 
     pub fn config(&self) -> &ModelConfig {
@@ -156,35 +177,55 @@ impl GraspModel {
         &self.scalers
     }
 
-    /// The `k` grasps one request gets for a raw camera-frame condition: `k * oversample` prior
-    /// draws with the latents of (seed, stamp, draw index), decoded as one batch, of which `k`
-    /// [`representatives`] are kept (with `oversample` 1, or `k` 1, the draws themselves). Draw 0 is
-    /// always sample 0, a plain prior sample.
-    pub fn sample(&self, cond_cam: &[f32], seed: u64, stamp: (i32, u32), k: usize, oversample: usize, scratch: &mut Scratch) -> Sampled {
-        let latents = latents_for(seed, stamp.0, stamp.1, k * effective_oversample(k, oversample), self.latent_dim());
+    /// The `k` grasps one request gets for a raw camera-frame condition: `k * oversample` draws
+    /// of [`GraspModel::latents`], decoded as one batch, of which `k` [`representatives`] are kept
+    /// (with `oversample` 1, or `k` 1, the draws themselves). Draw 0 is always sample 0.
+    pub fn sample(&self, cond_cam: &[f32], seed: u64, stamp: (i32, u32), k: usize, oversample: usize, scratch: &mut Scratch) -> Vec<HandSample> {
+        let latents = self.latents(seed, stamp, k * effective_oversample(k, oversample));
         let decoded_std = self.decode_standardised(&self.standardised_condition(cond_cam), &latents, scratch);
-        let first_draw_std = decoded_std[..hand::DIM].to_vec();
         let draws = self.hands_in_camera_frame(cond_cam, decoded_std);
-        let hands = match draws.len() > k {
+        match draws.len() > k {
             true => representatives(&draws, k).into_iter().map(|i| draws[i].clone()).collect(),
             false => draws,
-        };
-        Sampled { first_draw_std, hands }
+        }
+    }
+
+    /// `count` latents for one request, `[count, latent]`, a function of (seed, stamp) alone: the
+    /// standard normal draws of [`latents_for`], each turned into a draw of one bank entry's
+    /// Gaussian (the entry, too, from seed, stamp and draw index) when the model has a bank.
+    ///
+    /// Why a bank (`model::latent_bank`): held-out best-of-16 of the previous default model was
+    /// 14.2 mm from N(0, I) and 13.1 mm from its bank (16.6 -> 15.7, 16.1 -> 15.2 and 18.1 -> 16.7 mm
+    /// with models of three more synthetic sets); with the kept epoch chosen by bank samples too,
+    /// 12.5, 15.7, 14.9 and 16.3 mm (the default model: 13.9 mm from N(0, I)).
+    pub fn latents(&self, seed: u64, stamp: (i32, u32), count: usize) -> Vec<f32> {
+        let dim = self.latent_dim();
+        let mut latents = latents_for(seed, stamp.0, stamp.1, count, dim);
+        if let Some(bank) = &self.latent_bank {
+            for (i, z) in latents.chunks_exact_mut(dim).enumerate() {
+                let entry = mix(&[seed, stamp.0 as u32 as u64, stamp.1 as u64, i as u64, BANK_ENTRY_WORD]) % bank.entries() as u64;
+                bank.draw_in_place(entry as usize, z);
+            }
+        }
+        latents
+    }
+
+    /// The dissertation's one-sample draw, decoded: z ~ N(0, I) (sample index 0 of the stamp, bank
+    /// or not), standardised, in the model's frame, where its metric is taken (`eval`'s std_mse).
+    pub fn standard_draw_standardised(&self, cond_cam: &[f32], seed: u64, stamp: (i32, u32), scratch: &mut Scratch) -> Vec<f32> {
+        let z = latent_for(seed, stamp.0, stamp.1, 0, self.latent_dim());
+        self.decode_standardised(&self.standardised_condition(cond_cam), &z, scratch)
     }
 }
 
-/// What [`GraspModel::sample`] gives: the grasps kept, in camera-frame units, and sample 0 as
-/// decoded (standardised, in the model's frame: the dissertation's metric is taken there).
-pub struct Sampled {
-    pub first_draw_std: Vec<f32>,
-    pub hands: Vec<HandSample>,
-}
+/// Sets the hash that picks a draw's bank entry apart from the one that seeds its normal draw.
+const BANK_ENTRY_WORD: u64 = 0xB4_4E_4B;
 
-/// Prior draws per published grasp, by default (the node's `oversample`, `eval --oversample`): 2.
-/// Medoids of twice as many draws take held-out best-of-16 from 15.0 to 14.2 mm with the default
-/// model (16.6 instead of 17.1 mm on a second synthetic set; 4 gives 14.3 mm), for about 0.2 ms
-/// more per answer of 16 on one core (`bench-node`: p99 1.39 against 1.16 ms). One sample is always
-/// a plain draw: nothing to choose among.
+/// Draws per published grasp, by default (the node's `oversample`, `eval --oversample`): 2.
+/// Medoids of twice as many draws take held-out best-of-16 from 14.3 to 12.5 mm with the default
+/// model and its latent bank (16.6 -> 15.7 mm on a second synthetic set; 4 gives 12.35 mm), for
+/// about 0.2 ms more per answer of 16 on one core (`bench-node`, the previous model: p99 1.39
+/// against 1.16 ms). One sample is always a plain draw: nothing to choose among.
 pub const DEFAULT_OVERSAMPLE: usize = 2;
 
 /// The prior draws per kept sample that [`GraspModel::sample`] makes: `oversample`, except for a
@@ -202,7 +243,7 @@ const MEDOID_ROUNDS: usize = 3;
 
 /// Indices of `k` representatives of `draws`: the medoids of a k-medoids clustering of their joints
 /// (seeded with draw 0 and then the draw farthest from those chosen, refined for a few rounds), draw
-/// 0 kept first. Independent draws bunch up where the prior is dense (one way of holding may get
+/// 0 kept first. Independent draws bunch up where the latents are dense (one way of holding may get
 /// ten of sixteen samples); medoids of four times as many draws cover the ways of holding, and the
 /// hand sizes and approaches within each, more evenly, as a planner choosing among them wants
 /// (farthest points alone would pick outliers: 18.1 mm at 2x, 21.6 mm at 8x, against 17.8 and 17.7
@@ -304,6 +345,47 @@ mod tests {
         assert_eq!(groups, vec![0, 1, 2], "one representative per group: {chosen:?}");
         assert_eq!(representatives(&draws, 3), chosen, "deterministic");
         assert_eq!(representatives(&draws[..2], 3), vec![0, 1], "fewer draws than k: all of them");
+    }
+
+    /// A random model whose bank has three entries, each nearly a point (std 1e-6).
+    fn model_with_point_bank() -> (GraspModel, Vec<Vec<f32>>) {
+        let means: Vec<Vec<f32>> = (0..3).map(|e| (0..64).map(|i| (e * 64 + i) as f32 * 0.01 - 1.0).collect()).collect();
+        let rows: Vec<f32> = means.iter().flat_map(|m| m.iter().copied().chain(std::iter::repeat((1e-6f32).ln() * 2.0).take(64))).collect();
+        let bank = LatentBank::from_encoder_output(&rows, 64);
+        let bundle = crate::ros::synthetic::synthetic_bundle(3).with_latent_bank(bank, "three points".into());
+        (GraspModel::from_bundle(bundle).unwrap_or_else(|_| unreachable!()), means)
+    }
+
+    #[test]
+    fn a_model_with_a_bank_draws_its_latents_from_it_and_repeats_exactly() {
+        let (model, means) = model_with_point_bank();
+        assert_eq!(model.latent_bank_entries(), 3);
+        let latents = model.latents(5, (10, 20), 30);
+        let mut used = [0; 3];
+        for z in latents.chunks_exact(64) {
+            let e = means.iter().position(|m| m.iter().zip(z).all(|(a, b)| (a - b).abs() < 1e-4)).expect("every latent lies at a bank entry");
+            used[e] += 1;
+        }
+        assert!(used.iter().all(|&n| n > 0), "30 draws use every entry: {used:?}");
+        assert_eq!(model.latents(5, (10, 20), 30), latents, "same seed and stamp, same latents");
+        assert_ne!(model.latents(6, (10, 20), 30), latents);
+        assert_eq!(&model.latents(5, (10, 20), 3)[..], &latents[..3 * 64], "a draw does not depend on how many follow");
+        // without the bank: the standard normal draws themselves
+        let standard = model.with_standard_prior();
+        assert_eq!(standard.latent_bank_entries(), 0);
+        assert_eq!(standard.latents(5, (10, 20), 30), latents_for(5, 10, 20, 30, 64));
+    }
+
+    #[test]
+    fn the_dissertation_draw_ignores_the_bank() {
+        let (model, _) = model_with_point_bank();
+        let pose = crate::geometry::RigidTransform::from_axis_angle([0.2, -0.4, 0.3], [0.05, -0.02, -0.5]);
+        let mut cond = vec![0.05, -0.02, -0.5, 0.2, -0.4, 0.3];
+        (0..8).for_each(|k| cond.extend(pose.apply([[-0.05, 0.05][k & 1], [-0.1, 0.1][k >> 1 & 1], [-0.03, 0.03][k >> 2 & 1]])));
+        let mut scratch = Scratch::default();
+        let with_bank = model.standard_draw_standardised(&cond, 1, (2, 3), &mut scratch);
+        let without = model.with_standard_prior().standard_draw_standardised(&cond, 1, (2, 3), &mut scratch);
+        assert_eq!(with_bank, without);
     }
 
     #[test]

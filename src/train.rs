@@ -22,6 +22,7 @@ use crate::model::arch::ArchSpec;
 use crate::model::bundle::{FeatureFrame, Scalers};
 use crate::model::cvae::{initial_weights, loss, Cvae, Mode, Trainer};
 use crate::model::fast::Scratch;
+use crate::model::latent_bank::bank_rows;
 use crate::model::native::{Adam, BatchLoss, Coverage, NativeCvae};
 use crate::model::weights::NamedTensors;
 use crate::sampler::HandSample;
@@ -377,6 +378,7 @@ pub fn train(features: &PreparedFeatures, opts: &TrainOptions, mut on_epoch: imp
     let mut history = Vec::with_capacity(opts.epochs);
     let mut best: Option<(f64, usize, NamedTensors)> = None;
     let mut order = features.split.train.clone();
+    let bank_rows = bank_rows(&features.split.train, GENERATION_CHECK_BANK);
     for epoch in 1..=opts.epochs {
         let t0 = Instant::now();
         order.shuffle(&mut rng);
@@ -391,7 +393,7 @@ pub fn train(features: &PreparedFeatures, opts: &TrainOptions, mut on_epoch: imp
         }
         let mut m = validate(&mut engine, features, val_rows, opts, epoch)?;
         let weights = engine.weights()?;
-        (m.val_mpjpe_mm_k1, m.val_mpjpe_mm_best_of_k) = generation_error(&arch, &weights, features, val_rows, opts.seed);
+        (m.val_mpjpe_mm_k1, m.val_mpjpe_mm_best_of_k) = generation_error(&arch, &weights, features, val_rows, &bank_rows, opts.seed);
         m.train_loss = total / order.len() as f64;
         m.seconds = t0.elapsed().as_secs_f64();
         if best.as_ref().map_or(true, |(err, _, _)| m.val_mpjpe_mm_best_of_k < *err) {
@@ -442,18 +444,23 @@ fn validate(engine: &mut Engine, f: &PreparedFeatures, rows: &[usize], opts: &Tr
     })
 }
 
-/// Frames of the validation part scored for generation each epoch, and samples per frame.
+/// Frames of the validation part scored for generation each epoch, samples per frame, and the
+/// training frames of the latent bank they are drawn from.
 const GENERATION_CHECK_FRAMES: usize = 512;
 const GENERATION_CHECK_SAMPLES: usize = 16;
+const GENERATION_CHECK_BANK: usize = 256;
 
-/// MPJPE (mm) of prior samples on validation frames: what the model is for, and what the kept
-/// weights are chosen by (the validation loss rewards reconstruction through the encoder, which
-/// keeps rising while generation still improves). Joints are compared in the model's frame: the
-/// distance is the same in the camera frame, the change of frame being rigid.
-fn generation_error(arch: &ArchSpec, weights: &NamedTensors, f: &PreparedFeatures, rows: &[usize], seed: u64) -> (f64, f64) {
+/// MPJPE (mm) of samples on validation frames: what the model is for, and what the kept weights
+/// are chosen by (the validation loss rewards reconstruction through the encoder, which keeps
+/// rising while generation still improves). The latents come from a bank of the posteriors of
+/// `bank_rows` under these weights, as the node's come from the saved model's bank. Joints are
+/// compared in the model's frame: the distance is the same in the camera frame, the change of
+/// frame being rigid.
+fn generation_error(arch: &ArchSpec, weights: &NamedTensors, f: &PreparedFeatures, rows: &[usize], bank_rows: &[usize], seed: u64) -> (f64, f64) {
     let step = rows.len().div_ceil(GENERATION_CHECK_FRAMES).max(1);
     let picked: Vec<usize> = rows.iter().step_by(step).copied().collect();
     let decoder = crate::model::decoder_kernel(arch, weights);
+    let bank = crate::model::encode_latent_bank(arch, weights, &gather(&f.hands, hand::DIM, bank_rows), &gather(&f.conds, condition::DIM, bank_rows));
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6E4E_0000);
     let (k, l) = (GENERATION_CHECK_SAMPLES, arch.latent_dim);
     let mut scratch = Scratch::default();
@@ -463,7 +470,9 @@ fn generation_error(arch: &ArchSpec, weights: &NamedTensors, f: &PreparedFeature
     for &r in &picked {
         input.clear();
         for _ in 0..k {
-            input.extend((0..l).map(|_| -> f32 { StandardNormal.sample(&mut rng) }));
+            let mut z: Vec<f32> = (0..l).map(|_| -> f32 { StandardNormal.sample(&mut rng) }).collect();
+            bank.draw_in_place(rng.gen_range(0..bank.entries()), &mut z);
+            input.extend(z);
             input.extend_from_slice(&f.conds[r * condition::DIM..(r + 1) * condition::DIM]);
         }
         decoder.forward(&input, k, &mut scratch, &mut decoded);

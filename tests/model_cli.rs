@@ -81,11 +81,45 @@ fn a_short_training_run_generates_far_better_than_the_mean_pose() {
     assert!(best < 0.4 * mean_pose, "best-of-16 {best:.1} mm is not far below the mean pose {mean_pose:.1} mm");
     assert!(num(&r, "mpjpe_mm_best_of_k") <= num(&r, "mpjpe_mm_k1"));
     // the model directory has everything a user looks at
-    for file in ["config.json", "model.safetensors", "metrics.csv", "training_curves.png"] {
+    for file in ["config.json", "model.safetensors", "latent_bank.safetensors", "metrics.csv", "training_curves.png"] {
         assert!(Path::new(&model).join(file).is_file(), "{file} missing");
     }
     let csv = std::fs::read_to_string(Path::new(&model).join("metrics.csv")).unwrap();
     assert_eq!(csv.lines().count(), 26, "a header and one line per epoch");
+    // samples come from the bank of training posteriors; the dissertation's metric stays N(0, I)
+    let config: Json = serde_json::from_str(&std::fs::read_to_string(Path::new(&model).join("config.json")).unwrap()).unwrap();
+    let entries = config["latent_bank"]["entries"].as_u64().expect("config.json records the bank");
+    assert_eq!(entries, 162, "every training frame (60 % of 270) while there are fewer than the cap");
+    assert_eq!(r["latents"], format!("a bank of {entries} training posteriors"));
+    let standard = eval_json(&model, &["--latents", "standard"]);
+    assert_eq!(standard["latents"], "N(0, I)");
+    assert_eq!(num(&standard, "std_mse"), num(&r, "std_mse"), "std_mse is one z ~ N(0, I) per frame either way");
+    assert_ne!(num(&standard, "mpjpe_mm_best_of_k"), num(&r, "mpjpe_mm_best_of_k"), "the bank's samples are other samples");
+}
+
+#[test]
+fn a_missing_or_damaged_latent_bank_stops_loading_with_its_name() {
+    let model = train("bank_damage", "2", &[]);
+    let bank = Path::new(&model).join("latent_bank.safetensors");
+    let fail = |what: &str| {
+        let out = run(&["eval", "--model", &model, "--data", &data()]);
+        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(!out.status.success(), "{what}: eval succeeded");
+        assert!(stderr.starts_with("error: ") && stderr.contains("latent_bank.safetensors") && !stderr.contains("panicked"), "{what}: {stderr}");
+        stderr
+    };
+    let good = std::fs::read(&bank).unwrap();
+    std::fs::write(&bank, &good[..good.len() / 2]).unwrap();
+    fail("truncated");
+    std::fs::remove_file(&bank).unwrap();
+    assert!(fail("missing").contains("missing"));
+    // a bank of another model's latent size
+    let config_path = Path::new(&model).join("config.json");
+    let config = std::fs::read_to_string(&config_path).unwrap();
+    std::fs::write(&bank, &good).unwrap();
+    let entries = serde_json::from_str::<Json>(&config).unwrap()["latent_bank"]["entries"].as_u64().unwrap();
+    std::fs::write(&config_path, config.replace(&format!("\"entries\": {entries}"), &format!("\"entries\": {}", entries + 1))).unwrap();
+    assert!(fail("wrong entries").contains("tensor mean: expected shape"));
 }
 
 #[test]

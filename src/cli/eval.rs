@@ -10,8 +10,9 @@ use crate::eval::{evaluate_part, EvalReport, Figures};
 use crate::sampler::{GraspModel, DEFAULT_OVERSAMPLE};
 
 /// Evaluate a model on a prepared file: by default on the test part of the split recorded in the
-/// model (rebuilt on this file). K prior samples per frame are drawn with the latents the node would
-/// draw for the frame's video stamp (`--seed` is the node's `seed` parameter).
+/// model (rebuilt on this file). K samples per frame are drawn with the latents the node would draw
+/// for the frame's video stamp (`--seed` is the node's `seed` parameter), from the model's latent
+/// bank unless `--latents standard`.
 #[derive(clap::Args, Debug)]
 pub struct EvalArgs {
     /// Model directory.
@@ -23,24 +24,37 @@ pub struct EvalArgs {
     /// Part of the model's split to score; `all` scores every frame (for a set the model never saw).
     #[arg(long, value_enum, default_value_t = SplitPart::Test)]
     pub split: SplitPart,
-    /// Prior samples per frame (K of best-of-K).
+    /// Samples per frame (K of best-of-K).
     #[arg(long, default_value_t = 16)]
     pub samples: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Prior draws per sample: the K samples are representatives of K x oversample draws, as the
+    /// Draws per sample: the K samples are representatives of K x oversample draws, as the
     /// node's `oversample` parameter makes them (1: K independent draws).
     #[arg(long, default_value_t = DEFAULT_OVERSAMPLE)]
     pub oversample: usize,
+    /// Where the samples' latents come from: `bank`, the model's bank of training posteriors (what
+    /// the node draws; N(0, I) for a model without one), or `standard`, N(0, I) always.
+    #[arg(long, value_enum, default_value_t = Latents::Bank)]
+    pub latents: Latents,
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
 }
 
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Latents {
+    Bank,
+    Standard,
+}
+
 pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     anyhow::ensure!(a.samples > 0, "--samples must be at least 1");
     anyhow::ensure!(a.oversample > 0, "--oversample must be at least 1");
-    let model = GraspModel::load(&a.model)?;
+    let model = match a.latents {
+        Latents::Bank => GraspModel::load(&a.model)?,
+        Latents::Standard => GraspModel::load(&a.model)?.with_standard_prior(),
+    };
     let set = PreparedSet::load(&a.data)?;
     let report = evaluate_part(&model, &set, a.split, a.samples, a.oversample, a.seed).map_err(|e| anyhow!("{}: {e}", a.data.display()))?;
     if a.json {
@@ -63,7 +77,7 @@ fn print_table(r: &EvalReport) {
         1 => "independent draws".to_string(),
         n => format!("medoids of {} draws", n * r.k),
     };
-    println!("{} part, K = {} ({draws}), seed {} (millimetres, degrees; std = standardised units)", r.part, r.k, r.seed);
+    println!("{} part, K = {} ({draws}; latents: {}), seed {} (millimetres, degrees; std = standardised units)", r.part, r.k, r.latents, r.seed);
     println!(
         "{:<22} {:>6} {:>8} {:>8} {:>9} {:>9} {:>9} {:>8} {:>10}",
         "object", "frames", "std_mse", "std_mae", "mpjpe_k1", "best_of_k", "root_rel", "pose_deg", "mean_pose"

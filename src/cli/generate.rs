@@ -30,7 +30,7 @@ pub struct GenerateArgs {
     pub num: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Prior draws per grasp: the K grasps are representatives of K x oversample draws, as the
+    /// Draws per grasp: the K grasps are representatives of K x oversample draws, as the
     /// node makes them (1: K independent draws).
     #[arg(long, default_value_t = DEFAULT_OVERSAMPLE)]
     pub oversample: usize,
@@ -73,7 +73,7 @@ pub fn run(a: GenerateArgs) -> anyhow::Result<()> {
     for (c, v) in object.corners.iter_mut().zip(corners.chunks_exact(3)) {
         c.copy_from_slice(v);
     }
-    let hands = model.sample(&object.to_vector(), a.seed, (0, 0), a.num, a.oversample, &mut Scratch::default()).hands;
+    let hands = model.sample(&object.to_vector(), a.seed, (0, 0), a.num, a.oversample, &mut Scratch::default());
     if a.json {
         let out: Vec<GraspJson> = hands
             .iter()

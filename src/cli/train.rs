@@ -9,10 +9,13 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::data::prepared::{file_sha256, PreparedSet};
 use crate::data::split::{SplitKind, SplitPart, DEFAULT_SPLIT_SEED};
 use crate::eval::{evaluate_part, EvalReport};
+use crate::layout::{condition, hand};
 use crate::model::arch::{ArchSpec, DEFAULT_ARCH};
 use crate::model::bundle::{FeatureFrame, FeatureSpec, ModelBundle, ModelConfig, Provenance, FORMAT};
+use crate::model::encode_latent_bank;
+use crate::model::latent_bank::{bank_rows, MAX_BANK_ENTRIES};
 use crate::sampler::{GraspModel, DEFAULT_OVERSAMPLE};
-use crate::train::{prepare_features, train, Augment, EngineKind, EpochMetrics, TrainOptions, TrainingData, DEFAULT_COVERAGE_CANDIDATES};
+use crate::train::{prepare_features, train, Augment, EngineKind, EpochMetrics, PreparedFeatures, TrainOptions, TrainingData, DEFAULT_COVERAGE_CANDIDATES};
 
 /// Train a CVAE on a prepared file (see `prepare`) and write DIR/config.json, DIR/model.safetensors,
 /// DIR/metrics.csv and DIR/training_curves.png. The weights of the epoch with the lowest validation
@@ -144,6 +147,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         arch: trained.arch.clone(),
         features: FeatureSpec::new(a.frame),
         scalers: Some(features.scalers.clone()),
+        latent_bank: None,
         provenance: Provenance {
             source: "train".into(),
             data_file: Some(a.data.display().to_string()),
@@ -157,7 +161,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
             created_by: format!("grasp_pose_gen {}", env!("CARGO_PKG_VERSION")),
         },
     };
-    let mut bundle = ModelBundle { config, weights: trained.best };
+    let mut bundle = with_latent_bank(ModelBundle::new(config, trained.best), &features);
     let model = GraspModel::from_bundle(bundle.clone()).map_err(|_| anyhow!("a trained model always has scalers"))?;
     let report = evaluate_part(&model, &set, SplitPart::Test, a.eval_samples, DEFAULT_OVERSAMPLE, 0).map_err(|e| anyhow!("{}: {e}", a.data.display()))?;
     bundle.config.provenance.final_metrics = Some(serde_json::to_value(&report)?);
@@ -169,6 +173,16 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     println!("wrote {}", a.out.display());
     print_summary(&report);
     Ok(())
+}
+
+/// The bank of posteriors of (at most MAX_BANK_ENTRIES, evenly spaced) training frames as they
+/// are, not augmented, under the kept weights.
+fn with_latent_bank(bundle: ModelBundle, features: &PreparedFeatures) -> ModelBundle {
+    let rows = bank_rows(&features.split.train, MAX_BANK_ENTRIES);
+    let gather = |m: &[f32], dim: usize| -> Vec<f32> { rows.iter().flat_map(|&r| &m[r * dim..(r + 1) * dim]).copied().collect() };
+    let bank = encode_latent_bank(&bundle.config.arch, &bundle.weights, &gather(&features.hands, hand::DIM), &gather(&features.conds, condition::DIM));
+    let frames = format!("{} of the {} training frames, evenly spaced", rows.len(), features.split.train.len());
+    bundle.with_latent_bank(bank, frames)
 }
 
 fn dir_name(p: &Path) -> String {

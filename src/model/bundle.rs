@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use super::arch::ArchSpec;
+use super::latent_bank::{LatentBank, LATENT_BANK_FILE};
 use super::weights::{self, NamedTensors};
 use crate::data::scaler::LayoutScaler;
 use crate::layout::{condition, hand, FeatureGroup};
@@ -87,7 +88,20 @@ pub struct ModelConfig {
     /// Absent for imported checkpoints: the dissertation's author never published the scalers.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub scalers: Option<Scalers>,
+    /// Present when the model samples its latents from a bank of training posteriors
+    /// (`latent_bank.safetensors`); absent, it samples N(0, I).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub latent_bank: Option<LatentBankRecord>,
     pub provenance: Provenance,
+}
+
+/// What config.json says of the latent bank.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LatentBankRecord {
+    pub file: String,
+    pub entries: usize,
+    /// Which frames it holds, in words.
+    pub frames: String,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -105,6 +119,8 @@ pub enum ModelError {
 pub struct ModelBundle {
     pub config: ModelConfig,
     pub weights: NamedTensors,
+    /// Always as `config.latent_bank` says ([`ModelBundle::with_latent_bank`]).
+    pub latent_bank: Option<LatentBank>,
 }
 
 impl ModelBundle {
@@ -121,7 +137,23 @@ impl ModelBundle {
         let weights = weights::load_safetensors(&weights_path)
             .and_then(|w| weights::check_against(&config.arch, &w).map(|_| w))
             .map_err(|source| ModelError::Weights { file: weights_path, source })?;
-        Ok(ModelBundle { config, weights })
+        let latent_bank = match &config.latent_bank {
+            Some(record) => Some(load_latent_bank(dir, record, config.arch.latent_dim)?),
+            None => None,
+        };
+        Ok(ModelBundle { config, weights, latent_bank })
+    }
+
+    /// A bundle of weights without a latent bank: it samples N(0, I).
+    pub fn new(config: ModelConfig, weights: NamedTensors) -> ModelBundle {
+        ModelBundle { config: ModelConfig { latent_bank: None, ..config }, weights, latent_bank: None }
+    }
+
+    /// Adds (or replaces) the latent bank, and says so in the config.
+    pub fn with_latent_bank(mut self, bank: LatentBank, frames: String) -> ModelBundle {
+        self.config.latent_bank = Some(LatentBankRecord { file: LATENT_BANK_FILE.into(), entries: bank.entries(), frames });
+        self.latent_bank = Some(bank);
+        self
     }
 
     pub fn save(&self, dir: &Path) -> Result<(), ModelError> {
@@ -130,8 +162,28 @@ impl ModelBundle {
         let text = serde_json::to_string_pretty(&self.config).expect("a config always serialises");
         std::fs::write(&config_path, text + "\n").map_err(|e| ModelError::File { file: config_path, reason: e.to_string() })?;
         let weights_path = dir.join(WEIGHTS_FILE);
-        weights::save_safetensors(&self.weights, &weights_path).map_err(|source| ModelError::Weights { file: weights_path, source })
+        weights::save_safetensors(&self.weights, &weights_path).map_err(|source| ModelError::Weights { file: weights_path, source })?;
+        let bank_path = dir.join(LATENT_BANK_FILE);
+        match &self.latent_bank {
+            Some(bank) => weights::save_safetensors(&bank.to_tensors(), &bank_path).map_err(|source| ModelError::Weights { file: bank_path, source }),
+            // a bank left from an earlier model in this directory would not be read, but would mislead
+            None if bank_path.exists() => std::fs::remove_file(&bank_path).map_err(|e| ModelError::File { file: bank_path, reason: e.to_string() }),
+            None => Ok(()),
+        }
     }
+}
+
+fn load_latent_bank(dir: &Path, record: &LatentBankRecord, latent_dim: usize) -> Result<LatentBank, ModelError> {
+    // the file name is ours, not the config's: a config cannot point outside its directory
+    let path = dir.join(LATENT_BANK_FILE);
+    if record.file != LATENT_BANK_FILE {
+        return Err(ModelError::File { file: dir.join(CONFIG_FILE), reason: format!("latent_bank.file is {:?}, this build reads {LATENT_BANK_FILE:?}", record.file) });
+    }
+    if !path.is_file() {
+        return Err(ModelError::File { file: path, reason: "missing (config.json's latent_bank names it)".into() });
+    }
+    let tensors = weights::load_safetensors(&path).map_err(|source| ModelError::Weights { file: path.clone(), source })?;
+    LatentBank::from_tensors(&tensors, latent_dim, record.entries).map_err(|reason| ModelError::File { file: path, reason })
 }
 
 fn read_config(path: &Path) -> Result<ModelConfig, ModelError> {
@@ -161,4 +213,26 @@ fn check_config(c: &ModelConfig) -> Result<(), String> {
         s.condition.check_layout(&condition::GROUPS).map_err(|e| format!("scalers.condition: {e}"))?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_bank_is_saved_beside_the_weights_and_read_back_and_a_stale_one_removed() {
+        let dir = std::env::temp_dir().join(format!("gpg_bundle_bank_{}", std::process::id()));
+        let bank = LatentBank::from_encoder_output(&vec![0.25; 2 * 64 * 5], 64);
+        let with = crate::ros::synthetic::synthetic_bundle(1).with_latent_bank(bank.clone(), "five frames".into());
+        with.save(&dir).unwrap();
+        let loaded = ModelBundle::load(&dir).unwrap();
+        assert_eq!(loaded.latent_bank.as_ref(), Some(&bank));
+        assert_eq!(loaded.config.latent_bank.as_ref().map(|r| (r.entries, r.frames.as_str())), Some((5, "five frames")));
+        // the same directory rewritten with a bank-less model: no bank file is left to mislead
+        crate::ros::synthetic::synthetic_bundle(1).save(&dir).unwrap();
+        assert!(!dir.join(LATENT_BANK_FILE).exists());
+        let loaded = ModelBundle::load(&dir).unwrap();
+        assert!(loaded.latent_bank.is_none() && loaded.config.latent_bank.is_none());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

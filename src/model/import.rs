@@ -180,6 +180,7 @@ impl Checkpoint {
             arch: self.arch,
             features: FeatureSpec::new(FeatureFrame::Camera),
             scalers: None,
+            latent_bank: None,
             provenance: Provenance {
                 source: "import-pth".into(),
                 training: Some(training),
@@ -187,7 +188,7 @@ impl Checkpoint {
                 ..Provenance::default()
             },
         };
-        ModelBundle { config, weights: self.weights }
+        ModelBundle::new(config, self.weights)
     }
 }
 

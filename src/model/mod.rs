@@ -7,6 +7,7 @@ pub mod fast;
 pub mod native;
 pub mod pool;
 pub mod import;
+pub mod latent_bank;
 pub mod pth;
 pub mod weights;
 
@@ -53,4 +54,17 @@ pub fn decoder_kernel(arch: &ArchSpec, w: &NamedTensors) -> fast::FastMlp {
 /// The encoder's kernel (its output is mean | log-variance).
 pub fn encoder_kernel(arch: &ArchSpec, w: &NamedTensors) -> fast::FastMlp {
     mlp_kernel(arch, "encoder", arch.encoder_linears().len(), w)
+}
+
+/// The latent bank of standardised training hands `[n, 114]` (with their standardised conditions
+/// `[n, 30]`, which only an encoder that sees the condition reads): one posterior per hand.
+pub fn encode_latent_bank(arch: &ArchSpec, w: &NamedTensors, hands_std: &[f32], conds_std: &[f32]) -> latent_bank::LatentBank {
+    let n = hands_std.len() / arch.hand_dim;
+    let input: Vec<f32> = match arch.encoder_sees_condition {
+        true => hands_std.chunks_exact(arch.hand_dim).zip(conds_std.chunks_exact(arch.condition_dim)).flat_map(|(h, c)| h.iter().chain(c)).copied().collect(),
+        false => hands_std.to_vec(),
+    };
+    let mut out = Vec::new();
+    encoder_kernel(arch, w).forward(&input, n, &mut fast::Scratch::default(), &mut out);
+    latent_bank::LatentBank::from_encoder_output(&out, arch.latent_dim)
 }

@@ -50,7 +50,6 @@ pub fn hands(model: &GraspModel, settings: &AnswerSettings, req: &Request, scrat
     let stamp = req.header.stamp;
     let sampled = model.sample(&req.condition.to_vector(), settings.seed, (stamp.sec, stamp.nanosec), settings.num_samples, settings.oversample, scratch);
     let grasps: Vec<HandGrasp> = sampled
-        .hands
         .iter()
         .enumerate()
         .map(|(i, s)| to_grasp(&in_convention(s, settings.convention), &settings.mano_betas, i as u32))

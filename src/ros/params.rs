@@ -104,7 +104,7 @@ pub struct NodeParams {
     /// Model directory, relative to the working directory unless absolute.
     pub model_path: PathBuf,
     pub num_samples: usize,
-    /// Prior draws per published grasp: num_samples representatives of num_samples x oversample
+    /// Draws per published grasp: num_samples representatives of num_samples x oversample
     /// draws (1: the draws themselves).
     pub oversample: usize,
     pub seed: u64,

@@ -27,9 +27,10 @@ pub fn synthetic_bundle(seed: u64) -> ModelBundle {
         arch,
         features: FeatureSpec::new(FeatureFrame::Object),
         scalers: Some(random_scalers(&mut rng)),
+        latent_bank: None,
         provenance: Provenance { source: "synthetic".into(), created_by: "grasp_pose_gen ros::synthetic".into(), ..Default::default() },
     };
-    ModelBundle { config, weights }
+    ModelBundle::new(config, weights)
 }
 
 pub fn synthetic_model(seed: u64) -> GraspModel {

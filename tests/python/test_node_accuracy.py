@@ -1,7 +1,7 @@
 """Replay accuracy through the node agrees with `grasp_pose_gen eval` on the same frames.
 
-Both draw each frame's latents from (seed, video stamp, sample index) (sampler::latents_for and
-sampler::video_stamp), so the node answers a replayed frame with the very samples eval scores; the
+Both draw each frame's latents from (seed, video stamp, sample index) (sampler::GraspModel::latents,
+from the model's latent bank, and sampler::video_stamp), so the node answers a replayed frame with the very samples eval scores; the
 MPJPE figures must then agree within 1 mm (the requirement), and in fact to float rounding: the
 per-object figures are held to 0.001 mm, which also catches replayed stamps that differ from eval's
 (other latents shift a per-object mean by a few hundredths of a millimetre even for a model whose

@@ -190,21 +190,28 @@ impl GraspModel {
         }
     }
 
-    /// `count` latents for one request, `[count, latent]`, a function of (seed, stamp) alone: the
-    /// standard normal draws of [`latents_for`], each turned into a draw of one bank entry's
-    /// Gaussian (the entry, too, from seed, stamp and draw index) when the model has a bank.
+    /// `count` latents for one request, `[count, latent]`, a function of (seed, stamp, count)
+    /// alone: the standard normal draws of [`latents_for`], each turned into a draw of one bank
+    /// entry's Gaussian when the model has a bank. The entries are stratified: the bank, in
+    /// training-row order (sequence by sequence), is cut into `count` equal strata, turned by an
+    /// offset drawn for the request, and draw `i` takes an entry at a random place in stratum `i`.
+    /// So a request's draws spread over the training sequences instead of repeating some and
+    /// missing others, and draw 0, like every draw, is equally likely to be any entry.
     ///
     /// Why a bank (`model::latent_bank`): held-out best-of-16 of the previous default model was
     /// 14.2 mm from N(0, I) and 13.1 mm from its bank (16.6 -> 15.7, 16.1 -> 15.2 and 18.1 -> 16.7 mm
     /// with models of three more synthetic sets); with the kept epoch chosen by bank samples too,
-    /// 12.5, 15.7, 14.9 and 16.3 mm (the default model: 13.9 mm from N(0, I)).
+    /// 12.5, 15.7, 14.9 and 16.3 mm (the default model: 13.9 mm from N(0, I)). Stratified, 12.4,
+    /// 15.6, 14.8 and 16.3 mm (12.9 instead of 14.3 mm for the default model's 16 draws alone).
     pub fn latents(&self, seed: u64, stamp: (i32, u32), count: usize) -> Vec<f32> {
         let dim = self.latent_dim();
         let mut latents = latents_for(seed, stamp.0, stamp.1, count, dim);
         if let Some(bank) = &self.latent_bank {
+            let words = |more: &[u64]| -> u64 { mix(&[&[seed, stamp.0 as u32 as u64, stamp.1 as u64][..], more].concat()) };
+            let offset = unit_interval(words(&[BANK_OFFSET_WORD]));
             for (i, z) in latents.chunks_exact_mut(dim).enumerate() {
-                let entry = mix(&[seed, stamp.0 as u32 as u64, stamp.1 as u64, i as u64, BANK_ENTRY_WORD]) % bank.entries() as u64;
-                bank.draw_in_place(entry as usize, z);
+                let place = ((i as f64 + unit_interval(words(&[i as u64, BANK_ENTRY_WORD]))) / count as f64 + offset).fract();
+                bank.draw_in_place(((place * bank.entries() as f64) as usize).min(bank.entries() - 1), z);
             }
         }
         latents
@@ -218,12 +225,19 @@ impl GraspModel {
     }
 }
 
-/// Sets the hash that picks a draw's bank entry apart from the one that seeds its normal draw.
+/// Set the hashes that place a request's strata and a draw in its stratum apart from the one that
+/// seeds each normal draw.
 const BANK_ENTRY_WORD: u64 = 0xB4_4E_4B;
+const BANK_OFFSET_WORD: u64 = 0x0FF_5E7;
+
+/// A hash's top 53 bits as a number in [0, 1).
+fn unit_interval(hash: u64) -> f64 {
+    (hash >> 11) as f64 / (1u64 << 53) as f64
+}
 
 /// Draws per published grasp, by default (the node's `oversample`, `eval --oversample`): 2.
-/// Medoids of twice as many draws take held-out best-of-16 from 14.3 to 12.5 mm with the default
-/// model and its latent bank (16.6 -> 15.7 mm on a second synthetic set; 4 gives 12.35 mm), for
+/// Medoids of twice as many draws take held-out best-of-16 from 12.9 to 12.4 mm with the default
+/// model and its latent bank (16.0 -> 15.6 mm on a second synthetic set; 4 gives 12.3 mm), for
 /// about 0.2 ms more per answer of 16 on one core (`bench-node`, the previous model: p99 1.39
 /// against 1.16 ms). One sample is always a plain draw: nothing to choose among.
 pub const DEFAULT_OVERSAMPLE: usize = 2;
@@ -366,10 +380,15 @@ mod tests {
             let e = means.iter().position(|m| m.iter().zip(z).all(|(a, b)| (a - b).abs() < 1e-4)).expect("every latent lies at a bank entry");
             used[e] += 1;
         }
-        assert!(used.iter().all(|&n| n > 0), "30 draws use every entry: {used:?}");
+        // stratified: each entry's third of the strata, give or take the two strata the offset cuts
+        assert!(used.iter().all(|&n| (9..=11).contains(&n)), "30 draws, 10 per entry: {used:?}");
         assert_eq!(model.latents(5, (10, 20), 30), latents, "same seed and stamp, same latents");
         assert_ne!(model.latents(6, (10, 20), 30), latents);
-        assert_eq!(&model.latents(5, (10, 20), 3)[..], &latents[..3 * 64], "a draw does not depend on how many follow");
+        // draw 0 of a request is any entry, not always the first stratum's
+        let first_entries: std::collections::BTreeSet<usize> = (0..30)
+            .map(|sec| means.iter().position(|m| (m[0] - model.latents(5, (sec, 0), 4)[0]).abs() < 1e-4).unwrap())
+            .collect();
+        assert_eq!(first_entries.len(), 3, "draw 0 over 30 stamps: {first_entries:?}");
         // without the bank: the standard normal draws themselves
         let standard = model.with_standard_prior();
         assert_eq!(standard.latent_bank_entries(), 0);

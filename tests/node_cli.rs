@@ -8,7 +8,8 @@ use std::time::{Duration, Instant};
 
 use grasp_pose_gen::model::arch::ArchSpec;
 use grasp_pose_gen::model::weights::{expected_shapes, save_safetensors, HostTensor};
-use grasp_pose_gen::ros::synthetic::save_synthetic_model;
+use grasp_pose_gen::model::latent_bank::LatentBank;
+use grasp_pose_gen::ros::synthetic::{save_synthetic_model, synthetic_bundle};
 
 fn node_command(domain: u16, args: &[&str]) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_grasp_pose_gen"));
@@ -81,6 +82,18 @@ fn weights_of_another_architecture_are_named() {
     save_safetensors(&tensors, &dir.join("model.safetensors")).unwrap();
     let err = failing_start(170, &["-p", &format!("model_path:={}", dir.display())]);
     assert!(err.contains("model.safetensors"), "{err}");
+}
+
+#[test]
+fn a_damaged_latent_bank_is_named() {
+    let dir = TempDir::new("bank");
+    let bank = LatentBank::from_encoder_output(&vec![0.1; 2 * 64 * 4], 64);
+    synthetic_bundle(1).with_latent_bank(bank, "four frames".into()).save(&dir).unwrap();
+    let file = dir.join("latent_bank.safetensors");
+    let bytes = std::fs::read(&file).unwrap();
+    std::fs::write(&file, &bytes[..bytes.len() - 8]).unwrap();
+    let err = failing_start(170, &["-p", &format!("model_path:={}", dir.display())]);
+    assert!(err.contains(&file.display().to_string()), "{err}");
 }
 
 #[test]

@@ -210,8 +210,8 @@ impl GraspModel {
             let words = |more: &[u64]| -> u64 { mix(&[&[seed, stamp.0 as u32 as u64, stamp.1 as u64][..], more].concat()) };
             let offset = unit_interval(words(&[BANK_OFFSET_WORD]));
             for (i, z) in latents.chunks_exact_mut(dim).enumerate() {
-                let place = ((i as f64 + unit_interval(words(&[i as u64, BANK_ENTRY_WORD]))) / count as f64 + offset).fract();
-                bank.draw_in_place(((place * bank.entries() as f64) as usize).min(bank.entries() - 1), z);
+                let entry = bank.stratified_entry(i, count, offset, unit_interval(words(&[i as u64, BANK_ENTRY_WORD])));
+                bank.draw_in_place(entry, z);
             }
         }
         latents

@@ -60,6 +60,13 @@ impl LatentBank {
         }
     }
 
+    /// The entry of draw `draw` of `count` stratified draws: the bank cut into `count` equal
+    /// strata, turned by `offset`, and the entry at `place` within stratum `draw` (both in [0, 1)).
+    pub fn stratified_entry(&self, draw: usize, count: usize, offset: f64, place: f64) -> usize {
+        let at = ((draw as f64 + place) / count as f64 + offset).fract();
+        ((at * self.entries() as f64) as usize).min(self.entries() - 1)
+    }
+
     pub fn to_tensors(&self) -> NamedTensors {
         let shape = vec![self.entries(), self.dim];
         NamedTensors::from([
@@ -139,6 +146,17 @@ mod tests {
         let mut bad = t;
         bad.insert("extra".into(), HostTensor::new(vec![1], vec![0.0]));
         assert!(LatentBank::from_tensors(&bad, 2, 2).unwrap_err().contains("tensor extra"));
+    }
+
+    #[test]
+    fn stratified_entries_take_one_stratum_each() {
+        let bank = LatentBank::from_encoder_output(&vec![0.0; 2 * 2 * 10], 2);
+        let entries = |offset: f64, place: f64| -> Vec<usize> { (0..5).map(|d| bank.stratified_entry(d, 5, offset, place)).collect() };
+        assert_eq!(entries(0.0, 0.0), vec![0, 2, 4, 6, 8]);
+        assert_eq!(entries(0.0, 0.99), vec![1, 3, 5, 7, 9]);
+        // the offset turns the strata round the bank
+        assert_eq!(entries(0.5, 0.0), vec![5, 7, 9, 1, 3]);
+        assert_eq!(bank.stratified_entry(0, 1, 0.0, 0.999_999), 9, "never past the last entry");
     }
 
     #[test]

@@ -9,13 +9,11 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::data::prepared::{file_sha256, PreparedSet};
 use crate::data::split::{SplitKind, SplitPart, DEFAULT_SPLIT_SEED};
 use crate::eval::{evaluate_part, EvalReport};
-use crate::layout::{condition, hand};
 use crate::model::arch::{ArchSpec, DEFAULT_ARCH};
 use crate::model::bundle::{FeatureFrame, FeatureSpec, ModelBundle, ModelConfig, Provenance, FORMAT};
-use crate::model::encode_latent_bank;
-use crate::model::latent_bank::{bank_rows, MAX_BANK_ENTRIES};
+use crate::model::latent_bank::MAX_BANK_ENTRIES;
 use crate::sampler::{GraspModel, DEFAULT_OVERSAMPLE};
-use crate::train::{prepare_features, train, Augment, EngineKind, EpochMetrics, PreparedFeatures, TrainOptions, TrainingData, DEFAULT_COVERAGE_CANDIDATES};
+use crate::train::{prepare_features, train, training_bank, Augment, EngineKind, EpochMetrics, PreparedFeatures, TrainOptions, TrainingData, DEFAULT_COVERAGE_CANDIDATES};
 
 /// Train a CVAE on a prepared file (see `prepare`) and write DIR/config.json, DIR/model.safetensors,
 /// DIR/metrics.csv and DIR/training_curves.png. The weights of the epoch with the lowest validation
@@ -175,13 +173,10 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The bank of posteriors of (at most MAX_BANK_ENTRIES, evenly spaced) training frames as they
-/// are, not augmented, under the kept weights.
+/// The kept weights' bank of up to MAX_BANK_ENTRIES training frames, added to the bundle.
 fn with_latent_bank(bundle: ModelBundle, features: &PreparedFeatures) -> ModelBundle {
-    let rows = bank_rows(&features.split.train, MAX_BANK_ENTRIES);
-    let gather = |m: &[f32], dim: usize| -> Vec<f32> { rows.iter().flat_map(|&r| &m[r * dim..(r + 1) * dim]).copied().collect() };
-    let bank = encode_latent_bank(&bundle.config.arch, &bundle.weights, &gather(&features.hands, hand::DIM), &gather(&features.conds, condition::DIM));
-    let frames = format!("{} of the {} training frames, evenly spaced", rows.len(), features.split.train.len());
+    let (bank, train_frames) = training_bank(&bundle.config.arch, &bundle.weights, features, MAX_BANK_ENTRIES);
+    let frames = format!("{} of the {train_frames} training frames, evenly spaced", bank.entries());
     bundle.with_latent_bank(bank, frames)
 }
 

@@ -207,10 +207,10 @@ impl GraspModel {
         let dim = self.latent_dim();
         let mut latents = latents_for(seed, stamp.0, stamp.1, count, dim);
         if let Some(bank) = &self.latent_bank {
-            let words = |more: &[u64]| -> u64 { mix(&[&[seed, stamp.0 as u32 as u64, stamp.1 as u64][..], more].concat()) };
-            let offset = unit_interval(words(&[BANK_OFFSET_WORD]));
+            let (sec, nsec) = (stamp.0 as u32 as u64, stamp.1 as u64);
+            let offset = unit_interval(mix(&[seed, sec, nsec, BANK_OFFSET_WORD]));
             for (i, z) in latents.chunks_exact_mut(dim).enumerate() {
-                let entry = bank.stratified_entry(i, count, offset, unit_interval(words(&[i as u64, BANK_ENTRY_WORD])));
+                let entry = bank.stratified_entry(i, count, offset, unit_interval(mix(&[seed, sec, nsec, i as u64, BANK_ENTRY_WORD])));
                 bank.draw_in_place(entry, z);
             }
         }

@@ -47,10 +47,6 @@ impl LatentBank {
         self.means.len() / self.dim
     }
 
-    pub fn dim(&self) -> usize {
-        self.dim
-    }
-
     /// Turns a standard normal draw `eps` into a draw of entry `entry`'s Gaussian, in place.
     pub fn draw_in_place(&self, entry: usize, eps: &mut [f32]) {
         assert_eq!(eps.len(), self.dim);

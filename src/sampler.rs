@@ -198,7 +198,8 @@ impl GraspModel {
     /// So a request's draws spread over the training sequences instead of repeating some and
     /// missing others, and draw 0, like every draw, is equally likely to be any entry.
     ///
-    /// Why a bank (`model::latent_bank`): held-out best-of-16 of the previous default model was
+    /// Why a bank (`model::latent_bank`), measured with the earlier 20/10/10 sequence split:
+    /// held-out best-of-16 of the default model of then was
     /// 14.2 mm from N(0, I) and 13.1 mm from its bank (16.6 -> 15.7, 16.1 -> 15.2 and 18.1 -> 16.7 mm
     /// with models of three more synthetic sets); with the kept epoch chosen by bank samples too,
     /// 12.5, 15.7, 14.9 and 16.3 mm (the default model: 13.9 mm from N(0, I)). Stratified, 12.4,
@@ -236,8 +237,9 @@ fn unit_interval(hash: u64) -> f64 {
 }
 
 /// Draws per published grasp, by default (the node's `oversample`, `eval --oversample`): 2.
-/// Medoids of twice as many draws take held-out best-of-16 from 12.9 to 12.4 mm with the default
-/// model and its latent bank (16.0 -> 15.6 mm on a second synthetic set; 4 gives 12.3 mm), for
+/// Medoids of twice as many draws take held-out best-of-16 from 13.4 to 12.8 mm with the default
+/// model and its latent bank (4 gives 12.7 mm; with the earlier 20/10/10 split, 12.9 -> 12.4 mm,
+/// and 16.0 -> 15.6 mm on a second synthetic set), for
 /// about 0.2 ms more per answer of 16 on one core (`bench-node`, the previous model: p99 1.39
 /// against 1.16 ms). One sample is always a plain draw: nothing to choose among.
 pub const DEFAULT_OVERSAMPLE: usize = 2;

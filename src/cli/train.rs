@@ -40,8 +40,8 @@ pub struct TrainArgs {
     /// Weight of the KL term.
     #[arg(long, default_value_t = 1.0)]
     pub beta: f64,
-    /// `sequences` holds out whole sequences (60/20/20 within each object); `frames` is the
-    /// dissertation's random 60/20/20 of frames.
+    /// `sequences` holds out whole sequences (60/20/20 of them, spread over the objects, every
+    /// held-out object also in training); `frames` is the dissertation's random 60/20/20 of frames.
     #[arg(long, value_enum, default_value_t = SplitKind::Sequences)]
     pub split: SplitKind,
     #[arg(long, default_value_t = DEFAULT_SPLIT_SEED)]

@@ -1,8 +1,8 @@
 //! Train/validation/test splits, recorded in the model so `eval` scores the part training never saw.
 //!
-//! `sequences` (default) holds out whole video sequences, stratified by object so that every held-out
-//! sequence shows an object the model has seen in other sequences: the error then says how the model
-//! does on a new scene (BRIEF.md, flaw 2). `frames` is the dissertation's random 60/20/20 of frames.
+//! `sequences` (default) holds out whole video sequences, 60/20/20 of them, spread over the objects
+//! so that every held-out sequence shows an object the model has seen in other sequences: the error
+//! then says how the model does on a new scene (BRIEF.md, flaw 2). `frames` is the dissertation's random 60/20/20 of frames.
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -130,28 +130,32 @@ fn frames_split(n: usize, seed: u64) -> Split {
     split
 }
 
-/// Sequences per part, 60/20/20 within each object. An object with 2 sequences gives one to test;
-/// one with a single sequence keeps it for training. If that leaves no test sequence at all (a tiny
-/// set), the split falls back to 60/20/20 over all sequences.
+/// Share of all sequences in each held-out part (test, validation): 60/20/20 of sequences.
+const HELD_OUT_SHARE: f64 = 0.2;
+
+/// Sequences per part: 60/20/20 of all sequences (a fifth of them, rounded, in each held-out part),
+/// spread over the objects in proportion to their sequences, and never an object's last
+/// sequence, so that every held-out sequence shows an object that training has seen. With 4
+/// sequences of each of 10 objects that is 24/8/8: 8 objects give one sequence to test, 8 one to
+/// validation (a split within each object would round to 2/1/1, 20/10/10). If no object can spare
+/// a sequence (a tiny set), the split falls back to 60/20/20 over all sequences.
 fn sequence_parts(seed: u64, sequences: &[&str], objects: &[&str]) -> (Vec<String>, Vec<String>, Vec<String>) {
     let mut by_object: BTreeMap<&str, BTreeSet<&str>> = BTreeMap::new();
     for (s, o) in sequences.iter().zip(objects) {
         by_object.entry(o).or_default().insert(s);
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut per_object: Vec<Vec<&str>> = by_object.values().map(|seqs| seqs.iter().copied().collect()).collect();
+    per_object.iter_mut().for_each(|seqs| seqs.shuffle(&mut rng));
+    let sizes: Vec<usize> = per_object.iter().map(Vec::len).collect();
+    let wanted = (sizes.iter().sum::<usize>() as f64 * HELD_OUT_SHARE).round() as usize;
+    let n_test = held_out_counts(&sizes, &vec![0; sizes.len()], wanted, &mut rng);
+    let n_val = held_out_counts(&sizes, &n_test, wanted, &mut rng);
     let (mut train, mut val, mut test) = (vec![], vec![], vec![]);
-    for seqs in by_object.values() {
-        let mut seqs: Vec<&str> = seqs.iter().copied().collect();
-        seqs.shuffle(&mut rng);
-        let n = seqs.len();
-        let held = |f: f64| if n >= 3 { ((n as f64 * f).round() as usize).max(1) } else { 0 };
-        let (n_test, n_val) = match n {
-            2 => (1, 0),
-            _ => (held(0.2), held(0.2)),
-        };
-        test.extend(seqs[..n_test].iter().map(|s| s.to_string()));
-        val.extend(seqs[n_test..n_test + n_val].iter().map(|s| s.to_string()));
-        train.extend(seqs[n_test + n_val..].iter().map(|s| s.to_string()));
+    for ((seqs, &t), &v) in per_object.iter().zip(&n_test).zip(&n_val) {
+        test.extend(seqs[..t].iter().map(|s| s.to_string()));
+        val.extend(seqs[t..t + v].iter().map(|s| s.to_string()));
+        train.extend(seqs[t + v..].iter().map(|s| s.to_string()));
     }
     if test.is_empty() {
         let mut all: Vec<String> = by_object.values().flatten().map(|s| s.to_string()).collect();
@@ -165,6 +169,33 @@ fn sequence_parts(seed: u64, sequences: &[&str], objects: &[&str]) -> (Vec<Strin
         part.sort();
     }
     (train, val, test)
+}
+
+/// How many sequences each object gives to a held-out part of `wanted` sequences, given the
+/// sequences `sizes` of each object and those it has already `held` out: the whole part of each
+/// object's share (HELD_OUT_SHARE of its sequences), then one more each in order of the largest
+/// remainder, ties in a seeded random order, never taking an object's last training sequence.
+fn held_out_counts(sizes: &[usize], held: &[usize], wanted: usize, rng: &mut ChaCha8Rng) -> Vec<usize> {
+    let spare = |o: usize| sizes[o].saturating_sub(1 + held[o]);
+    let share = |o: usize| sizes[o] as f64 * HELD_OUT_SHARE;
+    let mut counts: Vec<usize> = (0..sizes.len()).map(|o| (share(o).floor() as usize).min(spare(o))).collect();
+    let mut order: Vec<usize> = (0..sizes.len()).collect();
+    order.shuffle(rng);
+    order.sort_by(|&a, &b| (share(b) - counts[b] as f64).total_cmp(&(share(a) - counts[a] as f64)));
+    let mut left = wanted.saturating_sub(counts.iter().sum());
+    while left > 0 {
+        let before = left;
+        for &o in &order {
+            if left > 0 && counts[o] < spare(o) {
+                counts[o] += 1;
+                left -= 1;
+            }
+        }
+        if left == before {
+            break; // no object can spare another sequence
+        }
+    }
+    counts
 }
 
 #[cfg(test)]
@@ -197,11 +228,40 @@ mod tests {
         let seqs_of = |rows: &[usize]| rows.iter().map(|&i| s[i].clone()).collect::<BTreeSet<_>>();
         assert!(seqs_of(&split.train).is_disjoint(&seqs_of(&split.test)));
         assert!(seqs_of(&split.val).is_disjoint(&seqs_of(&split.test)));
-        assert_eq!(record.test_sequences.len(), 10);
-        // every test object also appears in training
+        // 60/20/20 of the 40 sequences, no object giving more than one to a held-out part
+        assert_eq!((record.train_sequences.len(), record.val_sequences.len(), record.test_sequences.len()), (24, 8, 8));
         let objs_of = |rows: &[usize]| rows.iter().map(|&i| o[i].clone()).collect::<BTreeSet<_>>();
+        assert_eq!(objs_of(&split.test).len(), 8);
+        assert_eq!(objs_of(&split.val).len(), 8);
+        // every held-out object also appears in training
         assert!(objs_of(&split.test).is_subset(&objs_of(&split.train)));
+        assert!(objs_of(&split.val).is_subset(&objs_of(&split.train)));
         assert_eq!(rebuild(&record, &refs(&s)).unwrap(), split);
+        // seeded: the same seed gives the same split, another seed another
+        assert_eq!(make_split(SplitKind::Sequences, 42, &refs(&s), &refs(&o)).1, record);
+        assert_ne!(make_split(SplitKind::Sequences, 7, &refs(&s), &refs(&o)).1, record);
+    }
+
+    #[test]
+    fn held_out_sequences_follow_the_objects_sizes_and_spare_their_last() {
+        // HO-3D-like: objects with 11, 5, 3, 2 and 1 sequences (22 in all: 4 held out per part)
+        let sizes = [11, 5, 3, 2, 1];
+        let mut s = vec![];
+        let mut o = vec![];
+        for (obj, &n) in sizes.iter().enumerate() {
+            for seq in 0..n {
+                s.push(format!("S{obj}_{seq}"));
+                o.push(format!("obj{obj}"));
+            }
+        }
+        let (_, record) = make_split(SplitKind::Sequences, 42, &refs(&s), &refs(&o));
+        assert_eq!((record.train_sequences.len(), record.val_sequences.len(), record.test_sequences.len()), (14, 4, 4));
+        let count = |list: &[String], obj: usize| list.iter().filter(|n| n.starts_with(&format!("S{obj}_"))).count();
+        // the largest object holds out its whole share (2.2 -> 2) in each part
+        assert_eq!((count(&record.test_sequences, 0), count(&record.val_sequences, 0)), (2, 2));
+        for obj in 0..sizes.len() {
+            assert!(count(&record.train_sequences, obj) >= 1, "object {obj} kept no training sequence: {record:?}");
+        }
     }
 
     #[test]

@@ -11,7 +11,7 @@
     num_samples: 16
     # > 1: the num_samples grasps are representatives (k-medoids of their joints) of
     # num_samples x oversample draws, which cover the ways of holding the object more evenly
-    # than the draws alone (held-out best-of-16 13.4 mm -> 12.8 mm at 2, 12.7 mm at 4), at the
+    # than the draws alone (held-out best-of-16 13.2 mm -> 12.7 mm at 2, 12.6 mm at 4), at the
     # cost of decoding that many more (about +0.2 ms per answer of 16 at 2, +1 ms at 4).
     # 1: the draws themselves. Sample 0 is always draw 0 (and a single sample is one draw).
     oversample: 2

@@ -237,8 +237,8 @@ fn unit_interval(hash: u64) -> f64 {
 }
 
 /// Draws per published grasp, by default (the node's `oversample`, `eval --oversample`): 2.
-/// Medoids of twice as many draws take held-out best-of-16 from 13.4 to 12.8 mm with the default
-/// model and its latent bank (4 gives 12.7 mm; with the earlier 20/10/10 split, 12.9 -> 12.4 mm,
+/// Medoids of twice as many draws take held-out best-of-16 from 13.2 to 12.7 mm with the default
+/// model and its latent bank (4 gives 12.6 mm; with the earlier 20/10/10 split, 12.9 -> 12.4 mm,
 /// and 16.0 -> 15.6 mm on a second synthetic set), for
 /// about 0.2 ms more per answer of 16 on one core (`bench-node`, the previous model: p99 1.39
 /// against 1.16 ms). One sample is always a plain draw: nothing to choose among.

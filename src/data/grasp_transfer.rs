@@ -70,7 +70,7 @@ struct Grip {
 impl Grip {
     fn of(hand_vec: &[f32], h: HalfExtents) -> Grip {
         let palm = palm_centre(hand_vec);
-        let held_axis = held_axis(palm, h);
+        let held_axis = held_axis(hand_vec, h);
         // from the wrist to the middle finger's knuckle, across the face
         let mut pointing = joint(hand_vec, 4) - joint(hand_vec, 0);
         pointing[held_axis] = 0.0;
@@ -173,9 +173,19 @@ fn palm_centre(hand_vec: &[f32]) -> Vector3<f64> {
     PALM.iter().map(|&j| joint(hand_vec, j)).sum::<Vector3<f64>>() / PALM.len() as f64
 }
 
-/// The axis of the box face a hand holds: the one its palm is farthest out on, relative to the box.
-fn held_axis(palm: Vector3<f64>, h: HalfExtents) -> usize {
-    (0..3).max_by(|&a, &b| (palm[a].abs() / h[a]).total_cmp(&(palm[b].abs() / h[b]))).expect("three axes")
+/// The axis of the box face a hand holds: the one its palm faces, the box axis most nearly along
+/// the palm's normal (the plane of the wrist and the index and little fingers' knuckles; either
+/// hand, either side). Where the palm lies relative to the box is no guide on a thin box: a palm on
+/// the 1.4 cm face of the scissors' box sticks out past that face's edges by more than it stands
+/// off the face, so every scissors grasp of the README's synthetic sets was taken for one of the
+/// thin face's, and moved onto other boxes along the wrong axis (36 mm off at the wrist). A hand
+/// whose wrist and knuckles span no plane (no normal) falls back to that rule.
+fn held_axis(hand_vec: &[f32], h: HalfExtents) -> usize {
+    let wrist = joint(hand_vec, 0);
+    let normal = (joint(hand_vec, 1) - wrist).cross(&(joint(hand_vec, 7) - wrist));
+    let palm = palm_centre(hand_vec);
+    let score = |a: usize| if normal.norm() > 1e-12 { normal[a].abs() } else { palm[a].abs() / h[a] };
+    (0..3).max_by(|&a, &b| score(a).total_cmp(&score(b))).expect("three axes")
 }
 
 fn joint(hand_vec: &[f32], j: usize) -> Vector3<f64> {
@@ -386,9 +396,23 @@ mod tests {
     #[test]
     fn the_test_hand_is_consistent_and_holds_the_plus_y_face() {
         let (hand, h) = hand_on_box();
-        assert_eq!(held_axis(palm_centre(&hand), h), 1);
+        assert_eq!(held_axis(&hand, h), 1);
         let tips = FINGER_CHAINS.map(|c| signed_distance(&joint(&hand, c[3]), h));
         assert!(tips[..4].iter().all(|&d| (0.0..0.015).contains(&d)), "every fingertip near the box: {tips:?}");
+    }
+
+    #[test]
+    fn the_held_face_is_the_one_the_palm_faces_even_on_a_thin_box() {
+        // the same hand on a box only 14 mm long under the fingers: its palm centre sticks out past
+        // that box's +x end (12 mm out of 7) further, relative to the box, than above its +y face
+        let (hand, h) = hand_on_box();
+        let thin = [0.007, h[1], h[2]];
+        assert!(palm_centre(&hand)[0] / thin[0] > palm_centre(&hand)[1] / thin[1]);
+        // onto a box as thick under the palm: nothing to shift along the palm's normal, and no
+        // slide (flat placement), so the wrist stays where it is; taken for the x face's, the hand
+        // would move 23 mm along x
+        let moved = move_to_box(&hand, thin, h, &FacePlacement::flat());
+        assert!((joint(&moved, 0) - joint(&hand, 0)).norm() < 1e-6, "wrist moved to {:?}", joint(&moved, 0));
     }
 
     #[test]

@@ -178,14 +178,16 @@ fn palm_centre(hand_vec: &[f32]) -> Vector3<f64> {
 /// hand, either side). Where the palm lies relative to the box is no guide on a thin box: a palm on
 /// the 1.4 cm face of the scissors' box sticks out past that face's edges by more than it stands
 /// off the face, so every scissors grasp of the README's synthetic sets was taken for one of the
-/// thin face's, and moved onto other boxes along the wrong axis (36 mm off at the wrist). A hand
+/// thin face's, and moved onto other boxes along the wrong axis (37 mm off at the wrist). A hand
 /// whose wrist and knuckles span no plane (no normal) falls back to that rule.
 fn held_axis(hand_vec: &[f32], h: HalfExtents) -> usize {
     let wrist = joint(hand_vec, 0);
     let normal = (joint(hand_vec, 1) - wrist).cross(&(joint(hand_vec, 7) - wrist));
-    let palm = palm_centre(hand_vec);
-    let score = |a: usize| if normal.norm() > 1e-12 { normal[a].abs() } else { palm[a].abs() / h[a] };
-    (0..3).max_by(|&a, &b| score(a).total_cmp(&score(b))).expect("three axes")
+    let score: Vector3<f64> = match normal.norm() > 1e-12 {
+        true => normal.abs(),
+        false => palm_centre(hand_vec).abs().component_div(&Vector3::from(h)),
+    };
+    score.imax()
 }
 
 fn joint(hand_vec: &[f32], j: usize) -> Vector3<f64> {

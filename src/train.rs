@@ -13,7 +13,7 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::Serialize;
 
 use crate::data::features::matrices_in_frame;
-use crate::data::grasp_transfer::{self, FacePlacement};
+use crate::data::grasp_transfer::{self, half_extents, FacePlacement};
 use crate::data::scaler::LayoutScaler;
 use crate::data::split::{make_split, Split, SplitKind, SplitRecord};
 use crate::eval::mpjpe_mm;
@@ -148,15 +148,6 @@ const RESIZE_JITTER: f64 = 0.1;
 /// two synthetic sets (held-out best-of-16, oversample 2), uniform choice gave 15.6 / 18.5 mm, and
 /// 0.5 / 1 / 2 gave 15.1 / 18.4, 15.6 / 17.5 and 15.1 / 17.6 mm (noise about 0.5 to 1 mm).
 const RESIZE_SIMILARITY: f64 = 2.0;
-
-/// Half extents of a box given by its corners in the box frame.
-fn half_extents(cond: &[f32]) -> [f64; 3] {
-    let mut h = [0f64; 3];
-    for corner in cond[condition::CORNERS.range()].chunks_exact(3) {
-        (0..3).for_each(|i| h[i] = h[i].max(corner[i].abs() as f64));
-    }
-    h.map(|v| v.max(1e-4))
-}
 
 /// On-the-fly `ResizedBoxes` augmentation: the raw box-frame rows and the training boxes.
 pub struct BoxResizer {

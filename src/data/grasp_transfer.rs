@@ -16,18 +16,30 @@
 //!
 //! What this buys, measured apart from any model: for each held-out sequence, 16 hands drawn from
 //! the moved training grasps, best-of-16 MPJPE against its frames (what a model that sampled the
-//! augmented training set perfectly would get). On two synthetic sets of the README (seeds 1 and 7):
-//! step 1 alone 19.3 / 19.8 mm, steps 1 and 3 16.3 / 18.1 mm, all three 15.2 / 16.5 mm; the
-//! generator's own placement and finger rule on the new box, the best any move could do, 12.7 /
-//! 14.3 mm.
+//! augmented training set perfectly would get). On two synthetic sets of the README (seeds 1 and 7),
+//! with the earlier 20/10/10 split and held-face rule: step 1 alone 19.3 / 19.8 mm, steps 1 and 3
+//! 16.3 / 18.1 mm, all three 15.2 / 16.5 mm; the generator's own placement and finger rule on the
+//! new box, the best any move could do, 12.7 / 14.3 mm. With the present split and rule,
+//! `examples/augmentation_ceiling.rs` gets 13.1 / 15.9 mm for 16 hands, one per stratum of the
+//! training rows, and 11.9 / 14.8 mm for the 16 k-medoids of all of them.
 
 use nalgebra::{Rotation3, Unit, Vector3};
 
 use crate::geometry::{axis_angle_to_rotation, rotation_to_axis_angle, transform_hand, RigidTransform};
-use crate::layout::{hand, FINGER_CHAINS, NUM_JOINTS};
+use crate::layout::{condition, hand, FINGER_CHAINS, NUM_JOINTS};
 
 /// Half extents (m) of an axis-aligned box centred at the origin.
 pub type HalfExtents = [f64; 3];
+
+/// Half extents of the box of a raw condition in the box frame (its corners' largest coordinates;
+/// at least 0.1 mm, so that no ratio of sizes divides by zero).
+pub fn half_extents(cond: &[f32]) -> HalfExtents {
+    let mut h = [0f64; 3];
+    for corner in cond[condition::CORNERS.range()].chunks_exact(3) {
+        (0..3).for_each(|i| h[i] = h[i].max(corner[i].abs() as f64));
+    }
+    h.map(|v| v.max(1e-4))
+}
 
 /// Fingers whose tip lies farther than this from the source box (m) did not hold it, and are left.
 const CONTACT_REACH: f64 = 0.025;

@@ -1,5 +1,5 @@
-//! train, eval and generate run as a user runs them: the built binary on the committed synthetic
-//! HO-3D-format fixture, prepared by `prepare`.
+//! train, eval, generate and bench run as a user runs them: the built binary on the committed
+//! synthetic HO-3D-format fixture, prepared by `prepare`, and on the shipped model.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -188,6 +188,9 @@ fn bad_arguments_and_files_are_clear_errors() {
         (vec!["train", "--data", "/nonexistent.safetensors", "--out", "/tmp/x"], "/nonexistent.safetensors"),
         (vec!["train", "--data", &data, "--out", "/tmp/x", "--arch", "cvae_99"], "cvae_99"),
         (vec!["generate", "--model", "/nonexistent/model", "--obj-trans", "0,0", "--obj-rot", "0,0,0", "--corners", "0"], "obj-trans"),
+        (vec!["bench", "--threads", "0"], "--threads"),
+        (vec!["bench", "--batches", "16,0"], "--batches"),
+        (vec!["bench", "--model", "/nonexistent/model"], "/nonexistent/model"),
     ];
     for (args, named) in cases {
         let out = run(&args);
@@ -196,4 +199,43 @@ fn bad_arguments_and_files_are_clear_errors() {
         assert!(stderr.starts_with("error: ") && stderr.contains(named), "{args:?}: {stderr}");
         assert!(!stderr.contains("panicked"), "{stderr}");
     }
+}
+
+fn bench_json(args: &[&str]) -> Json {
+    let mut all = vec!["bench", "--json", "--threads", "1"];
+    all.extend_from_slice(args);
+    serde_json::from_str(&ok(&all)).expect("bench --json prints JSON")
+}
+
+/// (threads, batch) of each decode figure, and checks that each is a latency (a measurement, so
+/// only its shape is asserted: positive, finite, p50 at most p99).
+fn decode_cases(j: &Json) -> Vec<(u64, u64)> {
+    let figures = j["decode"].as_array().unwrap_or_else(|| panic!("no decode figures in {j}"));
+    for f in figures {
+        let (p50, p99) = (num(f, "p50_us"), num(f, "p99_us"));
+        assert!(p50 > 0.0 && p50 <= p99 && p99.is_finite(), "{f}");
+    }
+    figures.iter().map(|f| (f["threads"].as_u64().unwrap(), f["batch"].as_u64().unwrap())).collect()
+}
+
+#[test]
+fn bench_measures_the_batches_and_threads_asked_for_and_trains_with_both_engines() {
+    let j = bench_json(&["--batches", "1,16"]);
+    assert_eq!(j["model"], "cvae_02_3", "random weights of the default architecture");
+    assert_eq!(decode_cases(&j), [(1, 1), (1, 16)]);
+    let training = j["training"].as_array().unwrap_or_else(|| panic!("no training figures in {j}"));
+    let engines: Vec<&str> = training.iter().map(|t| t["engine"].as_str().unwrap()).collect();
+    assert_eq!(engines, ["native", "candle"]);
+    for t in training {
+        assert!(num(t, "samples_per_s") > 0.0 && t["threads"] == 1 && t["batch"] == 64, "{t}");
+    }
+}
+
+#[test]
+fn bench_decodes_with_the_shipped_model() {
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default").display().to_string();
+    let j = bench_json(&["--no-training", "--batches", "1", "--model", &shipped]);
+    assert_eq!(j["model"], "cvae_02_3");
+    assert_eq!(decode_cases(&j), [(1, 1)]);
+    assert_eq!(j["training"].as_array().map(Vec::len), Some(0), "--no-training measures no training");
 }

@@ -57,8 +57,9 @@ impl Sums {
     }
 }
 
-fn best_of(truth: &[f32], candidates: impl Iterator<Item = usize>, moved: &[HandSample]) -> f64 {
-    candidates.map(|c| mpjpe_mm(&moved[c].joints, truth, false)).fold(f64::INFINITY, f64::min)
+/// The smallest of `distances` at the indices `candidates`.
+fn best_of(distances: &[f64], candidates: impl Iterator<Item = usize>) -> f64 {
+    candidates.map(|c| distances[c]).fold(f64::INFINITY, f64::min)
 }
 
 fn main() -> std::process::ExitCode {
@@ -102,10 +103,11 @@ fn run() -> anyhow::Result<()> {
         let draws: Vec<Vec<usize>> = (0..STRATIFIED_DRAWS).map(|_| (0..SAMPLES).map(|k| k * stratum + rng.gen_range(0..stratum.max(1))).collect()).collect();
         let mut sums = Sums { frames: frames.len(), ..Sums::default() };
         for &f in &frames {
-            let truth = &rows[f].0;
-            sums.nearest += best_of(truth, 0..moved.len(), &moved);
-            sums.medoids += best_of(truth, medoids.iter().copied(), &moved);
-            sums.stratified += draws.iter().map(|d| best_of(truth, d.iter().copied(), &moved)).sum::<f64>() / STRATIFIED_DRAWS as f64;
+            // each moved hand's distance to this frame once; the three figures pick among them
+            let distances: Vec<f64> = moved.iter().map(|m| mpjpe_mm(&m.joints, &rows[f].0, false)).collect();
+            sums.nearest += best_of(&distances, 0..moved.len());
+            sums.medoids += best_of(&distances, medoids.iter().copied());
+            sums.stratified += draws.iter().map(|d| best_of(&distances, d.iter().copied())).sum::<f64>() / STRATIFIED_DRAWS as f64;
         }
         println!("{sequence:<8} {:<22} {}", set.frames[first].object, sums.line());
         total.add(&sums);

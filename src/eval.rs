@@ -199,7 +199,7 @@ pub fn evaluate_part(model: &GraspModel, set: &PreparedSet, part: SplitPart, k: 
         (Some(Ok(split)), _) => split,
         // every frame, of a file the split does not fit: no training part to take a baseline from
         (_, SplitPart::All) => Split::default(),
-        (Some(Err(e)), _) => return Err(e),
+        (Some(Err(e)), _) => return Err(e.to_string()),
         (None, _) => return Err("the model records no split (an imported checkpoint?): use --split all".into()),
     };
     let rows = split.part(part, set.len());

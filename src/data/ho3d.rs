@@ -107,11 +107,20 @@ pub enum Ho3dError {
     #[error("{}: cannot read the list: {source}", path.display())]
     ListUnreadable { path: PathBuf, source: std::io::Error },
     #[error("{}: line {line}: {reason}", path.display())]
-    MalformedLine { path: PathBuf, line: usize, reason: String },
+    MalformedLine { path: PathBuf, line: usize, reason: LineError },
     #[error("{}: lists no frames", .0.display())]
     EmptyList(PathBuf),
     #[error("{0} (pass --skip-bad to skip such frames and go on)")]
     BadFrame(#[source] FrameError),
+}
+
+/// What is wrong with one line of a list file.
+#[derive(Debug, thiserror::Error)]
+pub enum LineError {
+    #[error("{0:?} is not SEQ/FRAME (e.g. ABF10/0000)")]
+    NotAnEntry(String),
+    #[error("{entry} repeats line {first}")]
+    Repeated { entry: String, first: usize },
 }
 
 /// The needed keys, with the shapes accepted for each and the element count they hold.
@@ -157,14 +166,14 @@ pub fn read_list(path: &Path) -> Result<Vec<ListEntry>, Ho3dError> {
     let mut seen: HashMap<(String, String), usize> = HashMap::new();
     for (k, raw) in text.lines().enumerate() {
         let line = k + 1;
-        let bad = |reason: String| Ho3dError::MalformedLine { path: path.to_path_buf(), line, reason };
+        let bad = |reason: LineError| Ho3dError::MalformedLine { path: path.to_path_buf(), line, reason };
         let trimmed = raw.trim();
         if trimmed.is_empty() {
             continue;
         }
         let (sequence, frame) = parse_entry(trimmed).map_err(bad)?;
         if let Some(first) = seen.insert((sequence.clone(), frame.clone()), line) {
-            return Err(bad(format!("{sequence}/{frame} repeats line {first}")));
+            return Err(bad(LineError::Repeated { entry: format!("{sequence}/{frame}"), first }));
         }
         entries.push(ListEntry { sequence, frame, line });
     }
@@ -175,8 +184,8 @@ pub fn read_list(path: &Path) -> Result<Vec<ListEntry>, Ho3dError> {
 }
 
 /// `SEQ/FRAME`: two non-empty names of letters, digits, `_`, `-` or `.` (but not `.` or `..`).
-fn parse_entry(text: &str) -> Result<(String, String), String> {
-    let expected = || format!("{text:?} is not SEQ/FRAME (e.g. ABF10/0000)");
+fn parse_entry(text: &str) -> Result<(String, String), LineError> {
+    let expected = || LineError::NotAnEntry(text.to_string());
     let mut parts = text.split('/');
     let (Some(sequence), Some(frame), None) = (parts.next(), parts.next(), parts.next()) else {
         return Err(expected());

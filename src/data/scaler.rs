@@ -13,6 +13,19 @@ pub struct GroupScaler {
     pub std: Vec<f32>,
 }
 
+/// A scaler that does not fit the layout it is used with.
+#[derive(Debug, thiserror::Error)]
+pub enum ScalerError {
+    #[error("{found} scaler groups, expected {expected}")]
+    GroupCount { found: usize, expected: usize },
+    #[error("scaler group {group} has {means} means and {stds} stds, expected {expected} with {len} each")]
+    GroupLayout { group: String, means: usize, stds: usize, expected: String, len: usize },
+    #[error("scaler group {group} holds a non-finite value {value}")]
+    NonFinite { group: String, value: f32 },
+    #[error("scaler group {group} has a non-positive std {value}")]
+    NonPositiveStd { group: String, value: f32 },
+}
+
 /// Standard deviations below this are treated as 1 (a constant component), as scikit-learn does.
 const MIN_STD: f64 = 1e-8;
 
@@ -88,22 +101,25 @@ impl LayoutScaler {
     }
 
     /// Checks that the scaler matches a layout: same groups, in order, of the same widths.
-    pub fn check_layout(&self, groups: &[FeatureGroup]) -> Result<(), String> {
+    pub fn check_layout(&self, groups: &[FeatureGroup]) -> Result<(), ScalerError> {
         if self.groups.len() != groups.len() {
-            return Err(format!("{} scaler groups, expected {}", self.groups.len(), groups.len()));
+            return Err(ScalerError::GroupCount { found: self.groups.len(), expected: groups.len() });
         }
         for (s, g) in self.groups.iter().zip(groups) {
             if s.group != g.name || s.mean.len() != g.len || s.std.len() != g.len {
-                return Err(format!(
-                    "scaler group {} has {} means and {} stds, expected {} with {} each",
-                    s.group, s.mean.len(), s.std.len(), g.name, g.len
-                ));
+                return Err(ScalerError::GroupLayout {
+                    group: s.group.clone(),
+                    means: s.mean.len(),
+                    stds: s.std.len(),
+                    expected: g.name.to_string(),
+                    len: g.len,
+                });
             }
-            if let Some(bad) = s.std.iter().chain(&s.mean).find(|v| !v.is_finite()) {
-                return Err(format!("scaler group {} holds a non-finite value {bad}", s.group));
+            if let Some(&value) = s.std.iter().chain(&s.mean).find(|v| !v.is_finite()) {
+                return Err(ScalerError::NonFinite { group: s.group.clone(), value });
             }
-            if let Some(bad) = s.std.iter().find(|v| **v <= 0.0) {
-                return Err(format!("scaler group {} has a non-positive std {bad}", s.group));
+            if let Some(&value) = s.std.iter().find(|v| **v <= 0.0) {
+                return Err(ScalerError::NonPositiveStd { group: s.group.clone(), value });
             }
         }
         Ok(())

@@ -65,6 +65,13 @@ pub struct SplitRecord {
     pub test_sequences: Vec<String>,
 }
 
+/// A recorded split that does not fit the data file it is rebuilt on.
+#[derive(Debug, thiserror::Error)]
+pub enum SplitError {
+    #[error("the model's frames split was made on {recorded} frames, this data file has {found}: evaluate with --split all on another file")]
+    OtherFile { recorded: usize, found: usize },
+}
+
 /// The dissertation's split seed.
 pub const DEFAULT_SPLIT_SEED: u64 = 42;
 
@@ -86,15 +93,11 @@ pub fn make_split(kind: SplitKind, seed: u64, sequences: &[&str], objects: &[&st
 }
 
 /// Rebuilds a recorded split on a data file, checking it is the one the split was made on.
-pub fn rebuild(record: &SplitRecord, sequences: &[&str]) -> Result<Split, String> {
+pub fn rebuild(record: &SplitRecord, sequences: &[&str]) -> Result<Split, SplitError> {
     match record.kind {
         SplitKind::Frames => {
             if record.frames != sequences.len() {
-                return Err(format!(
-                    "the model's frames split was made on {} frames, this data file has {}: evaluate with --split all on another file",
-                    record.frames,
-                    sequences.len()
-                ));
+                return Err(SplitError::OtherFile { recorded: record.frames, found: sequences.len() });
             }
             Ok(frames_split(record.frames, record.seed))
         }
@@ -287,6 +290,6 @@ mod tests {
     fn a_frames_split_refuses_another_file() {
         let (s, o) = frames(2, 2, 10);
         let (_, record) = make_split(SplitKind::Frames, 42, &refs(&s), &refs(&o));
-        assert!(rebuild(&record, &refs(&s[..30])).unwrap_err().contains("40 frames"));
+        assert!(rebuild(&record, &refs(&s[..30])).unwrap_err().to_string().contains("40 frames"));
     }
 }

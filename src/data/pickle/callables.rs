@@ -281,16 +281,16 @@ pub(super) fn build(target: &Val, state: &Val, budget: &mut Budget) -> Result<()
             other => Err(CallError::NoStateToApply(other.kind())),
         };
     };
-    let mut obj = o.borrow_mut();
-    match &mut *obj {
-        Obj::Dtype(d) => set_dtype_state(d, state, budget),
-        Obj::PendingArray => {
-            *obj = array_from_state(state, budget)?;
-            Ok(())
-        }
-        Obj::Array(_) => Err(CallError::StateGivenTwice),
-        Obj::Opaque(_) => Ok(()),
+    // the state may hold the object itself: it is read with no borrow of the object held
+    match &mut *o.borrow_mut() {
+        Obj::Dtype(d) => return set_dtype_state(d, state, budget), // reads only text and ints
+        Obj::PendingArray => {}
+        Obj::Array(_) => return Err(CallError::StateGivenTwice),
+        Obj::Opaque(_) => return Ok(()),
     }
+    let array = array_from_state(state, budget)?;
+    *o.borrow_mut() = array;
+    Ok(())
 }
 
 /// Applies the state tuple of `dtype.__setstate__`:

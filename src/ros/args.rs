@@ -203,7 +203,8 @@ fn check_tokens(abs: &str, what: &str) -> Result<()> {
     if abs == "/" {
         return Ok(());
     }
-    for tok in abs[1..].split('/') {
+    // a namespace of slashes alone ("//") is trimmed to nothing: its one token is then empty
+    for tok in abs.strip_prefix('/').unwrap_or(abs).split('/') {
         if tok.is_empty() {
             return bad("empty name token (repeated or trailing `/`)".into());
         }

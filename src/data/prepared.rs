@@ -19,7 +19,7 @@
 //! array of the N frame ids (`"0000"`, ...). Rows are in the order of the HO-3D list file. Index
 //! tensors keep per-frame names compact and let a Python user select by sequence with one comparison.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::io::Read;
 use std::path::Path;
 
@@ -204,8 +204,11 @@ impl PreparedSet {
             ".{}.partial",
             path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
         ));
-        safetensors::serialize_to_file(views, Some(metadata), &partial)
-            .map_err(|e| fail(format!("cannot write: {e}")))?;
+        let mut bytes = safetensors::serialize(views, Some(metadata.clone())).map_err(|e| fail(format!("cannot write: {e}")))?;
+        if !sort_metadata(&mut bytes, &metadata) {
+            return Err(fail("cannot write: safetensors did not put the metadata first in the header".into()));
+        }
+        std::fs::write(&partial, bytes).map_err(|e| fail(format!("cannot write: {e}")))?;
         std::fs::rename(&partial, path).map_err(|e| {
             std::fs::remove_file(&partial).ok();
             fail(format!("cannot move the written file into place: {e}"))
@@ -251,6 +254,26 @@ impl PreparedSet {
             })
             .collect();
         Ok(set)
+    }
+}
+
+/// safetensors writes the metadata from a `HashMap`, in an order that changes from run to run; the
+/// same set must give the same bytes (a trained model records the file's SHA-256), so the metadata
+/// object, which safetensors writes first in the header, is rewritten in key order. The same
+/// entries in another order take the same bytes, so nothing else moves. False if the header is
+/// not laid out so.
+fn sort_metadata(bytes: &mut [u8], metadata: &HashMap<String, String>) -> bool {
+    const OPENING: &[u8] = b"{\"__metadata__\":";
+    let sorted: BTreeMap<&String, &String> = metadata.iter().collect();
+    let sorted = serde_json::to_vec(&sorted).expect("a map of strings serialises");
+    let start = 8 + OPENING.len();
+    let written = bytes.get(8..start + sorted.len()).filter(|h| h.starts_with(OPENING)).map(|h| &h[OPENING.len()..]);
+    match written.map(serde_json::from_slice::<HashMap<String, String>>) {
+        Some(Ok(map)) if &map == metadata => {
+            bytes[start..start + sorted.len()].copy_from_slice(&sorted);
+            true
+        }
+        _ => false,
     }
 }
 
@@ -413,6 +436,24 @@ mod tests {
         let empty = PreparedSet::default();
         empty.save(&path).unwrap();
         assert!(PreparedSet::load(&path).unwrap().is_empty());
+        std::fs::remove_dir_all(path.parent().unwrap()).ok();
+    }
+
+    #[test]
+    fn the_same_set_is_written_as_the_same_bytes() {
+        let set = sample(4);
+        let path = temp_path("same-bytes");
+        let written: Vec<Vec<u8>> = (0..8)
+            .map(|_| {
+                set.save(&path).unwrap();
+                std::fs::read(&path).unwrap()
+            })
+            .collect();
+        assert!(written.iter().all(|w| w == &written[0]), "the metadata order changes from one save to the next");
+        let header = String::from_utf8_lossy(&written[0][8..300]).into_owned();
+        let at = |key: &str| header.find(&format!("\"{key}\":")).unwrap_or_else(|| panic!("{key}: {header}"));
+        assert!(at("format") < at("frame_ids") && at("frame_ids") < at("objects") && at("objects") < at("sequences"), "{header}");
+        assert_eq!(PreparedSet::load(&path).unwrap(), set);
         std::fs::remove_dir_all(path.parent().unwrap()).ok();
     }
 

@@ -16,8 +16,9 @@
 //! map (a bogus index allocates nothing), every copy of a shared value is charged to a budget of a
 //! few times the file's size, and values are freed without recursion however deep they nest.
 //!
-//! The parts: [`opcode`] names the opcodes, `machine` runs them, `callables` builds what REDUCE
-//! and BUILD make, `numpy` holds dtypes and arrays, `owned` turns the result into a [`PyValue`].
+//! The parts: `opcode` names the opcodes ([`Opcode`]), `machine` runs them, `callables` builds
+//! what REDUCE and BUILD make, `numpy` holds dtypes and arrays, `owned` turns the result into a
+//! [`PyValue`], and `budget` bounds what the copies may cost.
 //!
 //! See `shared/notes/numpy-in-pickles.md` for what each protocol writes for an array.
 
@@ -25,7 +26,7 @@ mod budget;
 mod callables;
 mod machine;
 mod numpy;
-pub mod opcode;
+mod opcode;
 mod owned;
 mod value;
 

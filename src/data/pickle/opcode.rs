@@ -21,7 +21,8 @@ macro_rules! opcodes {
             }
 
             /// The byte that introduces the opcode.
-            pub fn byte(self) -> u8 {
+            #[cfg(test)]
+            fn byte(self) -> u8 {
                 match self {
                     $(Opcode::$variant => $byte,)*
                 }
@@ -35,7 +36,8 @@ macro_rules! opcodes {
             }
 
             /// Every opcode, in table order.
-            pub const ALL: &'static [Opcode] = &[$(Opcode::$variant,)*];
+            #[cfg(test)]
+            const ALL: &'static [Opcode] = &[$(Opcode::$variant,)*];
         }
     };
 }

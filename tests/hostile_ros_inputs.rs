@@ -145,10 +145,10 @@ fn undecodable(ty: &InputType, rng: &mut rand_chacha::ChaCha8Rng, n: usize) -> V
 #[test]
 fn garbage_under_the_real_type_names_is_counted_undecodable_and_the_node_keeps_answering() {
     let node = start_node(190, &[]);
-    let mut client = TestClient::new(190);
+    let mut client = test_client(190);
     let raw_pose = raw_publisher::<RawPayload>(&mut client, "/object/pose", type_names::pose_stamped());
     let raw_box = raw_publisher::<RawPayload>(&mut client, "/object/box", type_names::object_box());
-    client.warm_up();
+    warm_up(&client);
     let types = input_types();
     let mut rng = rng(11);
     let (poses, boxes) = (undecodable(&types[0], &mut rng, 12), undecodable(&types[1], &mut rng, 12));
@@ -159,7 +159,7 @@ fn garbage_under_the_real_type_names_is_counted_undecodable_and_the_node_keeps_a
         raw_box.publish(RawPayload(b.clone())).unwrap();
     }
     let t = stamp(FIRST_STAMP);
-    client.send(&good_pose(t), &good_box(t));
+    client.send(&good_pose(t), &good_box(t)).unwrap();
     assert!(client.wait_for(t, Duration::from_secs(5)).is_some(), "no answer to a good pair after the garbage");
     // the garbage came from other writers: give what is still on its way time to arrive
     std::thread::sleep(Duration::from_millis(300));
@@ -299,7 +299,7 @@ fn read_within(what: &'static str, text: String, limit: Duration) -> bool {
 }
 
 #[test]
-#[ignore = "finds two hangs in reading a params file (src/ros/params.rs, not this branch's to change): \
+#[ignore = "finds two hangs in reading a params file (src/ros/params/file.rs, not this branch's to change): \
             glob() tries every split of the node name among a token's `*`s, and serde_yaml takes time \
             quadratic in the nesting depth (100 000 levels: minutes)"]
 fn params_files_with_many_wildcards_or_deep_nesting_are_read_in_reasonable_time() {

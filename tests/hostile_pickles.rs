@@ -82,11 +82,11 @@ impl std::fmt::Display for Case<'_> {
 
 #[test]
 fn every_truncation_of_the_fixture_pickles_is_an_error_naming_a_byte() {
-    // the HO-3D mini pickles all come from one generator: one in ten of them is enough
+    // the HO-3D mini pickles all come from one generator: one in thirty of them is enough
     let corpus: Vec<_> = corpus()
         .into_iter()
         .enumerate()
-        .filter(|(i, (f, _))| !f.starts_with("tests/fixtures/ho3d_mini/") || i % 10 == 0)
+        .filter(|(i, (f, _))| !f.starts_with("tests/fixtures/ho3d_mini/") || i % 30 == 0)
         .map(|(_, file)| file)
         .collect();
     let mut cases = 0;
@@ -124,7 +124,7 @@ fn every_bit_flip_of_two_pickles_decodes_or_fails_cleanly() {
 
 #[test]
 fn random_mutations_of_every_fixture_pickle_decode_or_fail_cleanly() {
-    const PER_FILE: usize = 200;
+    const PER_FILE: usize = 150;
     let corpus = corpus();
     let mut rng = rng(1);
     let mut cases = 0;

@@ -7,7 +7,7 @@ use super::value::PyValue;
 use super::FormatError;
 
 /// Deepest nesting turned into a [`PyValue`]; deeper (or self-referencing) data is refused.
-pub(super) const MAX_DEPTH: usize = 100;
+const MAX_DEPTH: usize = 100;
 
 /// Copies the shared machine value into an owned tree, refusing cycles, absurd nesting, and
 /// shared references repeated so often that the copy would dwarf the file ("billion laughs").

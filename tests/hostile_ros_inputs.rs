@@ -299,9 +299,8 @@ fn read_within(what: &'static str, text: String, limit: Duration) -> bool {
 }
 
 #[test]
-#[ignore = "finds two hangs in reading a params file (src/ros/params/file.rs, not this branch's to change): \
-            glob() tries every split of the node name among a token's `*`s, and serde_yaml takes time \
-            quadratic in the nesting depth (100 000 levels: minutes)"]
+/// Found two hangs once: `*`s tried every split of the node name, and deep flow nesting took the
+/// YAML parser minutes.
 fn params_files_with_many_wildcards_or_deep_nesting_are_read_in_reasonable_time() {
     let limit = Duration::from_secs(20);
     let stars = format!("/{}x:\n  ros__parameters:\n    seed: 1\n", "*".repeat(40));

@@ -17,7 +17,9 @@ pub struct Override {
 
 /// Parses a `-p name:=value` value as rcl does: as a YAML value.
 pub fn parse_value_text(text: &str) -> Result<Value, ParamError> {
-    serde_yaml::from_str(text).map_err(|e| ParamError::Text { text: text.to_string(), problem: e.to_string() })
+    let problem = |problem: String| ParamError::Text { text: text.to_string(), problem };
+    check_nesting(text).map_err(problem)?;
+    serde_yaml::from_str(text).map_err(|e| problem(e.to_string()))
 }
 
 /// The parameters a params file gives the node of fully qualified name `node_fqn` (e.g.
@@ -33,6 +35,7 @@ pub fn params_file_overrides(path: &Path, node_fqn: &str) -> Result<Vec<Override
 /// [`params_file_overrides`] on text; `source` names it in errors.
 pub fn parse_params_yaml(text: &str, node_fqn: &str, source: &str) -> Result<Vec<Override>, ParamError> {
     let error = |problem: String| ParamError::File { file: source.to_string(), problem };
+    check_nesting(text).map_err(error)?;
     let doc: Value = serde_yaml::from_str(text).map_err(|e| error(format!("not YAML: {e}")))?;
     let Value::Mapping(root) = doc else {
         return Err(error("expected a mapping of node names to ros__parameters".into()));
@@ -103,6 +106,37 @@ fn flatten(v: &Value, prefix: &str, out: &mut Vec<(String, Value)>) {
     }
 }
 
+/// Deepest flow nesting (`[`, `{`) a params file may have: real ones use two or three levels, and
+/// the YAML parser takes time quadratic in the depth.
+const MAX_FLOW_NESTING: usize = 64;
+
+/// Refuses flow collections nested deeper than [`MAX_FLOW_NESTING`] (brackets inside quotes and
+/// comments do not count).
+fn check_nesting(text: &str) -> Result<(), String> {
+    let (mut depth, mut deepest) = (0usize, 0usize);
+    for (number, line) in text.lines().enumerate() {
+        let mut quote: Option<char> = None;
+        for c in line.chars() {
+            match (quote, c) {
+                (Some(q), c) if c == q => quote = None,
+                (Some(_), _) => {}
+                (None, '"' | '\'') => quote = Some(c),
+                (None, '#') => break,
+                (None, '[' | '{') => {
+                    depth += 1;
+                    deepest = deepest.max(depth);
+                    if deepest > MAX_FLOW_NESTING {
+                        return Err(format!("line {}: lists or mappings nested deeper than {MAX_FLOW_NESTING} levels", number + 1));
+                    }
+                }
+                (None, ']' | '}') => depth = depth.saturating_sub(1),
+                _ => {}
+            }
+        }
+    }
+    Ok(())
+}
+
 /// rcl's node-name matching: `**` spans any number of name tokens, `*` any characters within one.
 pub fn node_pattern_matches(pattern: &str, node_fqn: &str) -> bool {
     let pat: Vec<&str> = pattern.split('/').filter(|s| !s.is_empty()).collect();
@@ -110,22 +144,45 @@ pub fn node_pattern_matches(pattern: &str, node_fqn: &str) -> bool {
     tokens_match(&pat, &name)
 }
 
+/// Whether the name tokens match the pattern tokens. Dynamic programming over (pattern, name)
+/// suffixes, so that a pattern of many `**` takes time linear in its length times the name's.
 fn tokens_match(pat: &[&str], name: &[&str]) -> bool {
-    match pat.split_first() {
-        None => name.is_empty(),
-        Some((&"**", rest)) => (0..=name.len()).any(|k| tokens_match(rest, &name[k..])),
-        Some((p, rest)) => match name.split_first() {
-            Some((n, name_rest)) => glob(p.as_bytes(), n.as_bytes()) && tokens_match(rest, name_rest),
-            None => false,
-        },
+    // matches[j]: the pattern suffix after the current token matches name[j..]
+    let mut matches: Vec<bool> = (0..=name.len()).map(|j| j == name.len()).collect();
+    for p in pat.iter().rev() {
+        let mut now = vec![false; name.len() + 1];
+        for j in (0..=name.len()).rev() {
+            now[j] = if *p == "**" {
+                matches[j] || (j < name.len() && now[j + 1])
+            } else {
+                j < name.len() && glob(p.as_bytes(), name[j].as_bytes()) && matches[j + 1]
+            };
+        }
+        matches = now;
     }
+    matches[0]
 }
 
+/// `*` matches any run of characters. Greedy with backtracking to the last star only, which is
+/// exact for a single wildcard kind and takes time linear in the lengths' product at worst.
 fn glob(p: &[u8], s: &[u8]) -> bool {
-    match p.split_first() {
-        None => s.is_empty(),
-        Some((b'*', rest)) => (0..=s.len()).any(|k| glob(rest, &s[k..])),
-        Some((c, rest)) => s.first() == Some(c) && glob(rest, &s[1..]),
+    let (mut i, mut j) = (0, 0);
+    let mut star: Option<(usize, usize)> = None;
+    while j < s.len() {
+        if i < p.len() && p[i] == b'*' {
+            star = Some((i, j));
+            i += 1;
+        } else if i < p.len() && p[i] == s[j] {
+            i += 1;
+            j += 1;
+        } else if let Some((si, sj)) = star {
+            i = si + 1;
+            j = sj + 1;
+            star = Some((si, sj + 1));
+        } else {
+            return false;
+        }
     }
+    p[i..].iter().all(|&c| c == b'*')
 }
 

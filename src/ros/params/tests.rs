@@ -49,6 +49,13 @@ fn wildcards() {
     assert!(!node_pattern_matches("/a/*", "/a/b/node"));
     assert!(node_pattern_matches("/grasp_*", "/grasp_pose_gen"));
     assert!(!node_pattern_matches("node", "/ns/node"));
+    assert!(node_pattern_matches("/**/**/a/**", "/x/a"));
+    assert!(!node_pattern_matches("/**/b/**", "/x/a"));
+    assert!(node_pattern_matches("/*_pose_*", "/grasp_pose_gen"));
+    assert!(node_pattern_matches("/g*s*_*e*n", "/grasp_pose_gen"));
+    assert!(!node_pattern_matches("/g*s*_*e*x", "/grasp_pose_gen"));
+    assert!(!node_pattern_matches("/grasp_*_gen_*x", "/grasp_pose_gen"));
+    assert!(node_pattern_matches("/*", "/a") && node_pattern_matches("/a*", "/a"));
 }
 
 #[test]

@@ -8,8 +8,9 @@
 //!    prepared feature file, feature frames, scalers and splits;
 //! 3. [`model_dir`]: the model directory, the artifact over both (config, scalers, split, bank,
 //!    provenance, `.pth` import);
-//! 4. [`sampler`], [`train`], [`eval`], [`plot`]: generating grasps, training and evaluating models
-//!    (no ROS, no DDS);
+//! 4. [`sampler`], [`train`], [`eval`], [`plot`], [`quality`], [`gripper`]: generating grasps,
+//!    training and evaluating models, judging grasps against the object's box and deriving gripper
+//!    grasps from them (no ROS, no DDS);
 //! 5. [`ros`]: messages, parameters, input validation, stamp pairing and the node;
 //! 6. [`cli`]: the subcommands of the `grasp_pose_gen` binary, which parse and print.
 
@@ -17,10 +18,12 @@ pub mod cli;
 pub mod data;
 pub mod eval;
 pub mod geometry;
+pub mod gripper;
 pub mod layout;
 pub mod model;
 pub mod model_dir;
 pub mod plot;
+pub mod quality;
 pub mod ros;
 pub mod sampler;
 pub mod train;

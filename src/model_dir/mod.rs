@@ -1,8 +1,10 @@
 //! A model directory, the artifact that ties the layers below together: `config.json`
 //! (architecture, feature frame, fitted scalers, split, latent bank record, provenance) beside
-//! `model.safetensors` (weights in PyTorch state-dict naming) and `latent_bank.safetensors`.
+//! `model.safetensors` (weights in PyTorch state-dict naming), `latent_bank.safetensors` and
+//! `quality_calibration.json` ([`quality_calibration`]).
 
 pub mod import;
+pub mod quality_calibration;
 pub mod synthetic;
 
 use std::path::{Path, PathBuf};
@@ -15,6 +17,7 @@ use crate::model::weights::{self, NamedTensors};
 use crate::data::features::FeatureFrame;
 use crate::data::scaler::LayoutScaler;
 use crate::layout::{condition, hand, FeatureGroup};
+use quality_calibration::{read_quality_calibration, write_quality_calibration, QualityCalibration};
 
 pub const CONFIG_FILE: &str = "config.json";
 pub const WEIGHTS_FILE: &str = "model.safetensors";
@@ -115,6 +118,8 @@ pub struct ModelBundle {
     pub weights: NamedTensors,
     /// Always as `config.latent_bank` says ([`ModelBundle::with_latent_bank`]).
     pub latent_bank: Option<LatentBank>,
+    /// `quality_calibration.json`, when the directory has one.
+    pub quality_calibration: Option<QualityCalibration>,
 }
 
 impl ModelBundle {
@@ -135,12 +140,13 @@ impl ModelBundle {
             Some(record) => Some(load_latent_bank(dir, record, config.arch.latent_dim)?),
             None => None,
         };
-        Ok(ModelBundle { config, weights, latent_bank })
+        let quality_calibration = read_quality_calibration(dir)?;
+        Ok(ModelBundle { config, weights, latent_bank, quality_calibration })
     }
 
-    /// A bundle of weights without a latent bank: it samples N(0, I).
+    /// A bundle of weights without a latent bank (it samples N(0, I)) or a quality calibration.
     pub fn new(config: ModelConfig, weights: NamedTensors) -> ModelBundle {
-        ModelBundle { config: ModelConfig { latent_bank: None, ..config }, weights, latent_bank: None }
+        ModelBundle { config: ModelConfig { latent_bank: None, ..config }, weights, latent_bank: None, quality_calibration: None }
     }
 
     /// Adds (or replaces) the latent bank, and says so in the config.
@@ -159,11 +165,13 @@ impl ModelBundle {
         weights::save_safetensors(&self.weights, &weights_path).map_err(|source| ModelError::Weights { file: weights_path, source })?;
         let bank_path = dir.join(LATENT_BANK_FILE);
         match &self.latent_bank {
-            Some(bank) => weights::save_safetensors(&bank.to_tensors(), &bank_path).map_err(|source| ModelError::Weights { file: bank_path, source }),
+            Some(bank) => weights::save_safetensors(&bank.to_tensors(), &bank_path).map_err(|source| ModelError::Weights { file: bank_path, source })?,
             // a bank left from an earlier model in this directory would not be read, but would mislead
-            None if bank_path.exists() => std::fs::remove_file(&bank_path).map_err(|e| ModelError::File { file: bank_path, reason: e.to_string() }),
-            None => Ok(()),
+            None if bank_path.exists() => std::fs::remove_file(&bank_path).map_err(|e| ModelError::File { file: bank_path, reason: e.to_string() })?,
+            None => {}
         }
+        // a stale calibration would be read, and score this model's grasps by another's training hands
+        write_quality_calibration(dir, self.quality_calibration.as_ref())
     }
 }
 

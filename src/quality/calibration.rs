@@ -1,0 +1,214 @@
+//! The score of a grasp, calibrated on the training hands, and the fitting of that calibration
+//! (`model_dir::quality_calibration`, the file's format and checks).
+//!
+//! **Fitting.** Every training hand is measured against its own frame's box ([`super::assess`]).
+//! Over all of them: the range of each bone length and flexion angle (the anatomical check). Per
+//! training object: its median box (half extents sorted largest first), the distribution of its
+//! grasps' deepest penetration (as [`QUANTILES`] + 1 order statistics), how many of its grasps have
+//! 0 to 5 fingertips in contact, how many have the thumb opposed, and the distribution of their
+//! typicality (below).
+//!
+//! **Typicality against one object's grasps** (each term a mid-p-value, ties counted half, so a
+//! grasp just like every reference one gets one half):
+//! - penetration: the share of the object's grasps that penetrate deeper than this one;
+//! - contact: the share with fewer fingertips in contact;
+//! - opposition: the share with it less (opposed beats not opposed);
+//!
+//! and the typicality is their product. **Score**: the share of the object's own grasps less
+//! typical than this one (again ties counted half), so that scores of training grasps are spread
+//! evenly over [0, 1], and a score of 0.3 says that 30 % of real grasps of such boxes look less
+//! typical. A grasp of a box is compared with every training object, each weighing
+//! exp(-d / size_similarity), d the sum over the three sorted axes of |ln(half extent / the
+//! object's)|: the score is the weighted mean of its scores against each object. A hand outside the
+//! anatomical ranges is less typical than every training hand: it scores 0.
+
+use std::collections::BTreeMap;
+
+use crate::geometry::OrientedBox;
+use crate::layout::NUM_JOINTS;
+use crate::model_dir::quality_calibration::{
+    FittedOn, Interval, ObjectReference, QualityCalibration, CALIBRATED_BONES, CALIBRATED_FLEXIONS, CONTACT_COUNTS, QUALITY_CALIBRATION_FORMAT,
+};
+
+use super::hand_shape::{bone_lengths, flexion_angles, joint_vectors, NUM_BONES, NUM_FLEXIONS};
+use super::{assess, GraspQuality, QualityError};
+
+const _: () = assert!(NUM_BONES == CALIBRATED_BONES && NUM_FLEXIONS == CALIBRATED_FLEXIONS);
+
+/// Distributions are kept as this many + 1 order statistics.
+pub const QUANTILES: usize = 100;
+/// How far beyond the training hands' ranges the anatomical check lets a hand go.
+pub const BONE_LENGTH_MARGIN_M: f64 = 0.002;
+pub const FLEXION_MARGIN_DEG: f64 = 5.0;
+/// Width of the size similarity, in summed |ln| of half-extent ratios: a box twice as long on one
+/// axis (d = 0.69) weighs 0.06 of an identical one.
+pub const SIZE_SIMILARITY: f64 = 0.25;
+
+/// One training hand and the raw camera-frame condition of its frame.
+pub struct TrainingGrasp<'a> {
+    pub joints: [[f32; 3]; NUM_JOINTS],
+    pub cond_cam: &'a [f32],
+    pub object: &'a str,
+}
+
+/// What fitting measures of one training grasp.
+struct Measured {
+    quality: GraspQuality,
+    half_extents: [f64; 3],
+}
+
+/// Fits a calibration on the training grasps.
+pub fn fit<'a>(grasps: impl IntoIterator<Item = TrainingGrasp<'a>>, fitted_on: FittedOn) -> Result<QualityCalibration, QualityError> {
+    let mut bone_length_m = vec![Interval { min: f64::INFINITY, max: f64::NEG_INFINITY }; NUM_BONES];
+    let mut flexion_deg = vec![Interval { min: f64::INFINITY, max: f64::NEG_INFINITY }; NUM_FLEXIONS];
+    let mut by_object: BTreeMap<&str, Vec<Measured>> = BTreeMap::new();
+    for g in grasps {
+        let b = OrientedBox::from_condition(g.cond_cam);
+        let joints = joint_vectors(&g.joints);
+        widen(&mut bone_length_m, &bone_lengths(&joints));
+        widen(&mut flexion_deg, &flexion_angles(&joints));
+        by_object.entry(g.object).or_default().push(Measured { quality: assess(&g.joints, &b, None), half_extents: sorted_half_extents(&b) });
+    }
+    if by_object.is_empty() {
+        return Err(QualityError::BadParameter { name: "training grasps", value: "none".into(), expected: "a calibration needs at least one" });
+    }
+    let objects = by_object.into_iter().map(|(object, grasps)| object_reference(object, &grasps)).collect();
+    Ok(QualityCalibration {
+        format: QUALITY_CALIBRATION_FORMAT.into(),
+        fitted_on,
+        bone_length_m,
+        flexion_deg,
+        bone_length_margin_m: BONE_LENGTH_MARGIN_M,
+        flexion_margin_deg: FLEXION_MARGIN_DEG,
+        size_similarity: SIZE_SIMILARITY,
+        objects,
+    })
+}
+
+fn widen(ranges: &mut [Interval], values: &[f64]) {
+    for (r, &v) in ranges.iter_mut().zip(values) {
+        r.min = r.min.min(v);
+        r.max = r.max.max(v);
+    }
+}
+
+fn sorted_half_extents(b: &OrientedBox) -> [f64; 3] {
+    let mut h = b.half_extents;
+    h.sort_by(|a, b| b.total_cmp(a));
+    h
+}
+
+fn object_reference(object: &str, grasps: &[Measured]) -> ObjectReference {
+    let half_extents_m = std::array::from_fn(|i| median(grasps.iter().map(|g| g.half_extents[i]).collect()));
+    let mut contact_count_frames = [0; CONTACT_COUNTS];
+    grasps.iter().for_each(|g| contact_count_frames[g.quality.contacts()] += 1);
+    let mut reference = ObjectReference {
+        object: object.to_string(),
+        frames: grasps.len(),
+        half_extents_m,
+        penetration_mm_quantiles: quantiles(grasps.iter().map(|g| 1000.0 * g.quality.penetration_depth_m).collect()),
+        contact_count_frames,
+        thumb_opposed_frames: grasps.iter().filter(|g| g.quality.thumb_opposed).count(),
+        typicality_quantiles: Vec::new(),
+    };
+    reference.typicality_quantiles = quantiles(grasps.iter().map(|g| typicality(&reference, &g.quality)).collect());
+    reference
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// [`QUANTILES`] + 1 evenly spaced order statistics of `v` (not empty), minimum first.
+fn quantiles(mut v: Vec<f64>) -> Vec<f64> {
+    v.sort_by(f64::total_cmp);
+    let last = (v.len() - 1) as f64;
+    (0..=QUANTILES).map(|i| v[(i as f64 * last / QUANTILES as f64).round() as usize]).collect()
+}
+
+/// The mid-distribution function of a distribution given by order statistics `q`: the share below
+/// `x` plus half the share equal to it, read off the piecewise-linear quantile function.
+pub fn mid_cdf(q: &[f64], x: f64) -> f64 {
+    let n = q.len() - 1;
+    if x < q[0] {
+        return 0.0;
+    }
+    if x > q[n] {
+        return 1.0;
+    }
+    let position = |i: usize| if q[i] == x { i as f64 } else { (i - 1) as f64 + (x - q[i - 1]) / (q[i] - q[i - 1]) };
+    // the first order statistic at or above x, and the last at or below it
+    let first = q.partition_point(|v| *v < x);
+    let last = q.partition_point(|v| *v <= x) - 1;
+    let below = position(first);
+    let above = if q[last] == x { last as f64 } else { position(last + 1) };
+    (below + above) / (2.0 * n as f64)
+}
+
+/// A grasp's typicality against one object's grasps (the module comment).
+fn typicality(o: &ObjectReference, q: &GraspQuality) -> f64 {
+    let frames = o.frames as f64;
+    let penetration = 1.0 - mid_cdf(&o.penetration_mm_quantiles, 1000.0 * q.penetration_depth_m);
+    let c = q.contacts();
+    let contact = (o.contact_count_frames[..c].iter().sum::<usize>() as f64 + 0.5 * o.contact_count_frames[c] as f64) / frames;
+    let opposed = o.thumb_opposed_frames as f64;
+    let opposition = match q.thumb_opposed {
+        true => (frames - opposed + 0.5 * opposed) / frames,
+        false => 0.5 * (frames - opposed) / frames,
+    };
+    penetration * contact * opposition
+}
+
+/// Scores grasps of one box: the weights of the training objects are worked out once.
+pub struct Scorer<'a> {
+    calibration: &'a QualityCalibration,
+    weights: Vec<f64>,
+}
+
+impl<'a> Scorer<'a> {
+    pub fn new(calibration: &'a QualityCalibration, b: &OrientedBox) -> Scorer<'a> {
+        let h = sorted_half_extents(b);
+        let d: Vec<f64> = calibration.objects.iter().map(|o| (0..3).map(|i| (h[i] / o.half_extents_m[i]).ln().abs()).sum()).collect();
+        let nearest = d.iter().copied().fold(f64::INFINITY, f64::min);
+        // relative to the nearest object, so that a box unlike all of them still weighs them
+        let raw: Vec<f64> = d.iter().map(|d| (-(d - nearest) / calibration.size_similarity).exp()).collect();
+        let total: f64 = raw.iter().sum();
+        Scorer { calibration, weights: raw.into_iter().map(|w| w / total).collect() }
+    }
+
+    /// The score in [0, 1] of a grasp of this box (the module comment). `q` must have been
+    /// assessed with this calibration: a hand judged not anatomical (or not judged) scores 0.
+    pub fn score(&self, q: &GraspQuality) -> f64 {
+        if q.anatomical != Some(true) {
+            return 0.0;
+        }
+        let objects = &self.calibration.objects;
+        objects.iter().zip(&self.weights).map(|(o, w)| w * mid_cdf(&o.typicality_quantiles, typicality(o, q))).sum::<f64>().clamp(0.0, 1.0)
+    }
+
+    /// The penetration depth (m) that a share `p` of the training grasps of such boxes stay within
+    /// (weighted over the objects as the score weighs them).
+    pub fn typical_penetration_m(&self, p: f64) -> f64 {
+        let index = |q: &[f64]| q[((q.len() - 1) as f64 * p.clamp(0.0, 1.0)).round() as usize];
+        self.calibration.objects.iter().zip(&self.weights).map(|(o, w)| w * index(&o.penetration_mm_quantiles)).sum::<f64>() / 1000.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_mid_distribution_function_counts_ties_half() {
+        let q = [0.0, 0.0, 0.0, 1.0, 2.0];
+        assert_eq!(mid_cdf(&q, -1.0), 0.0);
+        assert_eq!(mid_cdf(&q, 3.0), 1.0);
+        // three of five order statistics at 0: positions 0..2 of 4, the middle one
+        assert!((mid_cdf(&q, 0.0) - 1.0 / 4.0).abs() < 1e-12);
+        assert!((mid_cdf(&q, 1.5) - 3.5 / 4.0).abs() < 1e-12);
+        assert!((mid_cdf(&q, 2.0) - 1.0).abs() < 1e-12);
+        let even = quantiles((0..=1000).map(|v| v as f64).collect());
+        assert!((mid_cdf(&even, 250.0) - 0.25).abs() < 1e-9);
+    }
+}

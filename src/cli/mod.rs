@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 pub mod bench;
+pub mod calibrate;
 pub mod decode;
 pub mod eval;
 pub mod generate;
@@ -23,6 +24,7 @@ pub struct Cli {
 pub enum Command {
     Train(train::TrainArgs),
     Eval(eval::EvalArgs),
+    Calibrate(calibrate::CalibrateArgs),
     Generate(generate::GenerateArgs),
     ImportPth(import_pth::ImportPthArgs),
     Decode(decode::DecodeArgs),
@@ -39,6 +41,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
         Command::Generate(a) => generate::run(a),
         Command::ImportPth(a) => import_pth::run(a),
         Command::Decode(a) => decode::run(a),

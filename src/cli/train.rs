@@ -8,16 +8,19 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::data::prepared::{file_sha256, PreparedSet};
 use crate::data::split::{SplitKind, SplitPart, DEFAULT_SPLIT_SEED};
-use crate::eval::{evaluate_part, EvalReport};
+use crate::eval::{evaluate_part, EvalOptions, EvalReport};
 use crate::model::arch::{ArchSpec, DEFAULT_ARCH};
 use crate::data::features::FeatureFrame;
+use crate::model_dir::quality_calibration::FittedOn;
 use crate::model_dir::{FeatureSpec, ModelBundle, ModelConfig, Provenance, FORMAT};
+use crate::quality::calibration::fit_on_rows;
 use crate::model::latent_bank::MAX_BANK_ENTRIES;
 use crate::sampler::{GraspModel, DEFAULT_OVERSAMPLE};
 use crate::train::{prepare_features, train, training_bank, Augment, EngineKind, EpochMetrics, PreparedFeatures, TrainOptions, TrainingData, DEFAULT_COVERAGE_CANDIDATES};
 
 /// Train a CVAE on a prepared file (see `prepare`) and write DIR/config.json, DIR/model.safetensors,
-/// DIR/metrics.csv and DIR/training_curves.png. The weights of the epoch with the lowest validation
+/// DIR/latent_bank.safetensors, DIR/quality_calibration.json (the training hands' ranges and
+/// grasp figures the score is calibrated on), DIR/metrics.csv and DIR/training_curves.png. The weights of the epoch with the lowest validation
 /// generation error (best-of-16 MPJPE) are kept; the held-out test part is scored at the end (as `eval` would).
 #[derive(clap::Args, Debug)]
 pub struct TrainArgs {
@@ -140,6 +143,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     eprintln!("trained {} epochs in {:.1} s; kept epoch {} (lowest validation best-of-16 MPJPE)", a.epochs, trained.seconds, trained.best_epoch);
 
     let model_id = a.model_id.clone().unwrap_or_else(|| dir_name(&a.out));
+    let data_sha256 = file_sha256(&a.data).with_context(|| format!("{}: cannot hash", a.data.display()))?;
     let config = ModelConfig {
         format: FORMAT.into(),
         model_id,
@@ -150,7 +154,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         provenance: Provenance {
             source: "train".into(),
             data_file: Some(a.data.display().to_string()),
-            data_sha256: Some(file_sha256(&a.data).with_context(|| format!("{}: cannot hash", a.data.display()))?),
+            data_sha256: Some(data_sha256.clone()),
             split: Some(features.split_record.clone()),
             training: Some(serde_json::json!({
                 "options": opts, "augment": a.augment, "best_epoch": trained.best_epoch, "seconds": trained.seconds,
@@ -161,8 +165,12 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         },
     };
     let mut bundle = with_latent_bank(ModelBundle::new(config, trained.best), &features);
+    let fitted_on = FittedOn { data_file: a.data.display().to_string(), data_sha256, train_frames: s.train.len(), validation_frames: s.val.len() };
+    let calibration = fit_on_rows(&data.hands_cam, &data.conds_cam, &data.objects, s, fitted_on).map_err(|e| anyhow!("{}: {e}", a.data.display()))?;
+    bundle.quality_calibration = Some(calibration);
     let model = GraspModel::from_bundle(bundle.clone()).map_err(|_| anyhow!("a trained model always has scalers"))?;
-    let report = evaluate_part(&model, &set, SplitPart::Test, a.eval_samples, DEFAULT_OVERSAMPLE, 0).map_err(|e| anyhow!("{}: {e}", a.data.display()))?;
+    let opts = EvalOptions::new(a.eval_samples, DEFAULT_OVERSAMPLE, 0);
+    let report = evaluate_part(&model, bundle.quality_calibration.as_ref(), &set, SplitPart::Test, &opts).map_err(|e| anyhow!("{}: {e}", a.data.display()))?;
     bundle.config.provenance.final_metrics = Some(serde_json::to_value(&report)?);
     bundle.save(&a.out)?;
     write_metrics_csv(&trained.history, &a.out.join("metrics.csv"))?;

@@ -188,7 +188,8 @@ fn load_latent_bank(dir: &Path, record: &LatentBankRecord, latent_dim: usize) ->
     LatentBank::from_tensors(&tensors, latent_dim, record.entries).map_err(|reason| ModelError::File { file: path, reason })
 }
 
-fn read_config(path: &Path) -> Result<ModelConfig, ModelError> {
+/// Reads and checks a `config.json` (the errors name the file).
+pub fn read_config(path: &Path) -> Result<ModelConfig, ModelError> {
     let err = |reason: String| ModelError::File { file: path.to_path_buf(), reason };
     let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
     let config: ModelConfig = serde_json::from_str(&text).map_err(|e| err(format!("not a model config: {e}")))?;

@@ -58,8 +58,10 @@ pub struct FittedOn {
     /// The data file's path as given, and its SHA-256.
     pub data_file: String,
     pub data_sha256: String,
-    /// Frames of the training part it was fitted on.
+    /// Frames of the training part it was fitted on, and of the validation part that set the
+    /// anatomical margins.
     pub train_frames: usize,
+    pub validation_frames: usize,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -71,7 +73,7 @@ pub struct QualityCalibration {
     /// Range of each flexion angle over the training hands (degrees), three per finger in the
     /// layout's finger order (index, middle, little, ring, thumb).
     pub flexion_deg: Vec<Interval>,
-    /// Margins the anatomical check allows beyond those ranges.
+    /// Margins the anatomical check allows beyond those ranges (m, degrees).
     pub bone_length_margin_m: f64,
     pub flexion_margin_deg: f64,
     /// Object references weigh exp(-d / size_similarity), d the sum over the three sorted axes of
@@ -176,7 +178,7 @@ pub(crate) mod tests {
     pub(crate) fn example() -> QualityCalibration {
         QualityCalibration {
             format: QUALITY_CALIBRATION_FORMAT.into(),
-            fitted_on: FittedOn { data_file: "x.safetensors".into(), data_sha256: "00".into(), train_frames: 4 },
+            fitted_on: FittedOn { data_file: "x.safetensors".into(), data_sha256: "00".into(), train_frames: 4, validation_frames: 2 },
             bone_length_m: vec![Interval { min: 0.01, max: 0.05 }; CALIBRATED_BONES],
             flexion_deg: vec![Interval { min: -20.0, max: 100.0 }; CALIBRATED_FLEXIONS],
             bone_length_margin_m: 0.002,

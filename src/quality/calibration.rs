@@ -2,7 +2,8 @@
 //! (`model_dir::quality_calibration`, the file's format and checks).
 //!
 //! **Fitting.** Every training hand is measured against its own frame's box ([`super::assess`]).
-//! Over all of them: the range of each bone length and flexion angle (the anatomical check). Per
+//! Over all of them: the range of each bone length and flexion angle (the anatomical check, with
+//! margins that let every validation hand pass: [`fit`]). Per
 //! training object: its median box (half extents sorted largest first), the distribution of its
 //! grasps' deepest penetration (as [`QUANTILES`] + 1 order statistics), how many of its grasps have
 //! 0 to 5 fingertips in contact, how many have the thumb opposed, and the distribution of their
@@ -24,22 +25,25 @@
 
 use std::collections::BTreeMap;
 
+use crate::data::split::Split;
 use crate::geometry::OrientedBox;
-use crate::layout::NUM_JOINTS;
+use crate::layout::{condition, hand, NUM_JOINTS};
 use crate::model_dir::quality_calibration::{
     FittedOn, Interval, ObjectReference, QualityCalibration, CALIBRATED_BONES, CALIBRATED_FLEXIONS, CONTACT_COUNTS, QUALITY_CALIBRATION_FORMAT,
 };
 
 use super::hand_shape::{bone_lengths, flexion_angles, joint_vectors, NUM_BONES, NUM_FLEXIONS};
 use super::{assess, GraspQuality, QualityError};
+use crate::sampler::HandSample;
 
 const _: () = assert!(NUM_BONES == CALIBRATED_BONES && NUM_FLEXIONS == CALIBRATED_FLEXIONS);
 
 /// Distributions are kept as this many + 1 order statistics.
 pub const QUANTILES: usize = 100;
-/// How far beyond the training hands' ranges the anatomical check lets a hand go.
-pub const BONE_LENGTH_MARGIN_M: f64 = 0.002;
-pub const FLEXION_MARGIN_DEG: f64 = 5.0;
+/// The least margins the anatomical check allows beyond the training hands' ranges (the
+/// validation hands may widen them: [`fit`]).
+pub const MIN_BONE_LENGTH_MARGIN_M: f64 = 0.002;
+pub const MIN_FLEXION_MARGIN_DEG: f64 = 5.0;
 /// Width of the size similarity, in summed |ln| of half-extent ratios: a box twice as long on one
 /// axis (d = 0.69) weighs 0.06 of an identical one.
 pub const SIZE_SIMILARITY: f64 = 0.25;
@@ -57,8 +61,12 @@ struct Measured {
     half_extents: [f64; 3],
 }
 
-/// Fits a calibration on the training grasps.
-pub fn fit<'a>(grasps: impl IntoIterator<Item = TrainingGrasp<'a>>, fitted_on: FittedOn) -> Result<QualityCalibration, QualityError> {
+/// Fits a calibration on the training grasps. The anatomical margins are the largest excess of any
+/// `validation` hand (held-out sequences of the same data) beyond the training ranges, at least
+/// [`MIN_BONE_LENGTH_MARGIN_M`] and [`MIN_FLEXION_MARGIN_DEG`]: every validation hand then passes,
+/// so a new subject's real grasps are not judged implausible because the training subjects never
+/// curled a finger quite so far.
+pub fn fit<'a>(grasps: impl IntoIterator<Item = TrainingGrasp<'a>>, validation: impl IntoIterator<Item = [[f32; 3]; NUM_JOINTS]>, fitted_on: FittedOn) -> Result<QualityCalibration, QualityError> {
     let mut bone_length_m = vec![Interval { min: f64::INFINITY, max: f64::NEG_INFINITY }; NUM_BONES];
     let mut flexion_deg = vec![Interval { min: f64::INFINITY, max: f64::NEG_INFINITY }; NUM_FLEXIONS];
     let mut by_object: BTreeMap<&str, Vec<Measured>> = BTreeMap::new();
@@ -72,17 +80,36 @@ pub fn fit<'a>(grasps: impl IntoIterator<Item = TrainingGrasp<'a>>, fitted_on: F
     if by_object.is_empty() {
         return Err(QualityError::BadParameter { name: "training grasps", value: "none".into(), expected: "a calibration needs at least one" });
     }
+    let (mut bone_length_margin_m, mut flexion_margin_deg) = (MIN_BONE_LENGTH_MARGIN_M, MIN_FLEXION_MARGIN_DEG);
+    for joints in validation {
+        let joints = joint_vectors(&joints);
+        bone_length_margin_m = bone_length_margin_m.max(excess(&bone_length_m, &bone_lengths(&joints)));
+        flexion_margin_deg = flexion_margin_deg.max(excess(&flexion_deg, &flexion_angles(&joints)));
+    }
     let objects = by_object.into_iter().map(|(object, grasps)| object_reference(object, &grasps)).collect();
     Ok(QualityCalibration {
         format: QUALITY_CALIBRATION_FORMAT.into(),
         fitted_on,
         bone_length_m,
         flexion_deg,
-        bone_length_margin_m: BONE_LENGTH_MARGIN_M,
-        flexion_margin_deg: FLEXION_MARGIN_DEG,
+        bone_length_margin_m,
+        flexion_margin_deg,
         size_similarity: SIZE_SIMILARITY,
         objects,
     })
+}
+
+/// How far the farthest value lies outside its range (0 when all are inside).
+fn excess(ranges: &[Interval], values: &[f64]) -> f64 {
+    ranges.iter().zip(values).map(|(r, &v)| (r.min - v).max(v - r.max)).fold(0.0, f64::max)
+}
+
+/// Fits a calibration on rows of raw camera-frame hand (114) and condition (30) matrices: the
+/// training part of a split (with the object of every row) and its validation part ([`fit`]).
+pub fn fit_on_rows(hands_cam: &[f32], conds_cam: &[f32], objects: &[&str], split: &Split, fitted_on: FittedOn) -> Result<QualityCalibration, QualityError> {
+    let joints = |r: usize| HandSample::from_vector(&hands_cam[r * hand::DIM..(r + 1) * hand::DIM]).joints;
+    let grasps = split.train.iter().map(|&r| TrainingGrasp { joints: joints(r), cond_cam: &conds_cam[r * condition::DIM..(r + 1) * condition::DIM], object: objects[r] });
+    fit(grasps, split.val.iter().map(|&r| joints(r)), fitted_on)
 }
 
 fn widen(ranges: &mut [Interval], values: &[f64]) {

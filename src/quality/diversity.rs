@@ -1,10 +1,12 @@
 //! Diversity of a set of grasps as GraspTTA's evaluation measures it (and papers after it report,
-//! GrabNet's grasps among them): the grasps' joint coordinates are whitened (each coordinate
-//! divided by its standard deviation over the set), clustered by k-means into 20 clusters, and the
-//! diversity is the entropy (natural logarithm) of the cluster sizes, at most ln 20 = 3.0, with
-//! the mean distance of a grasp to its cluster's centre (whitened units) as the "cluster size".
-//! Higher is more diverse on both. The k-means is seeded (k-means++ starts, then Lloyd
-//! iterations), so the same grasps and seed give the same figures.
+//! GrabNet's grasps among them): the grasps' 63 joint coordinates are clustered by k-means into 20
+//! clusters; the diversity is the entropy (natural logarithm) of the cluster sizes, at most
+//! ln 20 = 3.0, with the mean distance of a grasp to its cluster's centre as the "cluster size".
+//! Higher is more diverse on both. GraspTTA whitens the coordinates first (each divided by its
+//! standard deviation over the set); we do not, so that the cluster size is in metres and the
+//! generated and ground-truth grasps of the same frames are measured on one scale (whitened, a set
+//! of nearly equal hands looks as spread as any other). The k-means is seeded (k-means++ starts,
+//! then Lloyd iterations), so the same grasps and seed give the same figures.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -18,7 +20,7 @@ const MAX_ITERATIONS: usize = 100;
 pub struct Diversity {
     /// Entropy (nats) of the cluster sizes.
     pub entropy: f64,
-    /// Mean distance of a grasp to its cluster's centre, in whitened units.
+    /// Mean distance (m) of a grasp's 63 coordinates to its cluster's centre.
     pub cluster_size: f64,
 }
 
@@ -28,27 +30,13 @@ pub fn diversity(rows: &[Vec<f64>], seed: u64) -> Diversity {
     if rows.is_empty() {
         return Diversity::default();
     }
-    let white = whitened(rows);
-    let (assignment, centres) = k_means(&white, DIVERSITY_CLUSTERS.min(rows.len()), seed);
+    let (assignment, centres) = k_means(rows, DIVERSITY_CLUSTERS.min(rows.len()), seed);
     let mut sizes = vec![0usize; centres.len()];
     assignment.iter().for_each(|&c| sizes[c] += 1);
     let n = rows.len() as f64;
     let entropy = sizes.iter().filter(|&&s| s > 0).map(|&s| -(s as f64 / n) * (s as f64 / n).ln()).sum();
-    let cluster_size = white.iter().zip(&assignment).map(|(r, &c)| squared_distance(r, &centres[c]).sqrt()).sum::<f64>() / n;
+    let cluster_size = rows.iter().zip(&assignment).map(|(r, &c)| squared_distance(r, &centres[c]).sqrt()).sum::<f64>() / n;
     Diversity { entropy, cluster_size }
-}
-
-fn whitened(rows: &[Vec<f64>]) -> Vec<Vec<f64>> {
-    let dim = rows[0].len();
-    let n = rows.len() as f64;
-    let std: Vec<f64> = (0..dim)
-        .map(|d| {
-            let mean = rows.iter().map(|r| r[d]).sum::<f64>() / n;
-            let sd = (rows.iter().map(|r| (r[d] - mean).powi(2)).sum::<f64>() / n).sqrt();
-            if sd > 0.0 { sd } else { 1.0 }
-        })
-        .collect();
-    rows.iter().map(|r| r.iter().zip(&std).map(|(v, s)| v / s).collect()).collect()
 }
 
 fn squared_distance(a: &[f64], b: &[f64]) -> f64 {
@@ -118,9 +106,9 @@ mod tests {
         let many: Vec<Vec<f64>> = (0..400).map(|i| around(&mut rng, (i % 20) as f64)).collect();
         let (d1, d20) = (diversity(&one, 0), diversity(&many, 0));
         assert!((d20.entropy - 20f64.ln()).abs() < 0.05, "20 equal clusters: ln 20, got {}", d20.entropy);
-        assert!(d20.cluster_size < 0.01, "whitened clusters 0.02 / 5.8 wide: {}", d20.cluster_size);
-        // one way of holding cut into 20 cells: its cells are wide in whitened units
-        assert!(d1.cluster_size > 0.1, "{d1:?}");
+        assert!(d20.cluster_size < 0.01, "clusters 2 cm wide: {}", d20.cluster_size);
+        // one way of holding cut into 20 cells: nearly as entropic, but tight cells
+        assert!(d1.entropy > 2.5 && d1.cluster_size < d20.cluster_size, "{d1:?} {d20:?}");
         assert_eq!(diversity(&many, 0), d20);
         // fewer grasps than clusters: each its own
         let three = diversity(&many[..3], 0);

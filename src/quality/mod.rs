@@ -31,6 +31,7 @@ pub mod refine;
 use crate::geometry::OrientedBox;
 use crate::layout::NUM_JOINTS;
 use crate::model_dir::quality_calibration::QualityCalibration;
+use crate::sampler::HandSample;
 
 use box_contact::HandInBox;
 use hand_shape::{bone_lengths, flexion_angles, joint_vectors};
@@ -91,4 +92,37 @@ pub fn is_anatomical(joints: &[nalgebra::Vector3<f64>; NUM_JOINTS], c: &QualityC
     let within = |v: f64, r: &crate::model_dir::quality_calibration::Interval, margin: f64| v >= r.min - margin && v <= r.max + margin;
     let lengths_ok = bone_lengths(joints).iter().zip(&c.bone_length_m).all(|(&l, r)| within(l, r, c.bone_length_margin_m));
     lengths_ok && flexion_angles(joints).iter().zip(&c.flexion_deg).all(|(&a, r)| within(a, r, c.flexion_margin_deg))
+}
+
+/// One grasp as a request publishes it: the hand (refined, when asked), what was measured of it
+/// and its score (`None` without a calibration).
+#[derive(Debug, Clone, PartialEq)]
+pub struct JudgedGrasp {
+    pub hand: HandSample,
+    pub quality: GraspQuality,
+    pub score: Option<f64>,
+}
+
+/// The path every grasp of a request takes after decoding: `refine_steps` steps of
+/// [`refine::refine`] (0: none), with the depth real grasps of such boxes reach left alone (the
+/// calibration's [`refine::ALLOWED_SHARE`] quantile; 0 without a calibration), then [`assess`] and
+/// the score. `cond_cam` is the raw condition of the frame the hands are in.
+pub fn judge(hands: Vec<HandSample>, cond_cam: &[f32], calibration: Option<&QualityCalibration>, refine_steps: usize) -> Vec<JudgedGrasp> {
+    let b = OrientedBox::from_condition(cond_cam);
+    let scorer = calibration.map(|c| calibration::Scorer::new(c, &b));
+    let allowed = scorer.as_ref().map_or(0.0, |s| s.typical_penetration_m(refine::ALLOWED_SHARE));
+    hands
+        .into_iter()
+        .map(|h| {
+            let hand = if refine_steps > 0 { refine::refine(&h, &b, allowed, refine_steps) } else { h };
+            let quality = assess(&hand.joints, &b, calibration);
+            let score = scorer.as_ref().map(|s| s.score(&quality));
+            JudgedGrasp { hand, quality, score }
+        })
+        .collect()
+}
+
+/// The scores of judged grasps, when they have them (all or none do).
+pub fn scores(grasps: &[JudgedGrasp]) -> Option<Vec<f64>> {
+    grasps.iter().map(|g| g.score).collect()
 }

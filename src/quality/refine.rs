@@ -35,6 +35,8 @@ pub const CONTACT_WEIGHT: f64 = 0.5;
 /// (per m^2), and a tenth of a radian of rotation as much (per rad^2).
 pub const TRANSLATION_WEIGHT: f64 = 0.05;
 pub const ROTATION_WEIGHT: f64 = 1.25e-4;
+/// The penetration left alone: the depth this share of the training grasps of such boxes stay within.
+pub const ALLOWED_SHARE: f64 = 0.5;
 /// Step halvings tried before a step is given up.
 const HALVINGS: usize = 4;
 

@@ -47,7 +47,7 @@ pub struct EvalArgs {
     /// Measure the share of samples whose approach (wrist to palm centre) lies within this cone:
     /// its direction, in the data's camera frame (HO-3D's: x right, y up, the camera looking
     /// along -z), as x,y,z; also selects grasps inside it from more draws.
-    #[arg(long, value_name = "X,Y,Z", value_delimiter = ',', num_args = 3)]
+    #[arg(long, value_name = "X,Y,Z", value_delimiter = ',', allow_hyphen_values = true)]
     pub approach_direction: Option<Vec<f64>>,
     /// The cone's half-angle (degrees).
     #[arg(long, default_value_t = 60.0)]
@@ -76,6 +76,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     };
     let calibration = read_quality_calibration(&a.model)?;
     let approach = match &a.approach_direction {
+        Some(d) if d.len() != 3 => anyhow::bail!("--approach-direction takes three values, x,y,z; got {}", d.len()),
         Some(d) => ApproachCone::new([d[0], d[1], d[2]], a.approach_max_angle).map_err(|e| anyhow!("--approach-direction / --approach-max-angle: {e}"))?,
         None => None,
     };

@@ -208,6 +208,60 @@ mod tests {
     }
 
     #[test]
+    fn a_hands_deepest_penetration_matches_dense_sampling_of_its_solids() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let h = [0.04, 0.03, 0.05];
+        for case in 0..100 {
+            let joints: [Vector3<f64>; NUM_JOINTS] = std::array::from_fn(|_| Vector3::from_fn(|i, _| rng.gen_range(-1.5..1.5) * h[i]));
+            let hand = HandInBox { joints, half_extents: h };
+            let spheres = (0..NUM_JOINTS).map(|j| joint_radius(j) - signed_distance(&joints[j], h));
+            let capsules = bones().into_iter().flat_map(|b| {
+                (0..=2000).map(move |k| b.radius - signed_distance(&(joints[b.parent] + (k as f64 / 2000.0) * (joints[b.child] - joints[b.parent])), h))
+            });
+            let brute = spheres.chain(capsules).fold(0.0, f64::max);
+            let depth = hand.deepest_penetration();
+            assert!(depth >= brute - 1e-7 && depth <= brute + 1e-4, "case {case}: {depth} against {brute}");
+        }
+    }
+
+    #[test]
+    fn fingertips_touch_within_five_millimetres_and_the_thumb_opposes_across_the_box() {
+        let h = [0.03, 0.05, 0.04];
+        // every joint far above the box but the thumb and index tips, placed by hand, and the
+        // joints before them, 3 cm out from them along the face's normal
+        let mut joints = [Vector3::new(0.0, 0.3, 0.0); NUM_JOINTS];
+        let thumb_r = joint_radius(FINGERTIPS[0]);
+        let finger_r = joint_radius(FINGERTIPS[1]);
+        let place = |joints: &mut [Vector3<f64>; NUM_JOINTS], thumb_gap: f64, index_x: f64, index_gap: f64| {
+            joints[FINGERTIPS[0]] = Vector3::new(h[0] + thumb_r + thumb_gap, 0.0, 0.0);
+            joints[FINGERTIPS[1]] = Vector3::new(index_x * (h[0] + finger_r + index_gap), 0.01, 0.0);
+            joints[15] = joints[FINGERTIPS[0]] + Vector3::new(0.03, 0.0, 0.0);
+            joints[3] = joints[FINGERTIPS[1]] + Vector3::new(0.03 * index_x, 0.0, 0.0);
+        };
+        // a pinch across the box: thumb on +x, index on -x 3 mm off
+        place(&mut joints, 0.0, -1.0, 0.003);
+        let pinch = HandInBox { joints, half_extents: h };
+        let contact = pinch.fingertip_contact();
+        assert_eq!(contact, [true, true, false, false, false]);
+        assert!(pinch.thumb_opposed(&contact));
+        assert!((pinch.fingertip_gaps()[1] - 0.003).abs() < 1e-12);
+        // the index 6 mm off: no longer touching, no longer opposed; pressed 4 mm in: touching
+        place(&mut joints, 0.0, -1.0, 0.006);
+        let off = HandInBox { joints, half_extents: h };
+        assert_eq!(off.fingertip_contact()[1], false);
+        assert!(!off.thumb_opposed(&off.fingertip_contact()));
+        place(&mut joints, -0.004, -1.0, 0.0);
+        let pressed = HandInBox { joints, half_extents: h };
+        assert_eq!(pressed.fingertip_contact()[..2], [true, true]);
+        assert!((pressed.deepest_penetration() - 0.004).abs() < 1e-12);
+        // both on the +x face: touching, not opposed
+        place(&mut joints, 0.0, 1.0, 0.0);
+        let same_side = HandInBox { joints, half_extents: h };
+        assert_eq!(same_side.fingertip_contact()[..2], [true, true]);
+        assert!(!same_side.thumb_opposed(&same_side.fingertip_contact()));
+    }
+
+    #[test]
     fn a_box_frame_moves_with_the_box() {
         // the same hand-made hand and box, both rotated and moved: the same figures
         let frame = RigidTransform::from_axis_angle([0.4, -1.1, 0.7], [0.1, 0.05, -0.6]);

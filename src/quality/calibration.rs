@@ -225,6 +225,51 @@ impl<'a> Scorer<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::{from_vec3, rotation_to_axis_angle, RigidTransform};
+    use crate::quality::hand_shape::{tests::flat_hand, DISTAL_RADIUS};
+    use nalgebra::Vector3;
+
+    /// The raw condition of a box: its pose and its corners.
+    fn condition_of(b: &OrientedBox) -> Vec<f32> {
+        let mut c = from_vec3(b.frame.translation).to_vec();
+        c.extend(rotation_to_axis_angle(&b.frame.rotation));
+        b.corners().iter().for_each(|k| c.extend(k));
+        c
+    }
+
+    /// A flat hand on the box's +y face, its joint centres `lift` metres above the fingertips'
+    /// touching height, shifted by `slide` along x.
+    fn hand_on(b: &OrientedBox, lift: f64, slide: f64) -> [[f32; 3]; NUM_JOINTS] {
+        let y = b.half_extents[1] + DISTAL_RADIUS + lift;
+        flat_hand(0.0).map(|p| from_vec3(b.frame.rotation * Vector3::new(p.x + slide, y, p.z) + b.frame.translation))
+    }
+
+    #[test]
+    fn a_hand_sunk_into_the_box_scores_worse_than_the_same_hand_on_it() {
+        let b = OrientedBox { frame: RigidTransform::from_axis_angle([0.2, -0.6, 0.4], [0.05, 0.0, -0.5]), half_extents: [0.09, 0.05, 0.07] };
+        let cond = condition_of(&b);
+        // training grasps: the hand resting on the face, a millimetre or two either way
+        let training: Vec<[[f32; 3]; NUM_JOINTS]> = (0..40).map(|i| hand_on(&b, 0.0005 * ((i % 9) as f64 - 4.0), 0.001 * (i % 5) as f64)).collect();
+        let fitted_on = FittedOn { data_file: "hand-made".into(), data_sha256: String::new(), train_frames: training.len(), validation_frames: 0 };
+        let grasps = training.iter().map(|&joints| TrainingGrasp { joints, cond_cam: &cond, object: "box" });
+        let c = fit(grasps, std::iter::empty(), fitted_on).unwrap();
+        c.check().unwrap();
+        let scorer = Scorer::new(&c, &b);
+        let score = |joints: [[f32; 3]; NUM_JOINTS]| scorer.score(&assess(&joints, &b, Some(&c)));
+        let on = score(hand_on(&b, 0.0, 0.002));
+        let sunk = score(hand_on(&b, -0.02, 0.002));
+        let floating = score(hand_on(&b, 0.04, 0.002));
+        assert!(on > 0.3, "a hand like the training ones: {on}");
+        assert!(sunk < on && floating < on, "sunk {sunk}, floating {floating}, on the face {on}");
+        assert!(sunk < 0.05, "deeper than every training grasp: {sunk}");
+        // a hand of other proportions is not anatomical, and scores 0
+        let mut stretched = hand_on(&b, 0.0, 0.002);
+        stretched[17] = from_vec3(crate::geometry::to_vec3(stretched[17]) + b.frame.rotation * Vector3::new(-0.03, 0.0, 0.0));
+        assert_eq!(assess(&stretched, &b, Some(&c)).anatomical, Some(false));
+        assert_eq!(score(stretched), 0.0);
+        // the box's size picks the reference: one object here, so any box weighs it fully
+        assert!((Scorer::new(&c, &OrientedBox { half_extents: [0.2, 0.01, 0.01], ..b }).weights[0] - 1.0).abs() < 1e-12);
+    }
 
     #[test]
     fn the_mid_distribution_function_counts_ties_half() {

@@ -582,6 +582,60 @@ pub fn evaluate_part(model: &GraspModel, calibration: Option<&QualityCalibration
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::{from_vec3, rotation_to_axis_angle, RigidTransform};
+    use crate::model_dir::quality_calibration::FittedOn;
+    use crate::quality::calibration::{fit, TrainingGrasp};
+
+    /// Frames of one box with a hand resting on its +y face (a random model's hands mean nothing,
+    /// but every figure is defined for them).
+    fn frames_on_a_box() -> (Vec<Vec<f32>>, Vec<f32>) {
+        let b = OrientedBox { frame: RigidTransform::from_axis_angle([0.1, 0.4, -0.3], [0.0, 0.02, -0.5]), half_extents: [0.09, 0.05, 0.07] };
+        let mut cond = from_vec3(b.frame.translation).to_vec();
+        cond.extend(rotation_to_axis_angle(&b.frame.rotation));
+        b.corners().iter().for_each(|k| cond.extend(k));
+        let hands = (0..6)
+            .map(|i| {
+                let mut h = vec![0.0f32; hand::DIM];
+                for j in 0..NUM_JOINTS {
+                    let local = nalgebra::Vector3::new(0.06 - 0.006 * j as f64, 0.06 + 0.0005 * i as f64, 0.003 * (j % 5) as f64);
+                    h[hand::JOINTS.start + 3 * j..][..3].copy_from_slice(&from_vec3(b.frame.rotation * local + b.frame.translation));
+                }
+                h
+            })
+            .collect();
+        (hands, cond)
+    }
+
+    #[test]
+    fn eval_reports_the_grasp_figures_for_samples_and_truth_and_ranks_only_with_a_calibration() {
+        let model = GraspModel::synthetic(2);
+        let (hands, cond) = frames_on_a_box();
+        let frames: Vec<EvalFrame> = hands.iter().enumerate().map(|(i, h)| EvalFrame { hand_cam: h, cond_cam: &cond, sequence: "S1", object: "box", frame_number: i as u32 }).collect();
+        let baseline = mean_joints(&hands.concat());
+        let training = hands.iter().map(|h| TrainingGrasp { joints: HandSample::from_vector(h).joints, cond_cam: &cond, object: "box" });
+        let fitted_on = FittedOn { data_file: "hand-made".into(), data_sha256: String::new(), train_frames: hands.len(), validation_frames: 0 };
+        let calibration = fit(training, std::iter::empty(), fitted_on).unwrap();
+        let cone = ApproachCone::new([0.0, 0.0, -1.0], 90.0).unwrap();
+        let opts = EvalOptions { approach: cone, approach_oversample: 2, ..EvalOptions::new(4, 2, 0) };
+        let with = evaluate(&model, Some(&calibration), &frames, &opts, &baseline);
+        assert!(with.calibrated);
+        assert_eq!((with.all.generated.grasps, with.all.ground_truth.grasps), (24, 6));
+        // the truth is its own calibration: anatomical, and measured as the hands were placed
+        assert_eq!(with.all.ground_truth.anatomical_share, Some(1.0));
+        let ranking = with.all.ranking.as_ref().expect("a calibrated model's grasps are ranked");
+        assert!(ranking.top_score_mean >= ranking.random_score_mean);
+        let approach = with.all.approach.as_ref().expect("a cone was given");
+        assert_eq!(approach.draws, 8);
+        assert!((0.0..=1.0).contains(&approach.share_inside_unconstrained) && approach.share_inside_constrained >= 0.0);
+        assert_eq!(with.per_object["box"].generated, with.all.generated, "one object: its figures are all the figures");
+        // the same again, exactly; without a calibration, no ranking and no anatomical judgement
+        assert_eq!(evaluate(&model, Some(&calibration), &frames, &opts, &baseline).all, with.all);
+        let without = evaluate(&model, None, &frames, &EvalOptions::new(4, 2, 0), &baseline);
+        assert!(!without.calibrated && without.all.ranking.is_none() && without.all.approach.is_none());
+        assert_eq!(without.all.generated.anatomical_share, None);
+        assert_eq!(without.all.generated.penetration_mm_mean, with.all.generated.penetration_mm_mean, "the geometry needs no calibration");
+        assert_eq!(without.all.mpjpe_mm_best_of_k, with.all.mpjpe_mm_best_of_k);
+    }
 
     #[test]
     fn mpjpe_of_a_shifted_hand_is_the_shift() {

@@ -208,6 +208,39 @@ impl Sums {
         self.truth_rows.extend(o.truth_rows.iter().cloned());
     }
 
+    /// The dissertation's metric: one z ~ N(0, I) against the truth, standardised, in the model's frame.
+    fn add_dissertation_metric(&mut self, model: &GraspModel, f: &EvalFrame, seed: u64, stamp: (i32, u32), scratch: &mut Scratch) {
+        let (mut truth_std, _) = to_model_frame(model.config().features.frame, f.hand_cam, f.cond_cam);
+        model.scalers().hand.standardise(&mut truth_std);
+        for (p, t) in model.standard_draw_standardised(f.cond_cam, seed, stamp, scratch).iter().zip(&truth_std) {
+            self.sq += ((p - t) as f64).powi(2);
+            self.abs += (p - t).abs() as f64;
+        }
+        self.values += hand::DIM;
+    }
+
+    /// A frame's K grasps (sample 0 a plain prior draw) against its truth and its box, and the
+    /// truth against the same box.
+    fn add_grasps(&mut self, f: &EvalFrame, grasps: &[JudgedGrasp], calibration: Option<&QualityCalibration>, baseline: &[[f32; 3]; NUM_JOINTS]) {
+        let errors: Vec<f64> = grasps.iter().map(|g| mpjpe_mm(&g.hand.joints, f.hand_cam, false)).collect();
+        self.k1 += errors[0];
+        self.best += errors.iter().copied().fold(f64::INFINITY, f64::min);
+        self.root_rel += mpjpe_mm(&grasps[0].hand.joints, f.hand_cam, true);
+        self.pose_deg += local_pose_error_deg(&grasps[0].hand, f.hand_cam);
+        self.mean_pose += mpjpe_mm(baseline, f.hand_cam, false);
+        self.frames += 1;
+        let truth = HandSample::from_vector(f.hand_cam);
+        self.truth.add_grasp(&assess(&truth.joints, &OrientedBox::from_condition(f.cond_cam), calibration));
+        self.truth_rows.push(box_frame_row(&truth.joints, f.cond_cam));
+        for g in grasps {
+            self.generated.add_grasp(&g.quality);
+            self.generated_rows.push(box_frame_row(&g.hand.joints, f.cond_cam));
+        }
+        if let Some(scores) = quality_scores(grasps) {
+            self.ranking.get_or_insert_with(RankingSums::default).add_frame(&errors, grasps, &scores);
+        }
+    }
+
     fn figures(&self, seed: u64) -> Figures {
         let f = self.frames.max(1) as f64;
         Figures {
@@ -451,7 +484,6 @@ pub fn evaluate(model: &GraspModel, calibration: Option<&QualityCalibration>, fr
         names.dedup();
         names.into_iter().enumerate().map(|(i, s)| (s, i)).collect()
     };
-    let frame = model.config().features.frame;
     let mut scratch = Scratch::default();
     let mut per_object: BTreeMap<String, Sums> = BTreeMap::new();
     for f in frames {
@@ -459,31 +491,8 @@ pub fn evaluate(model: &GraspModel, calibration: Option<&QualityCalibration>, fr
         let drawn = model.sample(f.cond_cam, opts.seed, stamp, k, opts.oversample, &mut scratch);
         let grasps = judge(drawn, f.cond_cam, calibration, opts.refine_steps);
         let s = per_object.entry(f.object.to_string()).or_default();
-        // the dissertation's metric: one z ~ N(0, I) against the truth, standardised, in the model's frame
-        let (mut truth_std, _) = to_model_frame(frame, f.hand_cam, f.cond_cam);
-        model.scalers().hand.standardise(&mut truth_std);
-        for (p, t) in model.standard_draw_standardised(f.cond_cam, opts.seed, stamp, &mut scratch).iter().zip(&truth_std) {
-            s.sq += ((p - t) as f64).powi(2);
-            s.abs += (p - t).abs() as f64;
-        }
-        s.values += hand::DIM;
-        let errors: Vec<f64> = grasps.iter().map(|g| mpjpe_mm(&g.hand.joints, f.hand_cam, false)).collect();
-        s.k1 += errors[0];
-        s.best += errors.iter().copied().fold(f64::INFINITY, f64::min);
-        s.root_rel += mpjpe_mm(&grasps[0].hand.joints, f.hand_cam, true);
-        s.pose_deg += local_pose_error_deg(&grasps[0].hand, f.hand_cam);
-        s.mean_pose += mpjpe_mm(baseline, f.hand_cam, false);
-        s.frames += 1;
-        let truth = HandSample::from_vector(f.hand_cam);
-        s.truth.add_grasp(&assess(&truth.joints, &OrientedBox::from_condition(f.cond_cam), calibration));
-        s.truth_rows.push(box_frame_row(&truth.joints, f.cond_cam));
-        for g in &grasps {
-            s.generated.add_grasp(&g.quality);
-            s.generated_rows.push(box_frame_row(&g.hand.joints, f.cond_cam));
-        }
-        if let Some(scores) = quality_scores(&grasps) {
-            s.ranking.get_or_insert_with(RankingSums::default).add_frame(&errors, &grasps, &scores);
-        }
+        s.add_dissertation_metric(model, f, opts.seed, stamp, &mut scratch);
+        s.add_grasps(f, &grasps, calibration, baseline);
         if let Some(cone) = &opts.approach {
             let a = s.approach.get_or_insert_with(ApproachSums::default);
             measure_cone(a, model, calibration, f, stamp, cone, &grasps, opts, &mut scratch);

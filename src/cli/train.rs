@@ -20,8 +20,9 @@ use crate::train::{prepare_features, train, training_bank, Augment, EngineKind, 
 
 /// Train a CVAE on a prepared file (see `prepare`) and write DIR/config.json, DIR/model.safetensors,
 /// DIR/latent_bank.safetensors, DIR/quality_calibration.json (the training hands' ranges and
-/// grasp figures the score is calibrated on), DIR/metrics.csv and DIR/training_curves.png. The weights of the epoch with the lowest validation
-/// generation error (best-of-16 MPJPE) are kept; the held-out test part is scored at the end (as `eval` would).
+/// grasp figures the score is calibrated on), DIR/metrics.csv and DIR/training_curves.png. The
+/// weights of the epoch with the lowest validation generation error (best-of-16 MPJPE) are kept;
+/// the held-out test part is scored at the end (as `eval` would).
 #[derive(clap::Args, Debug)]
 pub struct TrainArgs {
     /// Prepared feature file (from `prepare`).

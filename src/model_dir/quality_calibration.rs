@@ -218,6 +218,19 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn a_bundle_saves_its_calibration_and_a_bundle_without_one_leaves_none_behind() {
+        let dir = std::env::temp_dir().join(format!("gpg_bundle_calibration_{}", std::process::id()));
+        let mut with = crate::model_dir::synthetic::synthetic_bundle(1);
+        with.quality_calibration = Some(example());
+        with.save(&dir).unwrap();
+        assert_eq!(crate::model_dir::ModelBundle::load(&dir).unwrap().quality_calibration, Some(example()));
+        crate::model_dir::synthetic::synthetic_bundle(1).save(&dir).unwrap();
+        assert!(!dir.join(QUALITY_CALIBRATION_FILE).exists());
+        assert_eq!(crate::model_dir::ModelBundle::load(&dir).unwrap().quality_calibration, None);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn the_checks_catch_each_kind_of_damage() {
         let broken: [fn(&mut QualityCalibration); 6] = [
             |c| c.format = "other/1".into(),

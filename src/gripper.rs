@@ -15,8 +15,8 @@
 //! 3. **Closing axis** `y = (T - V) / width`, from the opposing finger(s) towards the thumb. If
 //!    `width < 1e-9`: `y = unit(J[1] - J[7])` (across the palm, little knuckle to index knuckle).
 //! 4. **Approach** `z`: `a = c - J[0]` (wrist to centre) made orthogonal to `y`,
-//!    `z = unit(a - (a . y) y)`. If that has length below 1e-9: the same with
-//!    `a = P - J[0]`, `P` the palm centre (mean of J[0], J[1], J[4], J[7], J[10]); if still below,
+//!    `z = unit(a - (a . y) y)`. If that has length below 1e-9: the same with `a = P - J[0]`,
+//!    `P` the palm centre (the mean of `J[0]`, `J[1]`, `J[4]`, `J[7]`, `J[10]`); if still below,
 //!    `z = unit(y x e)` with `e` the unit axis along which `|y|` is smallest (first such axis).
 //! 5. **Third axis** `x = y x z` (right-handed: the rotation's columns are x, y, z).
 //! 6. **Poses.** The tool centre point is `c`. The pose's position (the gripper's parent link) is

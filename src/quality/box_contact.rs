@@ -16,7 +16,7 @@ pub const CONTACT_TOLERANCE: f64 = 0.005;
 
 /// How closely the deepest point of a bone is located (m along the bone): the depth is then
 /// exact to this (the signed distance is 1-Lipschitz).
-const SEGMENT_TOLERANCE: f64 = 1e-7;
+pub const SEGMENT_TOLERANCE: f64 = 1e-7;
 
 /// A hand's joints in a box's frame, with that box's half extents.
 #[derive(Debug, Clone)]

@@ -13,5 +13,9 @@ bool[5] fingertip_contact
 # Whether the thumb tip and at least one other fingertip touch the box on opposite sides of its centre.
 bool thumb_opposed
 
-# Whether every bone length and joint flexion lies within the range of the training hands.
-bool anatomical
+# Whether every bone length and joint flexion lies within the range of the training hands (with the
+# calibration's margins). UNKNOWN when the model has no quality calibration (an imported checkpoint).
+uint8 ANATOMICAL_UNKNOWN = 0
+uint8 ANATOMICAL_PLAUSIBLE = 1
+uint8 ANATOMICAL_IMPLAUSIBLE = 2
+uint8 anatomical

@@ -21,4 +21,17 @@ geometry_msgs/Vector3 mano_trans
 float32[10] mano_betas
 
 # Which of the node's num_samples draws this is (0 .. num_samples - 1); sample 0 is the first draw.
+# With ranking on, grasps are published best first, and sample_index still names the draw, so a
+# replay gives the same grasp the same index.
 uint32 sample_index
+
+# Plausibility in [0, 1]: how typical this grasp's fingertip contact, thumb opposition and
+# penetration are among the training grasps of boxes of this size (README, "Plausibility"); higher
+# is better. -1 when the model has no quality calibration.
+float32 score
+
+# What was measured of the hand against the object's box.
+GraspQuality quality
+
+# The parallel-jaw gripper grasp derived from this hand (README, "Gripper grasps").
+GripperGrasp gripper

@@ -63,10 +63,48 @@ fn input_types() -> Vec<InputType> {
     let mut long_names = good_box(t);
     long_names.header.frame_id = "camera_color_optical_frame".repeat(4);
     long_names.object_name = String::new();
+    let header = Header { stamp: t, frame_id: "camera".into() };
+    let detections = Detection3DArray { header: header.clone(), detections: vec![detection(&header, "mug", "d0"), detection(&header, "", "")] };
+    let edge = |parent: &str, child: &str| TransformStamped {
+        header: Header { stamp: t, frame_id: parent.into() },
+        child_frame_id: child.into(),
+        transform: Transform { translation: Vector3 { x: 0.1, y: -0.2, z: 0.3 }, rotation: Quaternion { x: 0.0, y: 0.0, z: 0.6, w: 0.8 } },
+    };
+    let request = GenerateGraspsRequest {
+        detections: detections.clone(),
+        num_samples: 4,
+        use_seed: true,
+        seed: u64::MAX,
+        target_frame: "base_link".into(),
+        approach_direction: Vector3 { x: 0.0, y: 0.0, z: -1.0 },
+        approach_max_angle: 45.0,
+    };
     vec![
         InputType::of("geometry_msgs/PoseStamped", &[good_pose(t), pose_at(CENTRE, [0.0; 3], Time::new(-1, 0), "")]),
         InputType::of("grasp_pose_msgs/ObjectBox", &[good_box(t), long_names]),
+        InputType::of("vision_msgs/Detection3DArray", &[detections, Detection3DArray::default()]),
+        InputType::of("tf2_msgs/TFMessage", &[TFMessage { transforms: vec![edge("base_link", "camera"), edge("world", "base_link")] }]),
+        InputType::of("grasp_pose_msgs/GenerateGrasps_Request", &[request, GenerateGraspsRequest::default()]),
     ]
+}
+
+/// A detection of a box 6 x 8 x 20 cm, 60 cm in front of the camera, with one hypothesis when
+/// `class_id` is not empty.
+fn detection(header: &Header, class_id: &str, id: &str) -> Detection3D {
+    let results = if class_id.is_empty() {
+        Vec::new()
+    } else {
+        vec![ObjectHypothesisWithPose { hypothesis: ObjectHypothesis { class_id: class_id.into(), score: 0.9 }, pose: PoseWithCovariance::default() }]
+    };
+    Detection3D {
+        header: header.clone(),
+        results,
+        bbox: BoundingBox3D {
+            center: Pose { position: Point { x: 0.05, y: -0.02, z: -0.6 }, orientation: Quaternion { x: 0.0, y: 0.6, z: 0.0, w: 0.8 } },
+            size: Vector3 { x: 0.06, y: 0.08, z: 0.2 },
+        },
+        id: id.into(),
+    }
 }
 
 /// Decodes `bytes` as `ty`, failing the test on a panic; true when it decoded.

@@ -1,0 +1,40 @@
+//! The node's memory when a reliable and a best-effort subscriber read the same outputs (a planner
+//! beside a monitoring tool): before output writers were capped (output_max_samples), RustDDS kept
+//! every sample for the best-effort reader's sake: the node grew by 71 MB in this test, 34 MB of
+//! them in the last 10 s (after the fix: 38 and 11 MB, flat from about 25 s on). `bench-node` runs the node in its own process and reads its VmRSS, as a user measures it.
+
+use std::process::Command;
+
+/// The figure `bench-node` prints after `label` (e.g. "growth start->end "), as a number.
+fn figure_after(output: &str, label: &str) -> f64 {
+    let at = output.find(label).unwrap_or_else(|| panic!("no `{label}` in the benchmark's output:\n{output}"));
+    let rest = &output[at + label.len()..];
+    let number: String = rest.chars().take_while(|c| c.is_ascii_digit() || matches!(c, '.' | '+' | '-')).collect();
+    number.parse().unwrap_or_else(|_| panic!("`{label}` is not followed by a number in:\n{output}"))
+}
+
+#[test]
+fn mixed_reliable_and_best_effort_subscribers_do_not_grow_the_node() {
+    let output = Command::new(env!("CARGO_BIN_EXE_grasp_pose_gen"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["bench-node", "--model", "models/default", "--only", "memory", "--outputs", "mixed"])
+        .args(["--memory-rate", "200", "--memory-seconds", "20", "--domain", "205"])
+        .output()
+        .expect("bench-node runs");
+    let text = String::from_utf8_lossy(&output.stdout).to_string() + &String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "bench-node failed:\n{text}");
+    let growth = figure_after(&text, "growth start->end ");
+    let last_half = figure_after(&text, "10 s->end ");
+    // A reliable writer of RustDDS frees acknowledged samples every 6 s only, so about 6 s of
+    // answers (some 15 KB each at K = 16) and markers stay held, plus output_max_samples of each
+    // for the best-effort reader; the heap settles over the first few clean-ups. Without the cap
+    // it grows by about 3.4 MB/s for as long as the run lasts.
+    assert!(growth <= 55.0, "the node grew by {growth} MB in 20 s with mixed subscribers:\n{text}");
+    assert!(last_half <= 20.0, "the node grew by {last_half} MB over the last 10 s:\n{text}");
+    let (sent, answered) = (figure_after(&text, "  sent "), figure_after(&text, " answered "));
+    // the reliable reader keeps up at this rate, so it receives every answer the node sends; a
+    // pair the node itself never answered (a starved machine) is not the writers' loss
+    assert!(answered >= 0.99 * sent, "the reliable reader got {answered} answers of {sent} pairs:\n{text}");
+    let watcher = figure_after(&text, "best-effort watcher received ");
+    assert!(watcher > 0.0, "the best-effort reader received nothing:\n{text}");
+}

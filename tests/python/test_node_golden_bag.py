@@ -144,6 +144,17 @@ def test_a_fresh_node_reproduces_the_golden_outputs(metadata, node_binary, defau
             assert _differences(g, w, what) == [], f"stamp {stamp} with the {kernel} kernel"
 
 
+def test_the_bag_played_twice_back_to_back_gets_every_answer_twice(metadata, node_binary, default_model,
+                                                                  tmp_path):
+    """A looped bag: the second pass goes back to the first stamp; every pair is answered again,
+    with the recorded answer (the latents depend on seed, stamp and sample index only)."""
+    from grasp_harness.golden import check_golden
+    log = tmp_path / "node.log"
+    result = check_golden(GOLDEN, default_model, log_path=log, passes=2)
+    assert result.mismatches == [], log.read_text()[-3000:]
+    assert result.reproduced == result.pairs > 0
+
+
 def _fresh_node_answers(model: Path, log: Path) -> tuple[dict, dict]:
     """What a fresh node answers to each input pair of the bag, as check_golden feeds them, and what
     the bag recorded: stamp -> (hands, markers)."""

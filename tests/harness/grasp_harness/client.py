@@ -81,15 +81,17 @@ class GraspClient:
         with self._cond:
             return len(self._order)
 
-    def wait_for_answer(self, stamp_ns: int, timeout_s: float) -> Answer | None:
+    def wait_for_answer(self, stamp_ns: int, timeout_s: float, nth: int = 0) -> Answer | None:
+        """The `nth` answer (0: the first) to the input of this stamp, once it came; None when it
+        did not within the time."""
         deadline = time.monotonic() + timeout_s
         with self._cond:
-            while stamp_ns not in self._answers:
+            while len(self._answers.get(stamp_ns, ())) <= nth:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return None
                 self._cond.wait(left)
-            return self._answers[stamp_ns][0]
+            return self._answers[stamp_ns][nth]
 
     def wait_for_stamps(self, stamps: set[int], timeout_s: float) -> set[int]:
         """Waits until every stamp in `stamps` was answered or the time is up; returns the missing."""

@@ -127,9 +127,10 @@ class GoldenCheck:
 
 
 def check_golden(bag: Path, model: Path = DEFAULT_MODEL, command_base: list[str] | None = None,
-                 log_path: Path = OUT_DIR / "golden_check_node.log") -> GoldenCheck:
+                 log_path: Path = OUT_DIR / "golden_check_node.log", passes: int = 1) -> GoldenCheck:
     """Plays the bag's inputs one pair at a time through a fresh node started with the recorded
-    parameters, and compares every answer (hands and markers) with the recorded one."""
+    parameters, `passes` times back to back (the second pass goes back in time, as a looped bag
+    does), and compares every answer (hands and markers) with the recorded one."""
     params = golden_params(bag)
     k = int(params["num_samples"])
     node_params = {"num_samples": k, "seed": int(params["seed"]), "model_path": str(model),
@@ -140,32 +141,31 @@ def check_golden(bag: Path, model: Path = DEFAULT_MODEL, command_base: list[str]
     settings = NodeSettings(command_base=command_base, params=node_params, log_path=log_path)
     mismatches = []
     reproduced = 0
+    marker_type = import_message_type(TOPIC_TYPES[MARKERS_TOPIC])
     with connected_client(settings, k, params["input_convention"]) as (client, node):
         collected = _collect_raw_outputs(client)
-        for stamp in sorted(inputs):
-            pose, box = inputs[stamp]
-            client.publish_pair(pose, box)
-            if client.wait_for_answer(stamp, ANSWER_TIMEOUT_S) is None:
-                mismatches.append(f"stamp {stamp}: no answer")
-                continue
-            deadline = time.monotonic() + ANSWER_TIMEOUT_S
-            while stamp not in collected.markers and time.monotonic() < deadline:
-                time.sleep(0.005)
-            got_hands = client.answers_for(stamp)[0].message
-            got_markers = (deserialize_message(collected.markers[stamp][1],
-                                               import_message_type(TOPIC_TYPES[MARKERS_TOPIC]))
-                           if stamp in collected.markers else None)
-            want_hands, want_markers = expected.get(stamp, (None, None))
-            problems = []
-            if got_hands != want_hands:
-                problems.append("grasp/hands differs")
-            if got_markers != want_markers:
-                problems.append("grasp/markers differs")
-            if problems:
-                mismatches.append(f"stamp {stamp}: {', '.join(problems)}")
-            else:
-                reproduced += 1
-    return GoldenCheck(pairs=len(inputs), reproduced=reproduced, mismatches=mismatches)
+        for nth in range(passes):
+            for stamp in sorted(inputs):
+                collected.markers.pop(stamp, None)
+                client.publish_pair(*inputs[stamp])
+                answer = client.wait_for_answer(stamp, ANSWER_TIMEOUT_S, nth)
+                if answer is None:
+                    mismatches.append(f"pass {nth + 1}, stamp {stamp}: no answer")
+                    continue
+                deadline = time.monotonic() + ANSWER_TIMEOUT_S
+                while stamp not in collected.markers and time.monotonic() < deadline:
+                    time.sleep(0.005)
+                got_markers = (deserialize_message(collected.markers[stamp][1], marker_type)
+                               if stamp in collected.markers else None)
+                want_hands, want_markers = expected.get(stamp, (None, None))
+                problems = [what for what, got, want in (("grasp/hands", answer.message, want_hands),
+                                                         ("grasp/markers", got_markers, want_markers))
+                            if got != want]
+                if problems:
+                    mismatches.append(f"pass {nth + 1}, stamp {stamp}: {' and '.join(problems)} differ")
+                else:
+                    reproduced += 1
+    return GoldenCheck(pairs=len(inputs) * passes, reproduced=reproduced, mismatches=mismatches)
 
 
 def _pairs_by_stamp(messages, topics: tuple[str, str]) -> dict[int, tuple]:

@@ -30,6 +30,19 @@ cargo build --release --locked --bins
 if [ "$run_rust" = 1 ]; then
   step "Rust tests"
   cargo test --release --locked
+  # Nothing x86-only may leak out of cfg: check the crate for an aarch64 robot where this machine
+  # can (the target and a cross C++ compiler for plotters' font code). Elsewhere the portable
+  # kernel, which aarch64 runs, is still exercised by its unit tests and the golden bag.
+  if rustup target list --installed 2>/dev/null | grep -qx aarch64-unknown-linux-gnu \
+      && command -v aarch64-linux-gnu-g++ >/dev/null; then
+    step "cargo check --target aarch64-unknown-linux-gnu"
+    RUST_FONTCONFIG_DLOPEN=1 CXX_aarch64_unknown_linux_gnu=aarch64-linux-gnu-g++ \
+      CC_aarch64_unknown_linux_gnu=aarch64-linux-gnu-gcc \
+      cargo check --locked --release --all-targets --target aarch64-unknown-linux-gnu
+  else
+    echo "test_all.sh: no aarch64 target or aarch64-linux-gnu-g++ here: aarch64 check skipped" \
+      "(rustup target add aarch64-unknown-linux-gnu; apt install g++-aarch64-linux-gnu)" >&2
+  fi
 fi
 
 if [ "$run_python" = 1 ]; then

@@ -6,6 +6,20 @@ use plotters::prelude::*;
 
 use crate::train::EpochMetrics;
 
+/// A picture that could not be drawn or written. The drawing backend's error type depends on the
+/// backend, so its message is kept.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    #[error("{0}")]
+    Draw(String),
+    #[error("{file}: {reason}")]
+    Write { file: String, reason: String },
+}
+
+fn draw_error(e: impl std::fmt::Display) -> PlotError {
+    PlotError::Draw(e.to_string())
+}
+
 /// Every text is set in a monospaced face: plotters (0.3) draws each glyph in a box from its pen
 /// position, and the proportional DejaVu Sans' J and j reach left of it and lose most of their
 /// strokes ("MPJPE" came out as "MP_PE"); the monospaced face keeps every glyph inside its box.
@@ -13,10 +27,10 @@ const FONT: &str = "monospace";
 
 /// Draws the loss curves (left), the validation errors by group (middle) and the validation
 /// generation error the kept epoch is chosen by (right), log-scaled.
-pub fn training_curves(history: &[EpochMetrics], best_epoch: usize, title: &str, path: &Path) -> Result<(), String> {
+pub fn training_curves(history: &[EpochMetrics], best_epoch: usize, title: &str, path: &Path) -> Result<(), PlotError> {
     let root = BitMapBackend::new(path, (1650, 480)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
-    let root = root.titled(title, (FONT, 20)).map_err(|e| e.to_string())?;
+    root.fill(&WHITE).map_err(draw_error)?;
+    let root = root.titled(title, (FONT, 20)).map_err(draw_error)?;
     let (left, rest) = root.split_horizontally(550);
     let (middle, right) = rest.split_horizontally(550);
     let losses: [(&str, fn(&EpochMetrics) -> f64, RGBColor); 2] =
@@ -34,7 +48,7 @@ pub fn training_curves(history: &[EpochMetrics], best_epoch: usize, title: &str,
     panel(&left, history, &losses, "loss per sample", best_epoch)?;
     panel(&middle, history, &errors, "validation MSE (standardised)", best_epoch)?;
     panel(&right, history, &generation, "validation generation error (mm)", best_epoch)?;
-    root.present().map_err(|e| format!("{}: {e}", path.display()))
+    root.present().map_err(|e| PlotError::Write { file: path.display().to_string(), reason: e.to_string() })
 }
 
 fn panel<DB: DrawingBackend>(
@@ -43,8 +57,7 @@ fn panel<DB: DrawingBackend>(
     series: &[(&str, fn(&EpochMetrics) -> f64, RGBColor)],
     y_label: &str,
     best_epoch: usize,
-) -> Result<(), String> {
-    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+) -> Result<(), PlotError> {
     let values = || history.iter().flat_map(|m| series.iter().map(move |(_, f, _)| f(m))).filter(|v| *v > 0.0 && v.is_finite());
     let lo = values().fold(f64::INFINITY, f64::min).max(1e-6);
     let hi = values().fold(0.0, f64::max).max(lo * 10.0);
@@ -55,7 +68,7 @@ fn panel<DB: DrawingBackend>(
         .x_label_area_size(36)
         .y_label_area_size(60)
         .build_cartesian_2d(1..epochs, (bottom..hi * 1.25).log_scale())
-        .map_err(err)?;
+        .map_err(draw_error)?;
     // enough labels that plotters also writes 2..9 times each power of ten over two decades
     chart
         .configure_mesh()
@@ -66,21 +79,21 @@ fn panel<DB: DrawingBackend>(
         .y_labels(20)
         .y_label_formatter(&|v| tick(*v))
         .draw()
-        .map_err(err)?;
+        .map_err(draw_error)?;
     for (name, f, color) in series {
         let color = *color;
         chart
             .draw_series(LineSeries::new(history.iter().map(|m| (m.epoch, f(m))), color.stroke_width(2)))
-            .map_err(err)?
+            .map_err(draw_error)?
             .label(*name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
     }
     chart
         .draw_series(std::iter::once(PathElement::new(vec![(best_epoch, bottom), (best_epoch, hi * 1.25)], BLACK.mix(0.3))))
-        .map_err(err)?
+        .map_err(draw_error)?
         .label(format!("kept: epoch {best_epoch}"))
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK.mix(0.3)));
-    chart.configure_series_labels().label_font((FONT, 13)).background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(err)?;
+    chart.configure_series_labels().label_font((FONT, 13)).background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(draw_error)?;
     Ok(())
 }
 

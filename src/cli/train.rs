@@ -3,20 +3,15 @@
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
-use anyhow::{anyhow, Context};
+use anyhow::anyhow;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::data::prepared::{file_sha256, PreparedSet};
-use crate::data::split::{SplitKind, SplitPart, DEFAULT_SPLIT_SEED};
-use crate::eval::{evaluate_part, EvalOptions, EvalReport};
-use crate::model::arch::{ArchSpec, DEFAULT_ARCH};
 use crate::data::features::FeatureFrame;
-use crate::model_dir::quality_calibration::FittedOn;
-use crate::model_dir::{FeatureSpec, ModelBundle, ModelConfig, Provenance, FORMAT};
-use crate::quality::calibration::fit_on_rows;
-use crate::model::latent_bank::MAX_BANK_ENTRIES;
-use crate::sampler::{GraspModel, DEFAULT_OVERSAMPLE};
-use crate::train::{prepare_features, train, training_bank, Augment, EngineKind, EpochMetrics, PreparedFeatures, TrainOptions, TrainingData, DEFAULT_COVERAGE_CANDIDATES};
+use crate::data::prepared::PreparedSet;
+use crate::data::split::{SplitKind, DEFAULT_SPLIT_SEED};
+use crate::eval::EvalReport;
+use crate::model::arch::{ArchSpec, DEFAULT_ARCH};
+use crate::train::{coverage_candidates, train_model, Augment, EngineKind, EpochMetrics, Progress, TrainOptions, TrainRequest};
 
 /// Train a CVAE on a prepared file (see `prepare`) and write DIR/config.json, DIR/model.safetensors,
 /// DIR/latent_bank.safetensors, DIR/quality_calibration.json (the training hands' ranges and
@@ -96,98 +91,52 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         .ok_or_else(|| anyhow!("--arch {}: unknown architecture (one of {})", a.arch, crate::model::arch::ARCH_NAMES.join(", ")))?;
     anyhow::ensure!(a.batch > 0 && a.epochs > 0 && a.latent > 0, "--batch, --epochs and --latent must be positive");
     let set = PreparedSet::load(&a.data)?;
-    let data = TrainingData {
-        hands_cam: set.hand_matrix(),
-        conds_cam: set.condition_matrix(),
-        sequences: set.frames.iter().map(|f| f.sequence.as_str()).collect(),
-        objects: set.frames.iter().map(|f| f.object.as_str()).collect(),
-    };
-    let features = prepare_features(&data, a.frame, a.split, a.split_seed, a.augment).map_err(|e| anyhow!("{}: {e}", a.data.display()))?;
-    let engine = a.engine.unwrap_or(if arch.batch_norm || arch.dropout > 0.0 { EngineKind::Candle } else { EngineKind::Native });
-    let coverage_candidates = match (engine, a.coverage_candidates) {
-        (EngineKind::Native, Some(k)) => k,
-        (EngineKind::Native, None) => match a.frame {
-            FeatureFrame::Object => DEFAULT_COVERAGE_CANDIDATES,
-            FeatureFrame::Camera => 0,
+    let engine = a.engine.unwrap_or_else(|| EngineKind::for_arch(&arch));
+    let coverage_candidates = coverage_candidates(engine, a.frame, a.coverage_candidates);
+    let request = TrainRequest {
+        options: TrainOptions {
+            arch: a.arch.clone(),
+            epochs: a.epochs,
+            batch: a.batch,
+            lr: a.lr,
+            latent: a.latent,
+            beta: a.beta,
+            split: a.split,
+            split_seed: a.split_seed,
+            frame: a.frame,
+            seed: a.seed,
+            engine,
+            threads: a.threads,
+            coverage_candidates,
+            coverage_weight: a.coverage_weight,
         },
-        (EngineKind::Candle, Some(k)) if k > 0 => {
-            eprintln!("note: the candle engine ({}) has no coverage term; training with the dissertation's loss alone", a.arch);
-            0
-        }
-        (EngineKind::Candle, _) => 0,
+        augment: a.augment,
+        model_id: a.model_id.clone().unwrap_or_else(|| dir_name(&a.out)),
+        eval_samples: a.eval_samples,
     };
-    let opts = TrainOptions {
-        arch: a.arch.clone(),
-        epochs: a.epochs,
-        batch: a.batch,
-        lr: a.lr,
-        latent: a.latent,
-        beta: a.beta,
-        split: a.split,
-        split_seed: a.split_seed,
-        frame: a.frame,
-        seed: a.seed,
-        engine,
-        threads: a.threads,
-        coverage_candidates,
-        coverage_weight: a.coverage_weight,
-    };
-    let s = &features.split;
-    eprintln!(
-        "training {} (latent {}) on {}: {} train / {} val / {} test frames, {:?} split, {:?} frame, {:?} engine, coverage {}",
-        a.arch, a.latent, a.data.display(), s.train.len(), s.val.len(), s.test.len(), a.split, a.frame, engine,
-        if coverage_candidates > 0 { format!("{coverage_candidates} prior candidates x {}", a.coverage_weight) } else { "off".into() }
-    );
     let progress = progress_bar(a.epochs);
-    let trained = train(&features, &opts, |m| report_epoch(&progress, m, a.epochs)).map_err(|e| anyhow!(e))?;
-    progress.finish_and_clear();
-    eprintln!("trained {} epochs in {:.1} s; kept epoch {} (lowest validation best-of-16 MPJPE)", a.epochs, trained.seconds, trained.best_epoch);
-
-    let model_id = a.model_id.clone().unwrap_or_else(|| dir_name(&a.out));
-    let data_sha256 = file_sha256(&a.data).with_context(|| format!("{}: cannot hash", a.data.display()))?;
-    let config = ModelConfig {
-        format: FORMAT.into(),
-        model_id,
-        arch: trained.arch.clone(),
-        features: FeatureSpec::new(a.frame),
-        scalers: Some(features.scalers.clone()),
-        latent_bank: None,
-        provenance: Provenance {
-            source: "train".into(),
-            data_file: Some(a.data.display().to_string()),
-            data_sha256: Some(data_sha256.clone()),
-            split: Some(features.split_record.clone()),
-            training: Some(serde_json::json!({
-                "options": opts, "augment": a.augment, "best_epoch": trained.best_epoch, "seconds": trained.seconds,
-                "frames": { "train": s.train.len(), "val": s.val.len(), "test": s.test.len() },
-            })),
-            final_metrics: None,
-            created_by: format!("grasp_pose_gen {}", env!("CARGO_PKG_VERSION")),
-        },
-    };
-    let mut bundle = with_latent_bank(ModelBundle::new(config, trained.best), &features)?;
-    let fitted_on = FittedOn { data_file: a.data.display().to_string(), data_sha256, train_frames: s.train.len(), validation_frames: s.val.len() };
-    let calibration = fit_on_rows(&data.hands_cam, &data.conds_cam, &data.objects, s, fitted_on).map_err(|e| anyhow!("{}: {e}", a.data.display()))?;
-    bundle.quality_calibration = Some(calibration);
-    let model = GraspModel::from_bundle(bundle.clone())?;
-    let opts = EvalOptions::new(a.eval_samples, DEFAULT_OVERSAMPLE, 0);
-    let report = evaluate_part(&model, bundle.quality_calibration.as_ref(), &set, SplitPart::Test, &opts).map_err(|e| anyhow!("{}: {e}", a.data.display()))?;
-    bundle.config.provenance.final_metrics = Some(serde_json::to_value(&report)?);
-    bundle.save(&a.out)?;
-    write_metrics_csv(&trained.history, &a.out.join("metrics.csv"))?;
+    let trained = train_model(&request, &set, &a.data, |p| match p {
+        Progress::Started(s) => {
+            if engine == EngineKind::Candle && a.coverage_candidates.is_some_and(|k| k > 0) {
+                eprintln!("note: the candle engine ({}) has no coverage term; training with the dissertation's loss alone", a.arch);
+            }
+            eprintln!(
+                "training {} (latent {}) on {}: {} train / {} val / {} test frames, {:?} split, {:?} frame, {:?} engine, coverage {}",
+                a.arch, a.latent, a.data.display(), s.train.len(), s.val.len(), s.test.len(), a.split, a.frame, engine,
+                if coverage_candidates > 0 { format!("{coverage_candidates} prior candidates x {}", a.coverage_weight) } else { "off".into() }
+            );
+        }
+        Progress::Epoch(m) => report_epoch(&progress, m, a.epochs),
+        Progress::Trained { seconds, best_epoch } => {
+            progress.finish_and_clear();
+            eprintln!("trained {} epochs in {seconds:.1} s; kept epoch {best_epoch} (lowest validation best-of-16 MPJPE)", a.epochs);
+        }
+    })?;
     let title = format!("{} ({:?} split, {:?} frame) on {}", a.arch, a.split, a.frame, dir_name(&a.data));
-    crate::plot::training_curves(&trained.history, trained.best_epoch, &title, &a.out.join("training_curves.png"))
-        .map_err(|e| anyhow!("training_curves.png: {e}"))?;
+    trained.save(&a.out, &title)?;
     println!("wrote {}", a.out.display());
-    print_summary(&report);
+    print_summary(&trained.test_report);
     Ok(())
-}
-
-/// The kept weights' bank of up to MAX_BANK_ENTRIES training frames, added to the bundle.
-fn with_latent_bank(bundle: ModelBundle, features: &PreparedFeatures) -> anyhow::Result<ModelBundle> {
-    let (bank, train_frames) = training_bank(&bundle.config.arch, &bundle.weights, features, MAX_BANK_ENTRIES)?;
-    let frames = format!("{} of the {train_frames} training frames, evenly spaced", bank.entries());
-    Ok(bundle.with_latent_bank(bank, frames))
 }
 
 fn dir_name(p: &Path) -> String {
@@ -220,20 +169,6 @@ fn report_epoch(bar: &ProgressBar, m: &EpochMetrics, epochs: usize) {
         bar.set_message(line);
         bar.inc(1);
     }
-}
-
-fn write_metrics_csv(history: &[EpochMetrics], path: &Path) -> anyhow::Result<()> {
-    let mut out = String::from(
-        "epoch,train_loss,val_loss,val_recon,val_pose,val_trans,val_joints,val_kl,val_mpjpe_mm_k1,val_mpjpe_mm_best_of_16,seconds\n",
-    );
-    for m in history {
-        out += &format!(
-            "{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.3},{:.3},{:.4}\n",
-            m.epoch, m.train_loss, m.val_loss, m.val_recon, m.val_pose, m.val_trans, m.val_joints, m.val_kl,
-            m.val_mpjpe_mm_k1, m.val_mpjpe_mm_best_of_k, m.seconds
-        );
-    }
-    std::fs::write(path, out).with_context(|| format!("{}: cannot write", path.display()))
 }
 
 fn print_summary(r: &EvalReport) {

@@ -27,7 +27,54 @@ use crate::model::kernels::{KernelError, Scratch};
 use crate::model::latent_bank::{bank_rows, LatentBank};
 use crate::model::native::{Adam, BatchLoss, Coverage, NativeCvae};
 use crate::model::weights::NamedTensors;
-use crate::sampler::HandSample;
+use crate::model::native::NativeError;
+use crate::model_dir::ModelError;
+use crate::eval::EvalError;
+use crate::plot::PlotError;
+use crate::quality::QualityError;
+use crate::sampler::{HandSample, SamplerError};
+
+mod bundle;
+pub use bundle::{train_model, Progress, TrainRequest, TrainedModel};
+
+/// Why training, or building and saving the trained model, failed.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error("the split leaves no training frames")]
+    NoTrainingFrames,
+    #[error("unknown architecture {0:?}")]
+    UnknownArch(String),
+    #[error("the candle engine has no coverage term: train with --coverage-candidates 0")]
+    CandleHasNoCoverage,
+    #[error("no epoch was trained (--epochs 0?)")]
+    NoEpochs,
+    #[error(transparent)]
+    Native(#[from] NativeError),
+    /// The message carries candle's, so it is not repeated as a cause.
+    #[error("tensor computation failed: {0}")]
+    Tensor(candle_core::Error),
+    #[error(transparent)]
+    Kernel(#[from] KernelError),
+    #[error(transparent)]
+    Sampler(#[from] SamplerError),
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error(transparent)]
+    Json(#[from] serde_json::Error),
+    /// A failure about the prepared file `file`.
+    #[error("{file}: {reason}")]
+    InData { file: String, reason: Box<TrainError> },
+    #[error("{file}: {reason}")]
+    Calibration { file: String, reason: QualityError },
+    #[error("{file}: {reason}")]
+    Evaluation { file: String, reason: EvalError },
+    #[error("{file}: cannot hash")]
+    Hash { file: String, source: std::io::Error },
+    #[error("{file}: cannot write")]
+    Write { file: String, source: std::io::Error },
+    #[error("{file}: {reason}")]
+    Plot { file: String, reason: PlotError },
+}
 
 /// Raw camera-frame features of a prepared set, with the sequence and object of every frame.
 pub struct TrainingData<'a> {
@@ -63,6 +110,20 @@ pub struct TrainOptions {
     pub coverage_candidates: usize,
     /// Weight of the coverage term.
     pub coverage_weight: f64,
+}
+
+/// The coverage term's prior candidates per row for a run: `asked`, or by default
+/// DEFAULT_COVERAGE_CANDIDATES in the object frame and 0 in the camera frame (which reproduces the
+/// dissertation); always 0 with the candle engine, which has no coverage term.
+pub fn coverage_candidates(engine: EngineKind, frame: FeatureFrame, asked: Option<usize>) -> usize {
+    match (engine, asked) {
+        (EngineKind::Native, Some(k)) => k,
+        (EngineKind::Native, None) => match frame {
+            FeatureFrame::Object => DEFAULT_COVERAGE_CANDIDATES,
+            FeatureFrame::Camera => 0,
+        },
+        (EngineKind::Candle, _) => 0,
+    }
 }
 
 impl TrainOptions {
@@ -105,10 +166,10 @@ pub struct PreparedFeatures {
 }
 
 /// Splits, maps to the model's frame, fits the scalers on the training part and standardises.
-pub fn prepare_features(data: &TrainingData, frame: FeatureFrame, split: SplitKind, split_seed: u64, augment: Augment) -> Result<PreparedFeatures, String> {
+pub fn prepare_features(data: &TrainingData, frame: FeatureFrame, split: SplitKind, split_seed: u64, augment: Augment) -> Result<PreparedFeatures, TrainError> {
     let (split, split_record) = make_split(split, split_seed, &data.sequences, &data.objects);
     if split.train.is_empty() {
-        return Err("the split leaves no training frames".into());
+        return Err(TrainError::NoTrainingFrames);
     }
     let (mut hands, mut conds) = matrices_in_frame(frame, &data.hands_cam, &data.conds_cam);
     let resizer = (frame == FeatureFrame::Object && augment == Augment::ResizedBoxes)
@@ -258,6 +319,26 @@ pub enum EngineKind {
     Candle,
 }
 
+impl EngineKind {
+    /// The name `--engine` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            EngineKind::Native => "native",
+            EngineKind::Candle => "candle",
+        }
+    }
+
+    /// The native engine, or candle for an architecture with BatchNorm or dropout (which only
+    /// candle trains).
+    pub fn for_arch(arch: &ArchSpec) -> EngineKind {
+        if arch.batch_norm || arch.dropout > 0.0 {
+            EngineKind::Candle
+        } else {
+            EngineKind::Native
+        }
+    }
+}
+
 /// A training engine of either kind, behind one interface.
 pub enum Engine {
     Native(NativeCvae),
@@ -267,12 +348,12 @@ pub enum Engine {
 impl Engine {
     /// Builds an engine from initial weights. `threads` and `coverage` apply to the native engine;
     /// candle reads RAYON_NUM_THREADS once per process.
-    pub fn new(kind: EngineKind, arch: &ArchSpec, w: &NamedTensors, lr: f64, beta: f64, threads: usize, coverage: Option<Coverage>) -> Result<Engine, String> {
+    pub fn new(kind: EngineKind, arch: &ArchSpec, w: &NamedTensors, lr: f64, beta: f64, threads: usize, coverage: Option<Coverage>) -> Result<Engine, TrainError> {
         if kind == EngineKind::Candle && coverage.is_some() {
-            return Err("the candle engine has no coverage term: train with --coverage-candidates 0".into());
+            return Err(TrainError::CandleHasNoCoverage);
         }
         Ok(match kind {
-            EngineKind::Native => Engine::Native(NativeCvae::new(arch, w, Adam::with_lr(lr), threads).map_err(|e| e.to_string())?.with_coverage(coverage)),
+            EngineKind::Native => Engine::Native(NativeCvae::new(arch, w, Adam::with_lr(lr), threads)?.with_coverage(coverage)),
             EngineKind::Candle => {
                 let model = Cvae::from_weights(arch, w, &Device::Cpu).map_err(candle_err)?;
                 Engine::Candle(Trainer::new(model, lr, beta).map_err(candle_err)?)
@@ -281,7 +362,7 @@ impl Engine {
     }
 
     /// One optimiser step on a batch of standardised rows; returns the summed loss terms.
-    pub fn step(&mut self, x: &[f32], c: &[f32], rows: usize, beta: f64, rng: &mut ChaCha8Rng) -> Result<BatchLoss, String> {
+    pub fn step(&mut self, x: &[f32], c: &[f32], rows: usize, beta: f64, rng: &mut ChaCha8Rng) -> Result<BatchLoss, TrainError> {
         match self {
             Engine::Native(m) => Ok(m.step(x, c, rows, beta as f32, rng)),
             Engine::Candle(t) => {
@@ -293,7 +374,7 @@ impl Engine {
     }
 
     /// Loss terms and reconstruction of a batch, in evaluation mode, without training.
-    pub fn evaluate(&mut self, x: &[f32], c: &[f32], rows: usize, rng: &mut ChaCha8Rng) -> Result<(BatchLoss, Vec<f32>), String> {
+    pub fn evaluate(&mut self, x: &[f32], c: &[f32], rows: usize, rng: &mut ChaCha8Rng) -> Result<(BatchLoss, Vec<f32>), TrainError> {
         match self {
             Engine::Native(m) => Ok(m.evaluate(x, c, rows, rng)),
             Engine::Candle(t) => {
@@ -318,7 +399,7 @@ impl Engine {
         }
     }
 
-    pub fn weights(&self) -> Result<NamedTensors, String> {
+    pub fn weights(&self) -> Result<NamedTensors, TrainError> {
         match self {
             Engine::Native(m) => Ok(m.weights()),
             Engine::Candle(t) => t.model.weights().map_err(candle_err),
@@ -331,8 +412,8 @@ fn tensors(x: &[f32], c: &[f32], rows: usize) -> candle_core::Result<(Tensor, Te
     Ok((Tensor::from_slice(x, (rows, hand::DIM), &dev)?, Tensor::from_slice(c, (rows, condition::DIM), &dev)?))
 }
 
-fn candle_err(e: candle_core::Error) -> String {
-    format!("tensor computation failed: {e}")
+fn candle_err(e: candle_core::Error) -> TrainError {
+    TrainError::Tensor(e)
 }
 
 fn gather(data: &[f32], width: usize, rows: &[usize]) -> Vec<f32> {
@@ -358,9 +439,9 @@ fn flush_denormals_on_this_thread() {
 }
 
 /// Trains a CVAE on prepared features. `on_epoch` sees every epoch's metrics as they come.
-pub fn train(features: &PreparedFeatures, opts: &TrainOptions, mut on_epoch: impl FnMut(&EpochMetrics)) -> Result<TrainedWeights, String> {
+pub fn train(features: &PreparedFeatures, opts: &TrainOptions, mut on_epoch: impl FnMut(&EpochMetrics)) -> Result<TrainedWeights, TrainError> {
     flush_denormals_on_this_thread();
-    let arch = ArchSpec::named(&opts.arch, opts.latent).ok_or_else(|| format!("unknown architecture {:?}", opts.arch))?;
+    let arch = ArchSpec::named(&opts.arch, opts.latent).ok_or_else(|| TrainError::UnknownArch(opts.arch.clone()))?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let init = initial_weights(&arch, &mut rng);
     let mut engine = Engine::new(opts.engine, &arch, &init, opts.lr, opts.beta, opts.threads, opts.coverage())?;
@@ -385,7 +466,7 @@ pub fn train(features: &PreparedFeatures, opts: &TrainOptions, mut on_epoch: imp
         }
         let mut m = validate(&mut engine, features, val_rows, opts, epoch)?;
         let weights = engine.weights()?;
-        (m.val_mpjpe_mm_k1, m.val_mpjpe_mm_best_of_k) = generation_error(&arch, &weights, features, val_rows, opts.seed).map_err(|e| e.to_string())?;
+        (m.val_mpjpe_mm_k1, m.val_mpjpe_mm_best_of_k) = generation_error(&arch, &weights, features, val_rows, opts.seed)?;
         m.train_loss = total / order.len() as f64;
         m.seconds = t0.elapsed().as_secs_f64();
         if best.as_ref().map_or(true, |(err, _, _)| m.val_mpjpe_mm_best_of_k < *err) {
@@ -394,13 +475,13 @@ pub fn train(features: &PreparedFeatures, opts: &TrainOptions, mut on_epoch: imp
         on_epoch(&m);
         history.push(m);
     }
-    let (_, best_epoch, best) = best.ok_or("no epoch was trained (--epochs 0?)")?;
+    let (_, best_epoch, best) = best.ok_or(TrainError::NoEpochs)?;
     Ok(TrainedWeights { arch, best, best_epoch, history, seconds: started.elapsed().as_secs_f64() })
 }
 
 /// Validation loss and errors by group, with noise from a per-epoch seed so that the figures of
 /// different epochs differ only by the weights. The loss is computed once (BRIEF.md, flaw 4).
-fn validate(engine: &mut Engine, f: &PreparedFeatures, rows: &[usize], opts: &TrainOptions, epoch: usize) -> Result<EpochMetrics, String> {
+fn validate(engine: &mut Engine, f: &PreparedFeatures, rows: &[usize], opts: &TrainOptions, epoch: usize) -> Result<EpochMetrics, TrainError> {
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5EED_0000 ^ epoch as u64);
     let (mut loss_sum, mut kl_sum) = (0f64, 0f64);
     let mut sq = [0f64; 4]; // all values, then each hand group
@@ -487,24 +568,6 @@ pub fn training_bank(arch: &ArchSpec, weights: &NamedTensors, f: &PreparedFeatur
     Ok((bank, f.split.train.len()))
 }
 
-/// Training throughput on random data: samples per second over `steps` steps of `batch` after one
-/// warm-up step. The candle engine uses this process's RAYON_NUM_THREADS.
-pub fn training_throughput(kind: EngineKind, arch: &ArchSpec, batch: usize, steps: usize, threads: usize) -> Result<f64, String> {
-    let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let w = initial_weights(arch, &mut rng);
-    let mut engine = Engine::new(kind, arch, &w, 5e-4, 1.0, threads, None)?;
-    let random = |n: usize, rng: &mut ChaCha8Rng| -> Vec<f32> { (0..n).map(|_| StandardNormal.sample(rng)).collect() };
-    let x = random(batch * (steps + 1) * arch.hand_dim, &mut rng);
-    let c = random(batch * (steps + 1) * arch.condition_dim, &mut rng);
-    let part = |v: &[f32], width: usize, i: usize| v[i * batch * width..(i + 1) * batch * width].to_vec();
-    engine.step(&part(&x, arch.hand_dim, 0), &part(&c, arch.condition_dim, 0), batch, 1.0, &mut rng)?;
-    let t0 = Instant::now();
-    for i in 1..=steps {
-        engine.step(&part(&x, arch.hand_dim, i), &part(&c, arch.condition_dim, i), batch, 1.0, &mut rng)?;
-    }
-    Ok((batch * steps) as f64 / t0.elapsed().as_secs_f64())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -557,16 +620,6 @@ mod tests {
         let want = [1.0, 0.5f64.sqrt(), 0.125f64.sqrt()].map(|w| w / total);
         for i in 0..3 {
             assert!((share[i] - want[i]).abs() < 0.015, "box {i}: {share:?} against {want:?}");
-        }
-    }
-
-    #[test]
-    #[ignore = "a measurement, run by hand: cargo test --release --lib throughput -- --ignored --nocapture"]
-    fn throughput() {
-        let arch = ArchSpec::named("cvae_02_3", 64).unwrap();
-        for threads in [1, 2] {
-            let s = training_throughput(EngineKind::Native, &arch, 64, 200, threads).unwrap();
-            println!("native, {threads} thread(s): {s:.0} samples/s");
         }
     }
 }

@@ -15,7 +15,7 @@ use crate::model::arch::ArchSpec;
 use crate::model::latent_bank::{LatentBank, LATENT_BANK_FILE};
 use crate::model::weights::{self, NamedTensors};
 use crate::data::features::FeatureFrame;
-use crate::data::scaler::LayoutScaler;
+use crate::data::scaler::{LayoutScaler, ScalerError};
 use crate::layout::{condition, hand, FeatureGroup};
 use quality_calibration::{read_quality_calibration, write_quality_calibration, QualityCalibration};
 
@@ -196,24 +196,35 @@ pub fn read_config(path: &Path) -> Result<ModelConfig, ModelError> {
     if config.format != FORMAT {
         return Err(err(format!("format is {:?}, this build reads {FORMAT:?}", config.format)));
     }
-    check_config(&config).map_err(err)?;
+    check_config(&config).map_err(|fault| err(fault.to_string()))?;
     Ok(config)
 }
 
+/// A config that disagrees with this build's feature layout.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigFault {
+    #[error("the feature layout differs from this build's 114/30 layout")]
+    FeatureLayout,
+    #[error("arch.{field} is {found}, expected {expected}")]
+    Dim { field: &'static str, found: usize, expected: usize },
+    #[error("scalers.{which}: {reason}")]
+    Scaler { which: &'static str, reason: ScalerError },
+}
+
 /// The consistency checks a config must pass before any weight is read.
-fn check_config(c: &ModelConfig) -> Result<(), String> {
+fn check_config(c: &ModelConfig) -> Result<(), ConfigFault> {
     if c.features != FeatureSpec::new(c.features.frame) {
-        return Err("the feature layout differs from this build's 114/30 layout".into());
+        return Err(ConfigFault::FeatureLayout);
     }
     if c.arch.hand_dim != hand::DIM {
-        return Err(format!("arch.hand_dim is {}, expected {}", c.arch.hand_dim, hand::DIM));
+        return Err(ConfigFault::Dim { field: "hand_dim", found: c.arch.hand_dim, expected: hand::DIM });
     }
     if let Some(s) = &c.scalers {
         if c.arch.condition_dim != condition::DIM {
-            return Err(format!("arch.condition_dim is {}, expected {}", c.arch.condition_dim, condition::DIM));
+            return Err(ConfigFault::Dim { field: "condition_dim", found: c.arch.condition_dim, expected: condition::DIM });
         }
-        s.hand.check_layout(&hand::GROUPS).map_err(|e| format!("scalers.hand: {e}"))?;
-        s.condition.check_layout(&condition::GROUPS).map_err(|e| format!("scalers.condition: {e}"))?;
+        s.hand.check_layout(&hand::GROUPS).map_err(|reason| ConfigFault::Scaler { which: "hand", reason })?;
+        s.condition.check_layout(&condition::GROUPS).map_err(|reason| ConfigFault::Scaler { which: "condition", reason })?;
     }
     Ok(())
 }

@@ -82,66 +82,98 @@ pub struct QualityCalibration {
     pub objects: Vec<ObjectReference>,
 }
 
+/// A calibration that fails its checks; the message names the field.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CalibrationFault {
+    #[error("format is {0:?}, this build reads {QUALITY_CALIBRATION_FORMAT:?}")]
+    Format(String),
+    #[error("{field} has {found} entries, expected {expected}")]
+    IntervalCount { field: &'static str, found: usize, expected: usize },
+    #[error("{field}[{index}] is {interval:?}, expected finite min <= max")]
+    Interval { field: &'static str, index: usize, interval: Interval },
+    #[error("{field} is {value}, expected a finite value of at least 0")]
+    Margin { field: &'static str, value: f64 },
+    #[error("size_similarity is {0}, expected a positive finite value")]
+    SizeSimilarity(f64),
+    #[error("objects is empty: a calibration needs at least one training object")]
+    NoObjects,
+    #[error("{field} is 0")]
+    NoFrames { field: String },
+    #[error("{field} is {values:?}, expected positive values, largest first")]
+    HalfExtents { field: String, values: [f64; 3] },
+    #[error("{field} has {found} values, expected {expected} (as objects[0]) and at least 2")]
+    QuantileCount { field: String, found: usize, expected: usize },
+    #[error("{field} has a value outside [{lo}, {hi}]")]
+    QuantileRange { field: String, lo: f64, hi: f64 },
+    #[error("{field} is not in increasing order")]
+    QuantileOrder { field: String },
+    #[error("{field} sums to {sum}, not frames ({frames})")]
+    ContactCounts { field: String, sum: usize, frames: usize },
+    #[error("{field} is {value}, more than frames ({frames})")]
+    ThumbOpposed { field: String, value: usize, frames: usize },
+}
+
 impl QualityCalibration {
-    /// The checks a calibration must pass before it is used; the reason names the field.
-    pub fn check(&self) -> Result<(), String> {
+    /// The checks a calibration must pass before it is used.
+    pub fn check(&self) -> Result<(), CalibrationFault> {
         if self.format != QUALITY_CALIBRATION_FORMAT {
-            return Err(format!("format is {:?}, this build reads {QUALITY_CALIBRATION_FORMAT:?}", self.format));
+            return Err(CalibrationFault::Format(self.format.clone()));
         }
         check_intervals("bone_length_m", &self.bone_length_m, CALIBRATED_BONES)?;
         check_intervals("flexion_deg", &self.flexion_deg, CALIBRATED_FLEXIONS)?;
-        for (name, v) in [("bone_length_margin_m", self.bone_length_margin_m), ("flexion_margin_deg", self.flexion_margin_deg)] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("{name} is {v}, expected a finite value of at least 0"));
+        for (field, value) in [("bone_length_margin_m", self.bone_length_margin_m), ("flexion_margin_deg", self.flexion_margin_deg)] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(CalibrationFault::Margin { field, value });
             }
         }
         if !(self.size_similarity.is_finite() && self.size_similarity > 0.0) {
-            return Err(format!("size_similarity is {}, expected a positive finite value", self.size_similarity));
+            return Err(CalibrationFault::SizeSimilarity(self.size_similarity));
         }
         if self.objects.is_empty() {
-            return Err("objects is empty: a calibration needs at least one training object".into());
+            return Err(CalibrationFault::NoObjects);
         }
         let quantiles = self.objects[0].penetration_mm_quantiles.len();
         for (i, o) in self.objects.iter().enumerate() {
             let at = |field: &str| format!("objects[{i}] ({}).{field}", o.object);
             if o.frames == 0 {
-                return Err(format!("{} is 0", at("frames")));
+                return Err(CalibrationFault::NoFrames { field: at("frames") });
             }
             if o.half_extents_m.iter().any(|h| !(h.is_finite() && *h > 0.0)) || o.half_extents_m.windows(2).any(|w| w[0] < w[1]) {
-                return Err(format!("{} is {:?}, expected positive values, largest first", at("half_extents_m"), o.half_extents_m));
+                return Err(CalibrationFault::HalfExtents { field: at("half_extents_m"), values: o.half_extents_m });
             }
-            check_quantiles(&at("penetration_mm_quantiles"), &o.penetration_mm_quantiles, quantiles, (0.0, f64::INFINITY))?;
-            check_quantiles(&at("typicality_quantiles"), &o.typicality_quantiles, quantiles, (0.0, 1.0))?;
-            if o.contact_count_frames.iter().sum::<usize>() != o.frames {
-                return Err(format!("{} sums to {}, not frames ({})", at("contact_count_frames"), o.contact_count_frames.iter().sum::<usize>(), o.frames));
+            check_quantiles(at("penetration_mm_quantiles"), &o.penetration_mm_quantiles, quantiles, (0.0, f64::INFINITY))?;
+            check_quantiles(at("typicality_quantiles"), &o.typicality_quantiles, quantiles, (0.0, 1.0))?;
+            let sum = o.contact_count_frames.iter().sum::<usize>();
+            if sum != o.frames {
+                return Err(CalibrationFault::ContactCounts { field: at("contact_count_frames"), sum, frames: o.frames });
             }
             if o.thumb_opposed_frames > o.frames {
-                return Err(format!("{} is {}, more than frames ({})", at("thumb_opposed_frames"), o.thumb_opposed_frames, o.frames));
+                return Err(CalibrationFault::ThumbOpposed { field: at("thumb_opposed_frames"), value: o.thumb_opposed_frames, frames: o.frames });
             }
         }
         Ok(())
     }
 }
 
-fn check_intervals(name: &str, v: &[Interval], expected: usize) -> Result<(), String> {
+fn check_intervals(field: &'static str, v: &[Interval], expected: usize) -> Result<(), CalibrationFault> {
     if v.len() != expected {
-        return Err(format!("{name} has {} entries, expected {expected}", v.len()));
+        return Err(CalibrationFault::IntervalCount { field, found: v.len(), expected });
     }
     match v.iter().position(|i| !(i.min.is_finite() && i.max.is_finite() && i.min <= i.max)) {
-        Some(k) => Err(format!("{name}[{k}] is {:?}, expected finite min <= max", v[k])),
+        Some(index) => Err(CalibrationFault::Interval { field, index, interval: v[index] }),
         None => Ok(()),
     }
 }
 
-fn check_quantiles(name: &str, q: &[f64], expected: usize, (lo, hi): (f64, f64)) -> Result<(), String> {
+fn check_quantiles(field: String, q: &[f64], expected: usize, (lo, hi): (f64, f64)) -> Result<(), CalibrationFault> {
     if q.len() < 2 || q.len() != expected {
-        return Err(format!("{name} has {} values, expected {} (as objects[0]) and at least 2", q.len(), expected));
+        return Err(CalibrationFault::QuantileCount { field, found: q.len(), expected });
     }
     if q.iter().any(|v| !(v.is_finite() && *v >= lo && *v <= hi)) {
-        return Err(format!("{name} has a value outside [{lo}, {hi}]"));
+        return Err(CalibrationFault::QuantileRange { field, lo, hi });
     }
     if q.windows(2).any(|w| w[0] > w[1]) {
-        return Err(format!("{name} is not in increasing order"));
+        return Err(CalibrationFault::QuantileOrder { field });
     }
     Ok(())
 }
@@ -155,7 +187,7 @@ pub fn read_quality_calibration(dir: &Path) -> Result<Option<QualityCalibration>
     let err = |reason: String| ModelError::File { file: path.clone(), reason };
     let text = std::fs::read_to_string(&path).map_err(|e| err(e.to_string()))?;
     let calibration: QualityCalibration = serde_json::from_str(&text).map_err(|e| err(format!("not a quality calibration: {e}")))?;
-    calibration.check().map_err(err)?;
+    calibration.check().map_err(|fault| err(fault.to_string()))?;
     Ok(Some(calibration))
 }
 

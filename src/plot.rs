@@ -99,7 +99,8 @@ fn panel<DB: DrawingBackend>(
 
 /// Where a log axis showing values from `lo` up starts. plotters labels a log axis from the first
 /// power of ten inside it, so the axis starts just under the power of ten at or below `lo`: curves
-/// under the first power of ten (a best-of-16 error of 18 mm) would get no labels otherwise.
+/// under the first power of ten (a best-of-16 error in the tens of mm) would get no labels
+/// otherwise.
 fn log_axis_bottom(lo: f64) -> f64 {
     0.99 * 10f64.powf(lo.log10().floor())
 }

@@ -217,12 +217,8 @@ impl GraspModel {
     /// So a request's draws spread over the training sequences instead of repeating some and
     /// missing others, and draw 0, like every draw, is equally likely to be any entry.
     ///
-    /// Why a bank (`model::latent_bank`), measured with the earlier 20/10/10 sequence split:
-    /// held-out best-of-16 of the default model of then was
-    /// 14.2 mm from N(0, I) and 13.1 mm from its bank (16.6 -> 15.7, 16.1 -> 15.2 and 18.1 -> 16.7 mm
-    /// with models of three more synthetic sets); with the kept epoch chosen by bank samples too,
-    /// 12.5, 15.7, 14.9 and 16.3 mm (the default model: 13.9 mm from N(0, I)). Stratified, 12.4,
-    /// 15.6, 14.8 and 16.3 mm (12.9 instead of 14.3 mm for the default model's 16 draws alone).
+    /// Why a bank (`model::latent_bank`): bank draws decode nearer the held-out grasps than draws
+    /// from N(0, I), and stratified ones cover more of them (figures in docs/accuracy_history.md).
     pub fn latents(&self, seed: u64, stamp: (i32, u32), count: usize) -> Vec<f32> {
         let dim = self.latent_dim();
         let mut latents = latents_for(seed, stamp.0, stamp.1, count, dim);
@@ -256,11 +252,9 @@ fn unit_interval(hash: u64) -> f64 {
 }
 
 /// Draws per published grasp, by default (the node's `oversample`, `eval --oversample`): 2.
-/// Medoids of twice as many draws take held-out best-of-16 from 13.2 to 12.7 mm with the default
-/// model and its latent bank (4 gives 12.6 mm; with the earlier 20/10/10 split, 12.9 -> 12.4 mm,
-/// and 16.0 -> 15.6 mm on a second synthetic set), for
-/// about 0.2 ms more per answer of 16 on one core (`bench-node`, the previous model: p99 1.39
-/// against 1.16 ms). One sample is always a plain draw: nothing to choose among.
+/// Medoids of twice as many draws lower held-out best-of-16 for a small cost per answer; 4 gains
+/// little more (figures in docs/accuracy_history.md). One sample is always a plain draw: nothing to
+/// choose among.
 pub const DEFAULT_OVERSAMPLE: usize = 2;
 
 /// The prior draws per kept sample that [`GraspModel::sample`] makes: `oversample`, except for a
@@ -281,8 +275,8 @@ const MEDOID_ROUNDS: usize = 3;
 /// 0 kept first. Independent draws bunch up where the latents are dense (one way of holding may get
 /// ten of sixteen samples); medoids of four times as many draws cover the ways of holding, and the
 /// hand sizes and approaches within each, more evenly, as a planner choosing among them wants
-/// (farthest points alone would pick outliers: 18.1 mm at 2x, 21.6 mm at 8x, against 17.8 and 17.7
-/// for medoids). With `k` draws or fewer, all of them.
+/// (farthest points alone would pick outliers, and score worse than medoids). With `k` draws or
+/// fewer, all of them.
 pub fn representatives(draws: &[HandSample], k: usize) -> Vec<usize> {
     if draws.len() <= k {
         return (0..draws.len()).collect();

@@ -68,9 +68,8 @@ pub struct TrainArgs {
     pub threads: usize,
     /// Prior candidates per training row of the coverage term: each row's condition is decoded
     /// with this many latents drawn from N(0, I), and the decode nearest the row's hand is pulled
-    /// toward it, so that a few prior samples cover every way of holding an object (held-out
-    /// best-of-4 5 to 8 mm better on two synthetic sets, best-of-16 0.3 to 2.4 mm; training takes
-    /// about 1.8x as long).
+    /// toward it, so that a few prior samples cover every way of holding an object (training takes
+    /// longer).
     /// 0: the dissertation's loss alone. Default: 8 in the object frame, 0 in the camera frame
     /// (which reproduces the dissertation). The native engine only (cvae_03 trains without it).
     #[arg(long)]

@@ -16,12 +16,9 @@
 //!
 //! What this buys, measured apart from any model: for each held-out sequence, 16 hands drawn from
 //! the moved training grasps, best-of-16 MPJPE against its frames (what a model that sampled the
-//! augmented training set perfectly would get). On two synthetic sets of the README (seeds 1 and 7),
-//! with the earlier 20/10/10 split and held-face rule: step 1 alone 19.3 / 19.8 mm, steps 1 and 3
-//! 16.3 / 18.1 mm, all three 15.2 / 16.5 mm; the generator's own placement and finger rule on the
-//! new box, the best any move could do, 12.7 / 14.3 mm. With the present split and rule,
-//! `examples/augmentation_ceiling.rs` gets 13.1 / 15.9 mm for 16 hands, one per stratum of the
-//! training rows, and 11.9 / 14.8 mm for the 16 k-medoids of all of them.
+//! augmented training set perfectly would get; `examples/augmentation_ceiling.rs`). Each step lowers
+//! it, and the three together come within a few mm of the generator's own placement and finger
+//! rule on the new box, the best any move could do (figures in docs/accuracy_history.md).
 
 use nalgebra::{Rotation3, Unit, Vector3};
 
@@ -92,8 +89,8 @@ impl Grip {
 ///
 /// Why learned: hands hold a short face near its back edge, so that the fingers reach over the far
 /// one, and a long face nearer its middle. A grasp moved rigidly from a long face to a short one has
-/// its fingers out past the end of the box (on the README's synthetic sets, the probe of the module
-/// comment gains 1.1 and 1.6 mm). The rule differs between data sets; the data says which.
+/// its fingers out past the end of the box (the probe of the module comment gains from the slide).
+/// The rule differs between data sets; the data says which.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FacePlacement {
     /// ln(half length) of the first entry, and the palm offsets (m), PLACEMENT_STEP apart.

@@ -2,8 +2,8 @@
 //!
 //! A CVAE is trained so that the average posterior q(z | hand) over the training hands is close to
 //! N(0, I), but never equal to it: prior draws that fall where no training hand's posterior lies
-//! decode to blends of ways of holding (on the README's synthetic sets, prior samples lie 14.6 mm
-//! on average from the nearest grasp the augmented training data holds for that box). Drawing z
+//! decode to blends of ways of holding, away from every grasp the augmented training data holds
+//! for that box. Drawing z
 //! from a mixture of those posteriors instead, one Gaussian per training frame, decodes to hands
 //! like the training grasps, moved by the decoder onto the box it is given (the encoder of the
 //! default architecture does not see the box). See `sampler::GraspModel::latents` for what it
@@ -16,8 +16,8 @@ use super::weights::{HostTensor, NamedTensors};
 /// The file beside `model.safetensors` that holds the bank.
 pub const LATENT_BANK_FILE: &str = "latent_bank.safetensors";
 /// Training frames kept in a bank, evenly spaced over the training part. Frames of one sequence
-/// are nearly alike, so a few hundred already hold every grasp: on two synthetic sets a bank of
-/// every 24th training frame (247) scored as well as all 5,928 (within 0.05 mm).
+/// are nearly alike, so a few hundred already hold every grasp (a bank of every 24th training
+/// frame scored as well as one of all of them).
 pub const MAX_BANK_ENTRIES: usize = 1024;
 
 const MEAN: &str = "mean";

@@ -200,16 +200,14 @@ pub enum Augment {
 }
 
 /// Share of the training rows of an epoch shown on another box, and the size jitter. With the
-/// fingers kept on the box (`grasp_transfer`), 0.8 did better than 0.9 at 40 epochs on two
-/// synthetic sets (held-out best-of-16 16.6 -> 16.2 and 20.9 -> 19.4 mm; 0.6, 0.7 and 0.95 gave
-/// 16.5 / 19.4, 16.7 / 18.7 and 17.3 / 21.8 mm).
+/// fingers kept on the box (`grasp_transfer`), 0.8 did better than 0.6, 0.7, 0.9 and 0.95 (figures
+/// in docs/accuracy_history.md).
 const RESIZE_PROBABILITY: f64 = 0.8;
 const RESIZE_JITTER: f64 = 0.1;
 /// A row goes to a training box with a weight exp(-d / RESIZE_SIMILARITY), d the sum over the three
 /// axes of |ln(new half extent / old)|: a box twice as long on one axis gets 0.71 of the weight of
-/// the row's own, one 8 times as long 0.35. Grasps move better onto similar boxes. At 40 epochs on
-/// two synthetic sets (held-out best-of-16, oversample 2), uniform choice gave 15.6 / 18.5 mm, and
-/// 0.5 / 1 / 2 gave 15.1 / 18.4, 15.6 / 17.5 and 15.1 / 17.6 mm (noise about 0.5 to 1 mm).
+/// the row's own, one 8 times as long 0.35. Grasps move better onto similar boxes: 2 did at least
+/// as well as uniform choice, 0.5 and 1 (figures in docs/accuracy_history.md).
 const RESIZE_SIMILARITY: f64 = 2.0;
 
 /// On-the-fly `ResizedBoxes` augmentation: the raw box-frame rows and the training boxes.
@@ -248,8 +246,8 @@ impl BoxResizer {
     /// The object pose matters: in the box frame it is where the object's model origin lies, a
     /// constant of each object. Left at the source object's, it tells the model which object a
     /// grasp came from, and the model learns each object's own grasps again (a way of holding that
-    /// no training sequence of an object shows was then never generated for it: 50 to 90 mm
-    /// best-of-16 on such test sequences, 20 to 26 mm with the target's pose).
+    /// no training sequence of an object shows was then never generated for it, on test sequences
+    /// that hold it so).
     fn resized(&self, r: usize, new_h: [f64; 3], object_pose: [f32; 6]) -> (Vec<f32>, Vec<f32>) {
         let hand_vec = &self.raw_hands[r * hand::DIM..(r + 1) * hand::DIM];
         let mut cond = self.raw_conds[r * condition::DIM..(r + 1) * condition::DIM].to_vec();

@@ -10,9 +10,8 @@
 //!   aligned. The inner loop is one broadcast activation times contiguous vectors of weights, and a
 //!   layer is one sequential stream of memory, which is what the hardware prefetcher serves best.
 //! - Inputs that are exactly zero are skipped, with their weights ([`active`]). After a ReLU most
-//!   activations of a trained decoder are zero (in the shipped model 48 % of the first hidden
-//!   layer's and 89 % of the last's, for one sample), so at batch 1 a decode reads about a quarter
-//!   of the weights. The AVX-512 kernel skips inputs zero in every row of a tile of 6 rows and keeps
+//!   activations of a trained decoder are zero (more of them in the last hidden layer than in the
+//!   first), so at batch 1 a decode reads a fraction of the weights. The AVX-512 kernel skips inputs zero in every row of a tile of 6 rows and keeps
 //!   the tile in registers; the AVX2 kernel skips each row's own zeros and keeps a block of weights
 //!   in L1 while the rows pass over it (see each file).
 //! - Large batches run the whole network on chunks of [`CHUNK_ROWS`] rows, so a chunk's activations

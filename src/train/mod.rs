@@ -77,7 +77,7 @@ pub enum TrainError {
 }
 
 /// Raw camera-frame features of a prepared set, with the sequence and object of every frame.
-pub struct TrainingData<'a> {
+struct TrainingData<'a> {
     /// `[N, 114]` row-major.
     pub hands_cam: Vec<f32>,
     /// `[N, 30]` row-major.
@@ -88,7 +88,7 @@ pub struct TrainingData<'a> {
 
 /// Prior candidates per row of the coverage term by default in the object frame (8 did as well
 /// as 16 and 32 and costs least; see [`Coverage`]).
-pub const DEFAULT_COVERAGE_CANDIDATES: usize = 8;
+const DEFAULT_COVERAGE_CANDIDATES: usize = 8;
 
 #[derive(Debug, Clone, Serialize)]
 pub struct TrainOptions {
@@ -155,7 +155,7 @@ pub struct EpochMetrics {
 }
 
 /// Standardised features in the model's frame, the split and the fitted scalers.
-pub struct PreparedFeatures {
+struct PreparedFeatures {
     pub hands: Vec<f32>,
     pub conds: Vec<f32>,
     pub split: Split,
@@ -166,7 +166,7 @@ pub struct PreparedFeatures {
 }
 
 /// Splits, maps to the model's frame, fits the scalers on the training part and standardises.
-pub fn prepare_features(data: &TrainingData, frame: FeatureFrame, split: SplitKind, split_seed: u64, augment: Augment) -> Result<PreparedFeatures, TrainError> {
+fn prepare_features(data: &TrainingData, frame: FeatureFrame, split: SplitKind, split_seed: u64, augment: Augment) -> Result<PreparedFeatures, TrainError> {
     let (split, split_record) = make_split(split, split_seed, &data.sequences, &data.objects);
     if split.train.is_empty() {
         return Err(TrainError::NoTrainingFrames);
@@ -211,7 +211,7 @@ const RESIZE_JITTER: f64 = 0.1;
 const RESIZE_SIMILARITY: f64 = 2.0;
 
 /// On-the-fly `ResizedBoxes` augmentation: the raw box-frame rows and the training boxes.
-pub struct BoxResizer {
+struct BoxResizer {
     raw_hands: Vec<f32>,
     raw_conds: Vec<f32>,
     /// Half extents of each training box, and the object pose in its box frame (where the
@@ -298,7 +298,7 @@ impl BoxResizer {
 }
 
 /// The outcome of a training run.
-pub struct TrainedWeights {
+struct TrainedWeights {
     pub arch: ArchSpec,
     /// Weights of the epoch with the lowest validation generation error.
     pub best: NamedTensors,
@@ -437,7 +437,7 @@ fn flush_denormals_on_this_thread() {
 }
 
 /// Trains a CVAE on prepared features. `on_epoch` sees every epoch's metrics as they come.
-pub fn train(features: &PreparedFeatures, opts: &TrainOptions, mut on_epoch: impl FnMut(&EpochMetrics)) -> Result<TrainedWeights, TrainError> {
+fn train(features: &PreparedFeatures, opts: &TrainOptions, mut on_epoch: impl FnMut(&EpochMetrics)) -> Result<TrainedWeights, TrainError> {
     flush_denormals_on_this_thread();
     let arch = ArchSpec::named(&opts.arch, opts.latent).ok_or_else(|| TrainError::UnknownArch(opts.arch.clone()))?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
@@ -560,7 +560,7 @@ fn generation_error(arch: &ArchSpec, weights: &NamedTensors, f: &PreparedFeature
 
 /// The latent bank of at most `max` training frames, evenly spaced and as they are (not
 /// augmented), under `weights`; and how many training frames there are.
-pub fn training_bank(arch: &ArchSpec, weights: &NamedTensors, f: &PreparedFeatures, max: usize) -> Result<(LatentBank, usize), KernelError> {
+fn training_bank(arch: &ArchSpec, weights: &NamedTensors, f: &PreparedFeatures, max: usize) -> Result<(LatentBank, usize), KernelError> {
     let rows = bank_rows(&f.split.train, max);
     let bank = crate::model::encode_latent_bank(arch, weights, &gather(&f.hands, hand::DIM, &rows), &gather(&f.conds, condition::DIM, &rows))?;
     Ok((bank, f.split.train.len()))

@@ -12,7 +12,8 @@
 //!    training and evaluating models, judging grasps against the object's box and deriving gripper
 //!    grasps from them (no ROS, no DDS);
 //! 5. [`ros`]: messages, parameters, input validation, stamp pairing and the node;
-//! 6. [`bench`]: benchmarks of the node end to end, over DDS;
+//! 6. [`bench`]: benchmarks that print figures: decode latency, training throughput, the node end
+//!    to end over DDS;
 //! 7. [`cli`]: the subcommands of the `grasp_pose_gen` binary, which parse and print.
 
 pub mod bench;

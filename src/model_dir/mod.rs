@@ -107,8 +107,10 @@ pub enum ModelError {
     NoDirectory(PathBuf),
     #[error("{file}: {reason}")]
     File { file: PathBuf, reason: String },
-    #[error("{file}: {source}")]
-    Weights { file: PathBuf, source: weights::WeightsError },
+    // `problem`, not `source`: thiserror would make a field named source the error's cause, and
+    // `{:#}` would then print it twice
+    #[error("{file}: {problem}")]
+    Weights { file: PathBuf, problem: weights::WeightsError },
 }
 
 /// A loaded model directory: its config and its weights, checked against each other.
@@ -135,7 +137,7 @@ impl ModelBundle {
         }
         let weights = weights::load_safetensors(&weights_path)
             .and_then(|w| weights::check_against(&config.arch, &w).map(|_| w))
-            .map_err(|source| ModelError::Weights { file: weights_path, source })?;
+            .map_err(|problem| ModelError::Weights { file: weights_path, problem })?;
         let latent_bank = match &config.latent_bank {
             Some(record) => Some(load_latent_bank(dir, record, config.arch.latent_dim)?),
             None => None,
@@ -162,10 +164,10 @@ impl ModelBundle {
         let text = serde_json::to_string_pretty(&self.config).expect("a config always serialises");
         std::fs::write(&config_path, text + "\n").map_err(|e| ModelError::File { file: config_path, reason: e.to_string() })?;
         let weights_path = dir.join(WEIGHTS_FILE);
-        weights::save_safetensors(&self.weights, &weights_path).map_err(|source| ModelError::Weights { file: weights_path, source })?;
+        weights::save_safetensors(&self.weights, &weights_path).map_err(|problem| ModelError::Weights { file: weights_path, problem })?;
         let bank_path = dir.join(LATENT_BANK_FILE);
         match &self.latent_bank {
-            Some(bank) => weights::save_safetensors(&bank.to_tensors(), &bank_path).map_err(|source| ModelError::Weights { file: bank_path, source })?,
+            Some(bank) => weights::save_safetensors(&bank.to_tensors(), &bank_path).map_err(|problem| ModelError::Weights { file: bank_path, problem })?,
             // a bank left from an earlier model in this directory would not be read, but would mislead
             None if bank_path.exists() => std::fs::remove_file(&bank_path).map_err(|e| ModelError::File { file: bank_path, reason: e.to_string() })?,
             None => {}
@@ -184,7 +186,7 @@ fn load_latent_bank(dir: &Path, record: &LatentBankRecord, latent_dim: usize) ->
     if !path.is_file() {
         return Err(ModelError::File { file: path, reason: "missing (config.json's latent_bank names it)".into() });
     }
-    let tensors = weights::load_safetensors(&path).map_err(|source| ModelError::Weights { file: path.clone(), source })?;
+    let tensors = weights::load_safetensors(&path).map_err(|problem| ModelError::Weights { file: path.clone(), problem })?;
     LatentBank::from_tensors(&tensors, latent_dim, record.entries).map_err(|e| ModelError::File { file: path, reason: e.to_string() })
 }
 

@@ -117,3 +117,57 @@ def draw_some(results: list[FrameResult], out_dir: Path, per_sequence: int = 2,
             r = rs[i]
             written.append(draw_frame(r, Path(out_dir) / f"{seq}_{r.frame.frame}.png"))
     return written
+
+
+def gripper_outline(position: np.ndarray, rotation: np.ndarray, width: float, tcp_offset: float,
+                    finger_length: float = 0.045) -> list[np.ndarray]:
+    """A parallel-jaw gripper as line strips in the answer's frame: two fingers along the pose's z
+    ending at the tool centre point, a palm bar along y between them, and a stem back to the parent
+    link (the pose's origin). `rotation` has the pose's axes as columns (x, y, z)."""
+    y, z = rotation[:, 1], rotation[:, 2]
+    centre = position + tcp_offset * z
+    half = 0.5 * width * y
+    base = centre - finger_length * z
+    return [np.array([base + half, centre + half]), np.array([base - half, centre - half]),
+            np.array([base - half, base + half]), np.array([position, base])]
+
+
+def draw_gripper_grasps(corners: np.ndarray, hands: np.ndarray, grippers: list[dict], tcp_offset: float,
+                        title: str, path: Path) -> Path:
+    """One PNG, two views side by side: the box with the hands (left) and with the gripper grasps
+    derived from them (right), the best-scored of each in a strong colour, the rest faint; an
+    infeasible gripper grasp (wider than the gripper) dashed."""
+    fig = plt.figure(figsize=(11.0, 5.4), dpi=100)
+    everything = np.concatenate([corners, hands.reshape(-1, 3)] +
+                                [np.concatenate(gripper_outline(g["position"], g["rotation"], g["width"], tcp_offset))
+                                 for g in grippers])
+    for n, what in enumerate(("hands", "gripper grasps")):
+        ax = fig.add_subplot(1, 2, n + 1, projection="3d")
+        for i, j in box_edges(corners):
+            ax.plot(*zip(corners[i], corners[j]), color="tab:blue", linewidth=1.0)
+        for rank in range(len(hands)):
+            strong = rank == 0
+            if what == "hands":
+                _draw_skeleton(ax, hands[rank], "tab:red" if strong else "tab:orange",
+                               "best score" if strong else ("others" if rank == 1 else None),
+                               alpha=1.0 if strong else 0.3)
+                continue
+            g = grippers[rank]
+            for k, strip in enumerate(gripper_outline(g["position"], g["rotation"], g["width"], tcp_offset)):
+                ax.plot(strip[:, 0], strip[:, 1], strip[:, 2], color="tab:green" if strong else "tab:olive",
+                        alpha=1.0 if strong else 0.35, linewidth=2.2 if strong else 1.2,
+                        linestyle="-" if g["feasible"] else "--",
+                        label=("best score" if strong else ("others" if rank == 1 else None)) if k == 0 else None)
+        _set_equal_axes(ax, everything)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_zlabel("z (m)")
+        ax.set_title(what)
+        ax.view_init(elev=20, azim=-60)
+        ax.legend(loc="upper left", fontsize=8)
+    fig.suptitle(title)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path

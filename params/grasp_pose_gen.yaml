@@ -38,5 +38,31 @@
     stats_period: 10.0
     # Most grasp/markers messages per second of input stamp time (a replay draws the same ones); 0 draws every answer. (>= 0)
     markers_max_rate: 30.0
+    # Publish each object's grasps best first by score; false: in draw order. Without the model's quality calibration the draw order is kept. (true | false)
+    rank: true
+    # Grasps scoring below this are left out (the answer's message says how many); a positive value needs the model's quality calibration. (0.0 to 1.0)
+    min_score: 0.0
+    # Publish only grasps whose approach (wrist to palm centre) lies within approach_max_angle of this direction of the output frame, the best of 4 times as many draws; [0, 0, 0]: no constraint. (3 numbers)
+    approach_direction: [0.0, 0.0, 0.0]
+    # Half-angle (degrees) of the approach cone round approach_direction. (> 0.0, <= 180.0)
+    approach_max_angle: 60.0
+    # Steps of rigid refinement of each grasp against the object's box before it is judged (0: none). (0 to 1000)
+    refine_steps: 0
+    # Widest opening (m) of the parallel-jaw gripper; wider grasps are marked infeasible. (> 0)
+    gripper_max_width: 0.08
+    # Distance (m) from the gripper's parent link (the published pose) to its fingertip centre along the approach. (>= 0)
+    gripper_tcp_offset: 0.1034
+    # Distance (m) of the pre-grasp pose back along the approach from the grasp pose. (>= 0)
+    pregrasp_distance: 0.1
+    # Leave out grasps wider than gripper_max_width instead of publishing them marked infeasible. (true | false)
+    drop_infeasible: false
+    # Largest extent (m) of a detection's box; a larger detection is skipped and counted. (> 0)
+    max_object_size: 1.0
+    # Frame every answer is expressed in, through /tf and /tf_static; empty: the input's frame. (any string)
+    target_frame: ''
+    # Seconds of /tf history kept for lookups at an input's stamp. (> 0)
+    tf_buffer_duration: 10.0
+    # Seconds an input waits for its transform to target_frame before it is dropped and counted as no_transform. (>= 0)
+    transform_timeout: 0.1
     # ROS's built-in parameter, accepted so that shared params files work; output stamps are input stamps, so it changes nothing. (true | false)
     use_sim_time: false

@@ -15,6 +15,7 @@ use crate::layout::{condition, hand, MANO_POSE_DIM, NUM_CORNERS, NUM_JOINTS};
 use crate::model_dir::{ModelBundle, ModelConfig, ModelError, Scalers};
 use crate::model::kernels::{FastMlp, KernelError, Scratch};
 use crate::model::latent_bank::LatentBank;
+use crate::model_dir::quality_calibration::QualityCalibration;
 use crate::model_dir::synthetic::synthetic_bundle;
 
 /// The object the decoder is conditioned on, in an OpenGL-convention camera frame, metres.
@@ -99,6 +100,8 @@ pub struct GraspModel {
     decoder: FastMlp,
     /// Where latents come from: the model's bank of training posteriors, or N(0, I) without one.
     latent_bank: Option<LatentBank>,
+    /// The training hands' figures that score its grasps (`quality`); `None` without one.
+    calibration: Option<QualityCalibration>,
 }
 
 impl GraspModel {
@@ -116,7 +119,7 @@ impl GraspModel {
     pub fn from_bundle(bundle: ModelBundle) -> Result<GraspModel, SamplerError> {
         let Some(scalers) = bundle.config.scalers.clone() else { return Err(SamplerError::NoScalers(format!("model {}", bundle.config.model_id))) };
         let decoder = crate::model::decoder_kernel(&bundle.config.arch, &bundle.weights)?;
-        Ok(GraspModel { config: bundle.config, scalers, decoder, latent_bank: bundle.latent_bank })
+        Ok(GraspModel { config: bundle.config, scalers, decoder, latent_bank: bundle.latent_bank, calibration: bundle.quality_calibration })
     }
 
     /// A model of random weights and plausible scalers ([`synthetic_bundle`]): the serving cost of
@@ -129,6 +132,16 @@ impl GraspModel {
     /// The same model sampling N(0, I) even if it has a latent bank (`eval --latents standard`).
     pub fn with_standard_prior(self) -> GraspModel {
         GraspModel { latent_bank: None, ..self }
+    }
+
+    /// The same model scoring its grasps with `calibration` (or scoring none).
+    pub fn with_quality_calibration(self, calibration: Option<QualityCalibration>) -> GraspModel {
+        GraspModel { calibration, ..self }
+    }
+
+    /// The quality calibration of its directory (`quality_calibration.json`), when it has one.
+    pub fn quality_calibration(&self) -> Option<&QualityCalibration> {
+        self.calibration.as_ref()
     }
 
     /// Entries of the latent bank the model samples from; 0 when it samples N(0, I).
@@ -200,13 +213,31 @@ impl GraspModel {
     /// of [`GraspModel::latents`], decoded as one batch, of which `k` [`representatives`] are kept
     /// (with `oversample` 1, or `k` 1, the draws themselves). Draw 0 is always sample 0.
     pub fn sample(&self, cond_cam: &[f32], seed: u64, stamp: (i32, u32), k: usize, oversample: usize, scratch: &mut Scratch) -> Vec<HandSample> {
-        let latents = self.latents(seed, stamp, k * effective_oversample(k, oversample));
-        let decoded_std = self.decode_standardised(&self.standardised_condition(cond_cam), &latents, scratch);
-        let draws = self.hands_in_camera_frame(cond_cam, decoded_std);
-        match draws.len() > k {
-            true => representatives(&draws, k).into_iter().map(|i| draws[i].clone()).collect(),
-            false => draws,
+        let draws = self.draw_objects(&[cond_cam], seed, stamp, k * effective_oversample(k, oversample), scratch).pop().unwrap_or_default();
+        keep_representatives(draws, k)
+    }
+
+    /// `count` draws for each object of one request, all objects decoded as one batch
+    /// (`objects x count` rows). Object `i`'s latents are [`GraspModel::latents`] of
+    /// [`object_seed`]`(seed, i)`: a function of (seed, stamp, object index, draw index) alone, so
+    /// objects are independent of each other and object 0 draws what a single object draws.
+    pub fn draw_objects(&self, conds_cam: &[&[f32]], seed: u64, stamp: (i32, u32), count: usize, scratch: &mut Scratch) -> Vec<Vec<HandSample>> {
+        let (latent, cond_dim) = (self.latent_dim(), condition::DIM);
+        let mut input = Vec::with_capacity(conds_cam.len() * count * (latent + cond_dim));
+        for (i, cond_cam) in conds_cam.iter().enumerate() {
+            let cond_std = self.standardised_condition(cond_cam);
+            for z in self.latents(object_seed(seed, i), stamp, count).chunks_exact(latent) {
+                input.extend_from_slice(z);
+                input.extend_from_slice(&cond_std);
+            }
         }
+        let mut decoded = Vec::new();
+        self.decoder.forward(&input, conds_cam.len() * count, scratch, &mut decoded);
+        conds_cam
+            .iter()
+            .zip(decoded.chunks(count * hand::DIM))
+            .map(|(cond_cam, rows)| self.hands_in_camera_frame(cond_cam, rows.to_vec()))
+            .collect()
     }
 
     /// `count` latents for one request, `[count, latent]`, a function of (seed, stamp, count)
@@ -270,6 +301,26 @@ pub fn effective_oversample(k: usize, oversample: usize) -> usize {
         oversample.max(1)
     } else {
         1
+    }
+}
+
+/// The seed of object `index` of a request: `seed` itself for object 0 (a single object, a pose +
+/// box pair, draws as it always did), a hash of (seed, index) for the others.
+pub fn object_seed(seed: u64, index: usize) -> u64 {
+    match index {
+        0 => seed,
+        i => mix(&[seed, i as u64, OBJECT_WORD]),
+    }
+}
+
+/// Sets the seeds of a request's further objects apart from every other hash of the seed.
+const OBJECT_WORD: u64 = 0x0B_1EC7;
+
+/// `k` [`representatives`] of the draws, in their order (all of them when there are `k` or fewer).
+pub fn keep_representatives(draws: Vec<HandSample>, k: usize) -> Vec<HandSample> {
+    match draws.len() > k {
+        true => representatives(&draws, k).into_iter().map(|i| draws[i].clone()).collect(),
+        false => draws,
     }
 }
 

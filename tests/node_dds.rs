@@ -6,9 +6,9 @@ mod node_support;
 use std::time::Duration;
 
 use grasp_pose_gen::model::kernels::Scratch;
-use grasp_pose_gen::ros::answer::{answer, AnswerSettings, Request};
+use grasp_pose_gen::ros::answer::{answer_objects, pair_answer, Placement, Request};
 use grasp_pose_gen::ros::msgs::*;
-use grasp_pose_gen::ros::node::load_model;
+use grasp_pose_gen::ros::node::{answer_settings, load_model};
 use grasp_pose_gen::ros::params::InputConvention;
 use grasp_pose_gen::ros::sync::DropReason;
 use grasp_pose_gen::ros::validate::{build_condition, Reason};
@@ -32,7 +32,7 @@ fn a_pair_is_answered_with_every_sample_and_its_markers() {
     assert_eq!(idx, vec![0, 1, 2, 3]);
     assert_eq!(hands.grasps[3].mano_betas, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0]);
     let markers = client.wait_for_markers(t, ANSWER_TIMEOUT).expect("markers");
-    assert_eq!(markers.markers.len(), 2 * 4 + 1);
+    assert_eq!(markers.markers.len(), 3 * 4 + 1); // skeleton, joints and gripper per grasp, the box
     assert!(markers.markers.iter().all(|m| m.header.frame_id == "camera"));
     assert_eq!(markers.markers[6].ns, "grasp_3");
     let c = node.stop();
@@ -41,12 +41,13 @@ fn a_pair_is_answered_with_every_sample_and_its_markers() {
 
 /// What the node must answer for `t`, computed here without DDS.
 fn expected(seed: u64, num_samples: usize, oversample: usize, t: Time) -> HandGraspArray {
-    let params = grasp_pose_gen::ros::params::NodeParams { model_path: model_dir(), ..Default::default() };
+    let params = grasp_pose_gen::ros::params::NodeParams { model_path: model_dir(), seed, num_samples, oversample, ..Default::default() };
     let model = load_model(&params).unwrap();
     let (pose, object) = (good_pose(t), good_box(t));
     let condition = build_condition(&pose, &object, InputConvention::OpenGl, 0.5).unwrap();
-    let settings = AnswerSettings { num_samples, oversample, seed, convention: InputConvention::OpenGl, mano_betas: [0.0; 10] };
-    answer(&model, &settings, &Request { header: pose.header, object, condition }, &mut Scratch::default()).hands
+    let settings = answer_settings(&params, &model).unwrap();
+    let req = Request::pair(pose.header, &object, condition);
+    pair_answer(&answer_objects(&model, &settings, &req, &Placement::input_frame(&req.header), &mut Scratch::default()).unwrap())
 }
 
 #[test]

@@ -1,25 +1,85 @@
-//! From a paired, checked input to the published answer: latents from (seed, stamp), one decoder
-//! batch, hands mapped back to the input's convention, and the HandGraspArray and markers.
+//! From checked inputs to the published answer: latents from (seed, stamp, object index), one
+//! decoder batch for every object of an input, each object's grasps judged against its box
+//! (`quality::judge`), selected (best first, `min_score`, the approach cone), given their gripper
+//! grasp, mapped to the output frame (the input's convention, then `target_frame`), and the messages.
+//!
+//! Every grasp is judged and selected in the model's OpenGL frame; the approach cone, given in
+//! the output frame, is turned into it. A rigid map changes no distance, so the quality figures and
+//! the scores are those of the output frame as well.
 
-use super::markers::grasp_markers;
-use super::msgs::{HandGrasp, HandGraspArray, Header, MarkerArray, ObjectBox, Point, Time, Vector3};
+use std::time::{Duration, Instant};
+
+use super::detections::DetectionBatch;
+use super::markers::{gripper_markers, gripper_poses, grasp_markers};
+use super::msgs::{self, DetectionGrasps, HandGrasp, HandGraspArray, Header, MarkerArray, ObjectBox, Point, PoseArray, Quaternion, Time, Vector3};
 use super::params::InputConvention;
-use crate::geometry::{opengl_from_optical, transform_hand};
-use crate::layout::MANO_BETAS_DIM;
+use crate::geometry::{opengl_from_optical, transform_hand, RigidTransform};
+use crate::gripper::{gripper_grasp, GripperParams};
+use crate::layout::{MANO_BETAS_DIM, NUM_CORNERS, NUM_JOINTS};
 use crate::model::kernels::Scratch;
-use crate::sampler::{GraspModel, HandSample, ObjectCondition};
+use crate::quality::ranking::{select, select_in_cone, ApproachCone};
+use crate::quality::{judge, scores, GraspQuality, JudgedGrasp, QualityError};
+use crate::sampler::{effective_oversample, keep_representatives, GraspModel, HandSample, ObjectCondition};
 
-/// What the decoder needs of one input pair.
-#[derive(Debug, Clone)]
-pub struct Request {
-    /// The pose's header: its stamp seeds the latents and both are copied into the answer.
-    pub header: Header,
-    pub object: ObjectBox,
+/// With an approach cone, each object draws this many times more hands than without, and the
+/// published ones are the best of those inside the cone (about half the draws of a
+/// view-independent model approach from the side a robot can reach).
+pub const CONE_DRAWS: usize = 4;
+
+/// One object to answer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObjectInput {
+    /// Empty for a pose + box pair.
+    pub detection_id: String,
+    pub object_name: String,
     /// In the model's OpenGL frame.
     pub condition: ObjectCondition,
+    /// The box corners in the input's frame, for the markers.
+    pub corners: [Point; NUM_CORNERS],
 }
 
-/// How answers are made: the node parameters that shape them.
+/// One input to answer: a pose + box pair (one object) or a detection array (any number).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Request {
+    /// The input's header: its stamp seeds the latents and stamps the answer.
+    pub header: Header,
+    pub objects: Vec<ObjectInput>,
+}
+
+impl Request {
+    /// The request of a checked pose + box pair: the pose's header, the box's name and corners.
+    pub fn pair(header: Header, object: &ObjectBox, condition: ObjectCondition) -> Request {
+        let input = ObjectInput { detection_id: String::new(), object_name: object.object_name.clone(), condition, corners: object.corners };
+        Request { header, objects: vec![input] }
+    }
+
+    /// The request of a detection array's good detections.
+    pub fn detections(header: Header, batch: &DetectionBatch) -> Request {
+        let objects = batch
+            .objects
+            .iter()
+            .map(|o| ObjectInput { detection_id: o.detection_id.clone(), object_name: o.object_name.clone(), condition: o.condition.clone(), corners: o.corners })
+            .collect();
+        Request { header, objects }
+    }
+}
+
+/// Where an answer is expressed: the output frame's id and the map from the input's frame to it
+/// (`None`: the output frame is the input's).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Placement {
+    pub frame_id: String,
+    pub output_from_input: Option<RigidTransform>,
+}
+
+impl Placement {
+    /// The answer in the input's own frame.
+    pub fn input_frame(header: &Header) -> Placement {
+        Placement { frame_id: header.frame_id.clone(), output_from_input: None }
+    }
+}
+
+/// How answers are made: the node parameters (or a service request's overrides) that shape them.
 #[derive(Debug, Clone)]
 pub struct AnswerSettings {
     pub num_samples: usize,
@@ -28,38 +88,271 @@ pub struct AnswerSettings {
     pub seed: u64,
     pub convention: InputConvention,
     pub mano_betas: [f32; MANO_BETAS_DIM],
+    /// Best first by score (else in draw order).
+    pub rank: bool,
+    pub min_score: f64,
+    /// In the output frame; `None`: every approach.
+    pub cone: Option<ApproachCone>,
+    pub refine_steps: usize,
+    pub gripper: GripperParams,
+    /// Leave out grasps wider than the gripper opens (else they are published, marked infeasible).
+    pub drop_infeasible: bool,
 }
 
-/// The two messages published for one input.
+impl AnswerSettings {
+    /// The defaults of the node's parameters that shape grasps, for `num_samples` grasps.
+    pub fn new(num_samples: usize, seed: u64) -> AnswerSettings {
+        AnswerSettings {
+            num_samples,
+            oversample: crate::sampler::DEFAULT_OVERSAMPLE,
+            seed,
+            convention: InputConvention::OpenGl,
+            mano_betas: [0.0; MANO_BETAS_DIM],
+            rank: true,
+            min_score: 0.0,
+            cone: None,
+            refine_steps: 0,
+            gripper: GripperParams::default(),
+            drop_infeasible: false,
+        }
+    }
+
+    /// Whether these settings can answer with this model: a positive `min_score` needs scores.
+    pub fn check(&self, model: &GraspModel) -> Result<(), QualityError> {
+        select(model.quality_calibration().map(|_| &[][..]), self.rank, self.min_score, 0).map(|_| ())
+    }
+}
+
+/// Time spent in each stage of one answer.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageTimes {
+    /// Latents and the decoder batch.
+    pub decode: Duration,
+    /// Refinement, quality, score and selection.
+    pub quality: Duration,
+    /// Output frame, gripper grasps and the messages.
+    pub gripper: Duration,
+}
+
+/// The grasps of every object of a request, in input order, and what the selection left out.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Answer {
-    pub hands: HandGraspArray,
-    pub markers: MarkerArray,
+pub struct Answered {
+    pub objects: Vec<HandGraspArray>,
+    /// The box corners of each object, in the output frame.
+    pub corners: Vec<[Point; NUM_CORNERS]>,
+    /// Objects whose answer is short because too few draws lay in the approach cone.
+    pub cone_short: usize,
+    pub times: StageTimes,
 }
 
-/// Decodes `num_samples` hands for the request, as one batch, and builds both messages. The
-/// result depends on (seed, stamp, condition) alone.
-pub fn answer(model: &GraspModel, settings: &AnswerSettings, req: &Request, scratch: &mut Scratch) -> Answer {
-    let hands = hands(model, settings, req, scratch);
-    let markers = markers(&hands, &req.object);
-    Answer { hands, markers }
+/// Answers every object of `req` with one decoder batch. The grasps depend on (seed, stamp,
+/// object index, condition) and the settings alone.
+pub fn answer_objects(model: &GraspModel, settings: &AnswerSettings, req: &Request, placement: &Placement, scratch: &mut Scratch) -> Result<Answered, QualityError> {
+    let started = Instant::now();
+    let k = settings.num_samples;
+    let per_grasp = effective_oversample(k, settings.oversample) * if settings.cone.is_some() { CONE_DRAWS } else { 1 };
+    let conds: Vec<Vec<f32>> = req.objects.iter().map(|o| o.condition.to_vector()).collect();
+    let cond_refs: Vec<&[f32]> = conds.iter().map(Vec::as_slice).collect();
+    let stamp = (req.header.stamp.sec, req.header.stamp.nanosec);
+    let draws = match req.objects.is_empty() {
+        true => Vec::new(),
+        false => model.draw_objects(&cond_refs, settings.seed, stamp, k * per_grasp, scratch),
+    };
+    let decoded = Instant::now();
+    let output_from_gl = output_from_model_frame(settings.convention, placement);
+    let cone_gl = settings.cone.map(|c| ApproachCone { direction: output_from_gl.rotation.inverse() * c.direction, ..c });
+    let mut chosen = Vec::with_capacity(req.objects.len());
+    for (draws, cond) in draws.into_iter().zip(&conds) {
+        chosen.push(choose(model, settings, draws, cond, cone_gl.as_ref())?);
+    }
+    let judged = Instant::now();
+    let header = Header { stamp: req.header.stamp, frame_id: placement.frame_id.clone() };
+    let to_output = |p: Point| match &placement.output_from_input {
+        Some(t) => Point::from_f32(t.apply([p.x as f32, p.y as f32, p.z as f32])),
+        None => p,
+    };
+    let mut answered = Answered { objects: Vec::new(), corners: Vec::new(), cone_short: 0, times: StageTimes::default() };
+    for (object, choice) in req.objects.iter().zip(chosen) {
+        answered.cone_short += usize::from(choice.cone_short);
+        answered.objects.push(object_answer(model, settings, &header, object, choice, &output_from_gl));
+        answered.corners.push(object.corners.map(to_output));
+    }
+    answered.times = StageTimes { decode: decoded - started, quality: judged - decoded, gripper: judged.elapsed() };
+    Ok(answered)
 }
 
-/// The HandGraspArray of a request: `num_samples` hands decoded as one batch.
-pub fn hands(model: &GraspModel, settings: &AnswerSettings, req: &Request, scratch: &mut Scratch) -> HandGraspArray {
-    let stamp = req.header.stamp;
-    let sampled = model.sample(&req.condition.to_vector(), settings.seed, (stamp.sec, stamp.nanosec), settings.num_samples, settings.oversample, scratch);
-    let grasps: Vec<HandGrasp> = sampled
-        .iter()
-        .enumerate()
-        .map(|(i, s)| to_grasp(&in_convention(s, settings.convention), &settings.mano_betas, i as u32))
-        .collect();
+/// An object's selected grasps, still in the model's frame, and why fewer than asked.
+struct Choice {
+    grasps: Vec<(u32, JudgedGrasp)>,
+    notes: Vec<String>,
+    cone_short: bool,
+}
+
+/// Judges an object's draws and picks those to publish: without a cone, `k` representatives
+/// ranked and floored by `min_score`; with one, the best `k` of the draws inside it.
+fn choose(model: &GraspModel, settings: &AnswerSettings, draws: Vec<HandSample>, cond: &[f32], cone: Option<&ApproachCone>) -> Result<Choice, QualityError> {
+    let k = settings.num_samples;
+    let calibration = model.quality_calibration();
+    let mut notes = Vec::new();
+    let (judged, order, cone_short) = match cone {
+        None => {
+            let judged = judge(keep_representatives(draws, k), cond, calibration, settings.refine_steps);
+            let order = select(scores(&judged).as_deref(), settings.rank, settings.min_score, judged.len())?;
+            (judged, order, false)
+        }
+        Some(cone) => {
+            let drawn = draws.len();
+            let judged = judge(draws, cond, calibration, settings.refine_steps);
+            let all_scores = scores(&judged);
+            // the floor first (it checks min_score against the calibration), then the cone
+            let floor = select(all_scores.as_deref(), false, settings.min_score, judged.len())?;
+            let joints: Vec<[[f32; 3]; NUM_JOINTS]> = judged.iter().map(|g| g.hand.joints).collect();
+            let ranked_by = if settings.rank { all_scores.as_deref() } else { None };
+            let inside = select_in_cone(&joints, ranked_by, cone, drawn);
+            if inside.inside < k {
+                notes.push(format!(
+                    "only {} of {drawn} draws approach within {} degrees of approach_direction",
+                    inside.inside, cone.max_angle_deg
+                ));
+            }
+            let order: Vec<usize> = inside.chosen.into_iter().filter(|i| floor.contains(i)).take(k).collect();
+            (judged, order, inside.inside < k)
+        }
+    };
+    let below = match cone {
+        None => judged.len() - order.len(),
+        Some(_) => 0,
+    };
+    if below > 0 {
+        notes.push(format!("{below} of {} grasps scored below min_score {}", judged.len(), settings.min_score));
+    }
+    let mut slots: Vec<Option<JudgedGrasp>> = judged.into_iter().map(Some).collect();
+    let grasps = order.into_iter().filter_map(|i| slots[i].take().map(|g| (i as u32, g))).collect();
+    Ok(Choice { grasps, notes, cone_short })
+}
+
+/// The map from the model's OpenGL frame to the output frame: the input's convention, then
+/// the placement's transform.
+fn output_from_model_frame(convention: InputConvention, placement: &Placement) -> RigidTransform {
+    let input_from_gl = match convention {
+        InputConvention::OpenGl => RigidTransform::identity(),
+        // diag(1, -1, -1) is its own inverse
+        InputConvention::Optical => opengl_from_optical(),
+    };
+    match &placement.output_from_input {
+        Some(t) => t.compose(&input_from_gl),
+        None => input_from_gl,
+    }
+}
+
+fn object_answer(model: &GraspModel, settings: &AnswerSettings, header: &Header, object: &ObjectInput, choice: Choice, output_from_gl: &RigidTransform) -> HandGraspArray {
+    let moves = *output_from_gl != RigidTransform::identity();
+    let mut grasps = Vec::with_capacity(choice.grasps.len());
+    let mut infeasible = 0;
+    for (sample_index, g) in choice.grasps {
+        let hand = match moves {
+            true => HandSample::from_vector(&transform_hand(output_from_gl, &g.hand.to_vector())),
+            false => g.hand,
+        };
+        let gripper = gripper_grasp(&hand.joints, &g.quality.fingertip_contact, &settings.gripper);
+        if settings.drop_infeasible && !gripper.feasible {
+            infeasible += 1;
+            continue;
+        }
+        grasps.push(to_grasp(&hand, &settings.mano_betas, sample_index, g.score, &g.quality, &gripper));
+    }
+    let mut notes = choice.notes;
+    if infeasible > 0 {
+        notes.push(format!("{infeasible} grasps wider than gripper_max_width {} m were left out", settings.gripper.max_width));
+    }
     HandGraspArray {
-        header: req.header.clone(),
-        object_name: req.object.object_name.clone(),
+        header: header.clone(),
+        detection_id: object.detection_id.clone(),
+        object_name: object.object_name.clone(),
         model_id: model.model_id().to_string(),
         grasps,
+        requested: settings.num_samples as u32,
+        message: notes.join("; "),
     }
+}
+
+/// A published HandGrasp: the hand in the output frame, its score (-1 without one), its quality
+/// and its gripper grasp.
+pub fn to_grasp(s: &HandSample, betas: &[f32; MANO_BETAS_DIM], sample_index: u32, score: Option<f64>, q: &GraspQuality, g: &crate::gripper::GripperGrasp) -> HandGrasp {
+    let t = s.mano_trans;
+    HandGrasp {
+        joints: s.joints.map(Point::from_f32),
+        mano_pose: s.mano_pose,
+        mano_trans: Vector3 { x: t[0] as f64, y: t[1] as f64, z: t[2] as f64 },
+        mano_betas: *betas,
+        sample_index,
+        score: score.map_or(-1.0, |s| s as f32),
+        quality: quality_msg(q),
+        gripper: gripper_msg(g),
+    }
+}
+
+fn quality_msg(q: &GraspQuality) -> msgs::GraspQuality {
+    msgs::GraspQuality {
+        penetration_depth: q.penetration_depth_m as f32,
+        fingertip_contact: q.fingertip_contact,
+        thumb_opposed: q.thumb_opposed,
+        anatomical: match q.anatomical {
+            None => msgs::GraspQuality::ANATOMICAL_UNKNOWN,
+            Some(true) => msgs::GraspQuality::ANATOMICAL_PLAUSIBLE,
+            Some(false) => msgs::GraspQuality::ANATOMICAL_IMPLAUSIBLE,
+        },
+    }
+}
+
+fn gripper_msg(g: &crate::gripper::GripperGrasp) -> msgs::GripperGrasp {
+    let pose = |p: &crate::gripper::Pose| {
+        let [x, y, z, w] = p.orientation;
+        msgs::Pose { position: Point { x: p.position[0], y: p.position[1], z: p.position[2] }, orientation: Quaternion { x, y, z, w } }
+    };
+    let [x, y, z] = g.approach;
+    msgs::GripperGrasp {
+        pose: pose(&g.pose),
+        pregrasp_pose: pose(&g.pregrasp_pose),
+        approach: Vector3 { x, y, z },
+        width: g.width,
+        mode: g.mode as u8,
+        feasible: g.feasible,
+    }
+}
+
+/// The answer to one pose + box pair (grasp/hands).
+pub fn pair_answer(answered: &Answered) -> HandGraspArray {
+    answered.objects.first().cloned().unwrap_or_default()
+}
+
+/// The answer to one detection array (grasp/detection_grasps, the service's grasps).
+pub fn detection_answer(model: &GraspModel, answered: &Answered, header: &Header, skipped: u32) -> DetectionGrasps {
+    DetectionGrasps { header: header.clone(), model_id: model.model_id().to_string(), objects: answered.objects.clone(), skipped }
+}
+
+/// The markers of an answer: every object's hands, gripper outlines and box. A detection array's
+/// objects get namespaces prefixed `object_<i>/`, so that their grasps' markers do not replace
+/// each other.
+pub fn markers(answered: &Answered, tcp_offset: f64, prefixed: bool) -> MarkerArray {
+    let mut all = Vec::new();
+    for (i, (hands, corners)) in answered.objects.iter().zip(&answered.corners).enumerate() {
+        let object = ObjectBox { header: hands.header.clone(), object_name: hands.object_name.clone(), corners: *corners };
+        let mut m = grasp_markers(&hands.header, &hands.grasps, Some(&object)).markers;
+        let grippers: Vec<Option<msgs::GripperGrasp>> = hands.grasps.iter().map(|g| Some(g.gripper)).collect();
+        m.extend(gripper_markers(&hands.header, &hands.grasps, &grippers, tcp_offset));
+        if prefixed {
+            m.iter_mut().for_each(|marker| marker.ns = format!("object_{i}/{}", marker.ns));
+        }
+        all.extend(m);
+    }
+    MarkerArray { markers: all }
+}
+
+/// Every gripper pose of an answer, object by object, each object's best first
+/// (grasp/gripper_poses).
+pub fn all_gripper_poses(answered: &Answered, header: &Header) -> PoseArray {
+    gripper_poses(header, answered.objects.iter().flat_map(|o| o.grasps.iter().map(|g| &g.gripper)))
 }
 
 /// Which answers get markers: at most one per `1 / markers_max_rate` seconds of *input stamp* time,
@@ -93,128 +386,5 @@ impl MarkerThrottle {
     }
 }
 
-/// The markers of an answer: its hands and the object's box, in the answer's frame.
-pub fn markers(hands: &HandGraspArray, object: &ObjectBox) -> MarkerArray {
-    grasp_markers(&hands.header, &hands.grasps, Some(object))
-}
-
-/// A hand decoded in the OpenGL frame, in the input's convention.
-fn in_convention(s: &HandSample, convention: InputConvention) -> HandSample {
-    match convention {
-        InputConvention::OpenGl => s.clone(),
-        // diag(1, -1, -1) is its own inverse
-        InputConvention::Optical => HandSample::from_vector(&transform_hand(&opengl_from_optical(), &s.to_vector())),
-    }
-}
-
-pub fn to_grasp(s: &HandSample, betas: &[f32; MANO_BETAS_DIM], sample_index: u32) -> HandGrasp {
-    let t = s.mano_trans;
-    HandGrasp {
-        joints: s.joints.map(Point::from_f32),
-        mano_pose: s.mano_pose,
-        mano_trans: Vector3 { x: t[0] as f64, y: t[1] as f64, z: t[2] as f64 },
-        mano_betas: *betas,
-        sample_index,
-    }
-}
-
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::ros::validate::build_condition;
-    use crate::ros::validate::tests::{box_at, pose_at};
-
-    fn request(centre: [f64; 3], stamp: Time, convention: InputConvention) -> Request {
-        let pose = pose_at(centre, [0.2, -0.4, 0.1], stamp, "cam");
-        let object = box_at(centre, stamp, "cam");
-        let condition = build_condition(&pose, &object, convention, 0.5).unwrap();
-        Request { header: pose.header, object, condition }
-    }
-
-    fn settings(convention: InputConvention) -> AnswerSettings {
-        AnswerSettings { num_samples: 5, oversample: 4, seed: 11, convention, mano_betas: [0.5; 10] }
-    }
-
-    #[test]
-    fn answers_carry_the_input_header_and_every_sample() {
-        let model = GraspModel::synthetic(1).unwrap();
-        let req = request([0.0, 0.0, -0.5], Time::new(7, 8), InputConvention::OpenGl);
-        let a = answer(&model, &settings(InputConvention::OpenGl), &req, &mut Scratch::default());
-        assert_eq!(a.hands.header, req.header);
-        assert_eq!(a.hands.object_name, "003_cracker_box");
-        assert_eq!(a.hands.model_id, model.model_id());
-        let idx: Vec<u32> = a.hands.grasps.iter().map(|g| g.sample_index).collect();
-        assert_eq!(idx, vec![0, 1, 2, 3, 4]);
-        assert!(a.hands.grasps.iter().all(|g| g.mano_betas == [0.5; 10]));
-        assert_eq!(a.markers.markers.len(), 2 * 5 + 1);
-        // the samples differ from each other
-        assert_ne!(a.hands.grasps[0].joints, a.hands.grasps[1].joints);
-    }
-
-    #[test]
-    fn same_seed_and_stamp_give_the_same_answer() {
-        let model = GraspModel::synthetic(1).unwrap();
-        let s = settings(InputConvention::OpenGl);
-        let req = request([0.0, 0.0, -0.5], Time::new(7, 8), InputConvention::OpenGl);
-        let mut scratch = Scratch::default();
-        let first = answer(&model, &s, &req, &mut scratch);
-        let other = request([0.1, 0.0, -0.6], Time::new(9, 0), InputConvention::OpenGl);
-        answer(&model, &s, &other, &mut scratch);
-        assert_eq!(answer(&model, &s, &req, &mut scratch), first);
-        let later = request([0.0, 0.0, -0.5], Time::new(7, 9), InputConvention::OpenGl);
-        assert_ne!(answer(&model, &s, &later, &mut scratch).hands.grasps, first.hands.grasps);
-    }
-
-    /// The GL request's pose and box seen from an optical frame: every point and the orientation
-    /// mapped through diag(1, -1, -1).
-    fn optical_twin(centre: [f64; 3], stamp: Time) -> Request {
-        use crate::geometry::{axis_angle_to_quaternion, axis_angle_to_rotation, rotation_to_axis_angle};
-        use crate::ros::msgs::Quaternion;
-        let mut pose = pose_at(centre, [0.2, -0.4, 0.1], stamp, "cam");
-        let mut object = box_at(centre, stamp, "cam");
-        let flip = |p: &mut Point| (p.y, p.z) = (-p.y, -p.z);
-        flip(&mut pose.pose.position);
-        object.corners.iter_mut().for_each(flip);
-        let r = opengl_from_optical().rotation * axis_angle_to_rotation([0.2, -0.4, 0.1]);
-        let q = axis_angle_to_quaternion(rotation_to_axis_angle(&r));
-        pose.pose.orientation = Quaternion { x: q[0], y: q[1], z: q[2], w: q[3] };
-        let condition = build_condition(&pose, &object, InputConvention::Optical, 0.5).unwrap();
-        Request { header: pose.header, object, condition }
-    }
-
-    #[test]
-    fn optical_answers_mirror_the_opengl_ones() {
-        let model = GraspModel::synthetic(1).unwrap();
-        let t = Time::new(7, 8);
-        let centre = [0.02, -0.03, -0.5];
-        let gl_req = request(centre, t, InputConvention::OpenGl);
-        let opt_req = optical_twin(centre, t);
-        let diff = gl_req.condition.to_vector().iter().zip(opt_req.condition.to_vector()).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
-        assert!(diff < 1e-5, "the model sees a different condition ({diff})");
-        let gl = answer(&model, &settings(InputConvention::OpenGl), &gl_req, &mut Scratch::default());
-        let opt = answer(&model, &settings(InputConvention::Optical), &opt_req, &mut Scratch::default());
-        for (a, b) in gl.hands.grasps.iter().zip(&opt.hands.grasps) {
-            for (p, q) in a.joints.iter().zip(&b.joints) {
-                assert!((p.x - q.x).abs() < 1e-4 && (p.y + q.y).abs() < 1e-4 && (p.z + q.z).abs() < 1e-4, "{p:?} vs {q:?}");
-            }
-            // MANO's rest wrist (wrist - translation) depends on the hand shape alone, not the frame
-            let rest = |g: &HandGrasp| [g.joints[0].x - g.mano_trans.x, g.joints[0].y - g.mano_trans.y, g.joints[0].z - g.mano_trans.z];
-            let (u, v) = (rest(a), rest(b));
-            assert!(u.iter().zip(v).all(|(x, y)| (x - y).abs() < 1e-4), "{u:?} vs {v:?}");
-        }
-    }
-
-    #[test]
-    fn markers_follow_stamp_time_not_arrival() {
-        let at_ms = |ms: i64| Time::new((ms / 1000) as i32, ((ms % 1000) * 1_000_000) as u32);
-        let mut throttle = MarkerThrottle::new(10.0);
-        let drawn: Vec<i64> = (0..50).map(|i| i * 7).filter(|&ms| throttle.admit(at_ms(ms))).collect();
-        assert_eq!(drawn, vec![0, 105, 210, 315]); // each the first at least 99 ms after the last drawn
-        assert!(throttle.admit(at_ms(5)), "a stamp from before (a bag played again) draws at once");
-        let mut video = MarkerThrottle::new(30.0);
-        let all_frames = (0..90).all(|i| video.admit(Time::new(i / 30, ((i % 30) as i64 * 1_000_000_000 / 30) as u32)));
-        assert!(all_frames, "30 fps stamps all get markers at 30 Hz");
-        let mut every = MarkerThrottle::new(0.0);
-        assert!((0..10).all(|_| every.admit(at_ms(1))), "0 draws every answer, even for repeated stamps");
-    }
-}
+mod tests;

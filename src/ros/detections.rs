@@ -26,6 +26,8 @@ pub struct ObjectRequest {
     pub object_name: String,
     /// In the model's OpenGL frame.
     pub condition: ObjectCondition,
+    /// The box's corners in the input's frame (HO-3D order).
+    pub corners: [Point; NUM_CORNERS],
     /// The box orientation was not of unit length and was normalised (worth a warning).
     pub normalised: bool,
 }
@@ -74,6 +76,7 @@ fn object_request(index: usize, d: &Detection3D, convention: InputConvention, ma
         detection_id: d.id.clone(),
         object_name: object_name(d),
         condition: condition_in_model_frame(pose, &corners, convention),
+        corners,
         normalised,
     })
 }

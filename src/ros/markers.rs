@@ -161,6 +161,9 @@ mod tests {
             mano_trans: Vector3::default(),
             mano_betas: [0.0; 10],
             sample_index: index,
+            score: -1.0,
+            quality: Default::default(),
+            gripper: Default::default(),
         }
     }
 

@@ -6,6 +6,7 @@ pub mod answer;
 pub mod args;
 pub mod client;
 pub mod detections;
+pub mod intake;
 pub mod logging;
 pub mod markers;
 pub mod msgs;

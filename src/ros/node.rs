@@ -1,31 +1,34 @@
-//! The running node: DDS entities, the receive loop (decode, validate, pair) and the decode worker
-//! (generate, publish).
+//! The running node: DDS entities, the receive loop (`intake`: decode, validate, pair, wait for
+//! TF) and the decode worker (generate, judge, select, publish or respond).
 //!
-//! The receive loop never blocks on the model: it hands each good pair to a worker thread through
+//! The receive loop never blocks on the model: it hands each good input to a worker thread through
 //! a bounded queue, so DDS samples are always taken promptly and every drop is one we count. The
-//! worker decodes one pair at a time as one batch of `num_samples` latents.
+//! worker decodes one input at a time, all its objects as one batch.
 
-use std::collections::VecDeque;
 use std::future::Future;
-use std::sync::{Arc, Condvar, Mutex};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context as _, Result};
 use futures::{FutureExt, StreamExt};
 use ros2_client::qos::{Durability, History, Reliability, WhenFull};
-use ros2_client::{Context, MessageTypeName, Name, NodeName, NodeOptions, Publisher, QosProfile, RosoutRaw};
+use ros2_client::{Context, MessageTypeName, Name, NodeName, NodeOptions, Publisher, QosProfile, RmwRequestId, RosoutRaw, ServiceMapping};
 use tracing::{error, info, warn};
 
-use super::answer::{hands, markers, AnswerSettings, MarkerThrottle, Request};
+use super::answer::{all_gripper_poses, answer_objects, detection_answer, markers, pair_answer, AnswerSettings, MarkerThrottle};
 use super::args::RosArgs;
+use super::intake::{failure, held_back, Intake, Job, JobQueue, Reply, Responses};
 use super::logging::{self, WarnLimiter};
-use super::msgs::{type_names, HandGraspArray, MarkerArray, ObjectBox, PoseStamped};
+use super::msgs::{
+    type_names, Detection3DArray, DetectionGrasps, GenerateGraspsRequest, GenerateGraspsResponse, HandGraspArray, MarkerArray, ObjectBox, PoseArray, PoseStamped, TFMessage,
+};
 use super::parameter_services::ParameterServices;
 use super::params::{Choice, NodeParams, QosReliability};
-use super::stats::{stats_line, Counters, PeriodTimings, Source};
-use super::sync::{DropReason, Dropped, Pairer, TimeJump, Timeline};
-use super::validate::{build_condition, check_box, check_pose, Invalid, Reason};
+use super::stats::{stats_line, Counters, PeriodTimings};
+use super::tf::TfTopic;
+use crate::gripper::GripperParams;
 use crate::model::kernels::Scratch;
+use crate::quality::ranking::ApproachCone;
 use crate::sampler::GraspModel;
 
 /// The topics, relative to the node's namespace before remapping.
@@ -33,11 +36,20 @@ pub const POSE_TOPIC: &str = "object/pose";
 pub const BOX_TOPIC: &str = "object/box";
 pub const HANDS_TOPIC: &str = "grasp/hands";
 pub const MARKERS_TOPIC: &str = "grasp/markers";
+pub const DETECTIONS_TOPIC: &str = "object/detections";
+pub const DETECTION_GRASPS_TOPIC: &str = "grasp/detection_grasps";
+pub const GRIPPER_POSES_TOPIC: &str = "grasp/gripper_poses";
+pub const SERVICE_NAME: &str = "~/generate_grasps";
+/// tf2_ros's topics; absolute, so a namespace does not move them.
+pub const TF_TOPIC: &str = "/tf";
+pub const TF_STATIC_TOPIC: &str = "/tf_static";
+/// tf2_ros's listener depth for both TF topics.
+const TF_DEPTH: usize = 100;
 
 /// How often queued messages are checked against `sync_timeout`.
 const EXPIRY_TICK: Duration = Duration::from_millis(20);
 /// At most one warning per topic and reason per this long.
-const WARN_INTERVAL: Duration = Duration::from_secs(2);
+pub(crate) const WARN_INTERVAL: Duration = Duration::from_secs(2);
 
 /// The node's resolved names and parameters.
 #[derive(Debug, Clone)]
@@ -49,6 +61,10 @@ pub struct NodeSetup {
     pub box_topic: String,
     pub hands_topic: String,
     pub markers_topic: String,
+    pub detections_topic: String,
+    pub detection_grasps_topic: String,
+    pub gripper_poses_topic: String,
+    pub service_name: String,
     pub rosout: bool,
     pub domain_id: u16,
     /// DDS discovery and multicast on the loopback interface only (ROS_AUTOMATIC_DISCOVERY_RANGE).
@@ -66,6 +82,10 @@ impl NodeSetup {
             box_topic: args.resolve_topic(BOX_TOPIC)?,
             hands_topic: args.resolve_topic(HANDS_TOPIC)?,
             markers_topic: args.resolve_topic(MARKERS_TOPIC)?,
+            detections_topic: args.resolve_topic(DETECTIONS_TOPIC)?,
+            detection_grasps_topic: args.resolve_topic(DETECTION_GRASPS_TOPIC)?,
+            gripper_poses_topic: args.resolve_topic(GRIPPER_POSES_TOPIC)?,
+            service_name: args.resolve_topic(SERVICE_NAME)?,
             rosout: !args.disable_rosout,
             domain_id,
             localhost_only: localhost_only_from_env(),
@@ -135,22 +155,43 @@ pub fn run_node(setup: &NodeSetup, model: GraspModel, shutdown: impl Future<Outp
     runtime.block_on(serve(setup, model, shutdown))
 }
 
-/// Everything the receive loop and the worker both update.
-#[derive(Default)]
-struct Shared {
-    counters: Counters,
-    timings: PeriodTimings,
+/// The settings every answer starts from, checked against the model: a bad combination (a
+/// positive min_score without a calibration, a bad cone or gripper) stops the start-up.
+pub fn answer_settings(p: &NodeParams, model: &GraspModel) -> Result<AnswerSettings> {
+    let settings = AnswerSettings {
+        num_samples: p.num_samples,
+        oversample: p.oversample,
+        seed: p.seed,
+        convention: p.input_convention,
+        mano_betas: p.mano_betas,
+        rank: p.rank,
+        min_score: p.min_score,
+        cone: ApproachCone::new(p.approach_direction, p.approach_max_angle)?,
+        refine_steps: p.refine_steps,
+        gripper: GripperParams::new(p.gripper_max_width, p.gripper_tcp_offset, p.pregrasp_distance)?,
+        drop_infeasible: p.drop_infeasible,
+    };
+    settings.check(model)?;
+    Ok(settings)
 }
 
-type SharedStats = Arc<Mutex<Shared>>;
+/// Everything the receive loop and the worker both update.
+#[derive(Default)]
+pub(crate) struct Shared {
+    pub counters: Counters,
+    pub timings: PeriodTimings,
+}
 
-fn lock(s: &SharedStats) -> std::sync::MutexGuard<'_, Shared> {
+pub(crate) type SharedStats = Arc<Mutex<Shared>>;
+
+pub(crate) fn lock(s: &SharedStats) -> std::sync::MutexGuard<'_, Shared> {
     // a panic elsewhere must not stop the counting
     s.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 async fn serve(setup: &NodeSetup, model: GraspModel, shutdown: impl Future<Output = ()>) -> Result<Counters> {
     let p = &setup.params;
+    let settings = Arc::new(answer_settings(p, &model)?);
     let context = dds_context(setup.domain_id, setup.localhost_only)?;
     let node_name = NodeName::new(&setup.namespace, &setup.node_name).map_err(|e| anyhow!("node name: {e}"))?;
     let mut node = context
@@ -161,40 +202,65 @@ async fn serve(setup: &NodeSetup, model: GraspModel, shutdown: impl Future<Outpu
     let parameters = ParameterServices::new(&mut node, &setup.node_fqn(), p.to_ros_parameters())?;
 
     let qos = topic_qos(p);
-    let pose_topic = node_topic(&node, &setup.pose_topic, type_names::pose_stamped(), &qos)?;
-    let box_topic = node_topic(&node, &setup.box_topic, type_names::object_box(), &qos)?;
-    let hands_topic = output_topic(&context, &node_name, &setup.hands_topic, type_names::hand_grasp_array(), &qos, p.output_max_samples)?;
-    let markers_topic = output_topic(&context, &node_name, &setup.markers_topic, type_names::marker_array(), &qos, p.output_max_samples)?;
     let dds = |e| anyhow!("DDS: {e:?}");
+    let subscribe = |node: &mut ros2_client::Node, fqn: &str, type_name: MessageTypeName, qos: &QosProfile| -> Result<rustdds::Topic> { node_topic(node, fqn, type_name, qos) };
+    let pose_topic = subscribe(&mut node, &setup.pose_topic, type_names::pose_stamped(), &qos)?;
+    let box_topic = subscribe(&mut node, &setup.box_topic, type_names::object_box(), &qos)?;
+    let detections_topic = subscribe(&mut node, &setup.detections_topic, type_names::detection_3d_array(), &qos)?;
+    let (tf_qos, tf_static_qos) = tf_qos();
+    let tf_topic = subscribe(&mut node, TF_TOPIC, type_names::tf_message(), &tf_qos)?;
+    let tf_static_topic = subscribe(&mut node, TF_STATIC_TOPIC, type_names::tf_message(), &tf_static_qos)?;
+    let output = |fqn: &str, type_name| output_topic(&context, &node_name, fqn, type_name, &qos, p.output_max_samples);
+    let hands_topic = output(&setup.hands_topic, type_names::hand_grasp_array())?;
+    let detection_grasps_topic = output(&setup.detection_grasps_topic, type_names::detection_grasps())?;
+    let gripper_poses_topic = output(&setup.gripper_poses_topic, type_names::pose_array())?;
+    let markers_topic = output(&setup.markers_topic, type_names::marker_array())?;
     let pose_sub = node.create_subscription::<PoseStamped>(&pose_topic, Some(qos.clone())).map_err(dds)?;
     let box_sub = node.create_subscription::<ObjectBox>(&box_topic, Some(qos.clone())).map_err(dds)?;
-    let hands_pub = node.create_publisher::<HandGraspArray>(&hands_topic, Some(qos.clone())).map_err(dds)?;
-    let markers_pub = node.create_publisher::<MarkerArray>(&markers_topic, Some(qos.clone())).map_err(dds)?;
+    let detections_sub = node.create_subscription::<Detection3DArray>(&detections_topic, Some(qos.clone())).map_err(dds)?;
+    let tf_sub = node.create_subscription::<TFMessage>(&tf_topic, Some(tf_qos)).map_err(dds)?;
+    let tf_static_sub = node.create_subscription::<TFMessage>(&tf_static_topic, Some(tf_static_qos)).map_err(dds)?;
+    let service = Name::parse(&setup.service_name).map_err(|e| anyhow!("service {}: {e}", setup.service_name))?;
+    let server = node
+        .create_server::<GenerateGraspsRequest, GenerateGraspsResponse>(ServiceMapping::Enhanced, &service, &type_names::generate_grasps(), service_qos(), service_qos())
+        .map_err(|e| anyhow!("service {}: {e:?}", setup.service_name))?;
+    let outputs = Outputs {
+        hands: node.create_publisher::<HandGraspArray>(&hands_topic, Some(qos.clone())).map_err(dds)?,
+        detection_grasps: node.create_publisher::<DetectionGrasps>(&detection_grasps_topic, Some(qos.clone())).map_err(dds)?,
+        gripper_poses: node.create_publisher::<PoseArray>(&gripper_poses_topic, Some(qos.clone())).map_err(dds)?,
+        markers: node.create_publisher::<MarkerArray>(&markers_topic, Some(qos.clone())).map_err(dds)?,
+        hands_topic: setup.hands_topic.clone(),
+        tcp_offset: p.gripper_tcp_offset,
+    };
 
     announce(setup, &model);
     let stats: SharedStats = Arc::default();
     let queue = Arc::new(JobQueue::new(p.queue_size));
-    let settings = AnswerSettings { num_samples: p.num_samples, oversample: p.oversample, seed: p.seed, convention: p.input_convention, mano_betas: p.mano_betas };
+    let (responses, mut response_rx) = tokio::sync::mpsc::unbounded_channel::<(RmwRequestId, GenerateGraspsResponse)>();
     let throttle = MarkerThrottle::new(p.markers_max_rate);
+    let mut intake = Intake::new(setup, settings, Arc::clone(&queue), Arc::clone(&stats), responses.clone(), model.model_id());
     let worker = {
         let (queue, stats) = (Arc::clone(&queue), Arc::clone(&stats));
-        let outputs = Outputs { hands: hands_pub, markers: markers_pub, hands_topic: setup.hands_topic.clone() };
         std::thread::Builder::new()
             .name("grasp_decoder".into())
-            .spawn(move || decode_worker(model, settings, throttle, queue, outputs, stats))
+            .spawn(move || decode_worker(model, throttle, queue, outputs, responses, stats))
             .context("cannot start the decoder thread")?
     };
 
-    let mut intake = Intake::new(setup, Arc::clone(&queue), Arc::clone(&stats));
     let pose_stream = pose_sub.async_stream();
     let box_stream = box_sub.async_stream();
-    futures::pin_mut!(pose_stream, box_stream, shutdown);
+    let detections_stream = detections_sub.async_stream();
+    let tf_stream = tf_sub.async_stream();
+    let tf_static_stream = tf_static_sub.async_stream();
+    let requests = server.receive_request_stream();
+    futures::pin_mut!(pose_stream, box_stream, detections_stream, tf_stream, tf_static_stream, requests, shutdown);
     let spin = spinner.spin().fuse();
     let parameter_services = parameters.serve().fuse();
     futures::pin_mut!(spin, parameter_services);
     let mut tick = tokio::time::interval(EXPIRY_TICK);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut last_stats = Instant::now();
+    let text = |e: ros2_client::ReadError| format!("{e:?}");
     loop {
         tokio::select! {
             _ = &mut shutdown => break,
@@ -203,8 +269,20 @@ async fn serve(setup: &NodeSetup, model: GraspModel, shutdown: impl Future<Outpu
                 error!("the node's spinner stopped: {r:?}");
             }
             _ = &mut parameter_services => error!("the parameter services stopped; topics keep working"),
-            Some(m) = pose_stream.next() => intake.pose(m.map(|(msg, _)| msg).map_err(|e| format!("{e:?}")), Instant::now()),
-            Some(m) = box_stream.next() => intake.boxed(m.map(|(msg, _)| msg).map_err(|e| format!("{e:?}")), Instant::now()),
+            Some(m) = pose_stream.next() => intake.pose(m.map(|(msg, _)| msg).map_err(text), Instant::now()),
+            Some(m) = box_stream.next() => intake.boxed(m.map(|(msg, _)| msg).map_err(text), Instant::now()),
+            Some(m) = detections_stream.next() => intake.detections(m.map(|(msg, _)| msg).map_err(text), Instant::now()),
+            Some(m) = tf_stream.next() => intake.tf(m.map(|(msg, _)| msg).map_err(text), TfTopic::Dynamic, Instant::now()),
+            Some(m) = tf_static_stream.next() => intake.tf(m.map(|(msg, _)| msg).map_err(text), TfTopic::Static, Instant::now()),
+            Some(r) = requests.next() => match r {
+                Ok((id, req)) => intake.service(id, req, Instant::now()),
+                Err(e) => warn!("{}: cannot read a request: {e:?}", setup.service_name),
+            },
+            Some((id, resp)) = response_rx.recv() => {
+                if let Err(e) = server.send_response(id, resp) {
+                    warn!("{}: cannot send a response: {e:?}", setup.service_name);
+                }
+            }
             _ = tick.tick() => {
                 let now = Instant::now();
                 intake.expire(now);
@@ -218,11 +296,30 @@ async fn serve(setup: &NodeSetup, model: GraspModel, shutdown: impl Future<Outpu
     info!("shutting down");
     queue.close();
     worker.join().map_err(|_| anyhow!("the decoder thread panicked"))?;
+    while let Ok((id, resp)) = response_rx.try_recv() {
+        let _ = server.send_response(id, resp);
+    }
     log_stats(&stats);
     let counters = lock(&stats).counters.clone();
+    drop(intake);
     // the node tells its spinner to stop when dropped, so it goes before the spinner does
     drop(node);
     Ok(counters)
+}
+
+/// tf2_ros's listener QoS: `/tf` reliable and volatile, `/tf_static` reliable and transient-local
+/// (late joiners get the static transforms published before they started), both keep last 100.
+fn tf_qos() -> (QosProfile, QosProfile) {
+    let base = QosProfile::publisher_default().reliability(Reliability::Reliable { when_full: WhenFull::DEFAULT }).history(History::KeepLast { depth: TF_DEPTH });
+    (base.clone().durability(Durability::Volatile), base.durability(Durability::TransientLocal))
+}
+
+/// rclpy's default service QoS (`qos_profile_services_default`): reliable, volatile, keep last 10.
+fn service_qos() -> QosProfile {
+    QosProfile::publisher_default()
+        .reliability(Reliability::Reliable { when_full: WhenFull::DEFAULT })
+        .durability(Durability::Volatile)
+        .history(History::KeepLast { depth: 10 })
 }
 
 fn node_options(setup: &NodeSetup) -> NodeOptions {
@@ -274,16 +371,27 @@ fn announce(setup: &NodeSetup, model: &GraspModel) {
         p.input_convention.name()
     );
     info!(
-        "pairing {} + {} by {pairing} (timeout {} s, queues of {}); publishing {} and {}; QoS {} depth {}",
+        "pairing {} + {} by {pairing} (timeout {} s, queues of {}), and {}; serving {}; publishing {}, {}, {} and {}; QoS {} depth {}",
         setup.pose_topic,
         setup.box_topic,
         p.sync_timeout,
         p.queue_size,
+        setup.detections_topic,
+        setup.service_name,
         setup.hands_topic,
+        setup.detection_grasps_topic,
+        setup.gripper_poses_topic,
         setup.markers_topic,
         p.qos_reliability.name(),
         p.qos_depth
     );
+    let ranking = match model.quality_calibration() {
+        Some(_) if p.rank => "ranked best first by score",
+        Some(_) => "in draw order (rank false)",
+        None => "in draw order, unscored (the model has no quality calibration)",
+    };
+    let frame = if p.target_frame.is_empty() { "the input's frame".to_string() } else { format!("{} (transform timeout {} s)", p.target_frame, p.transform_timeout) };
+    info!("grasps {ranking}, min_score {}, refine_steps {}; answers in {frame}", p.min_score, p.refine_steps);
 }
 
 fn log_stats(stats: &SharedStats) {
@@ -292,224 +400,62 @@ fn log_stats(stats: &SharedStats) {
     s.timings.clear();
 }
 
-/// The receive side: per-message checks, pairing, pair checks, hand-off to the decoder.
-struct Intake {
-    pairer: Pairer<PoseStamped, ObjectBox>,
-    timeline: Timeline<Source>,
-    queue: Arc<JobQueue>,
-    stats: SharedStats,
-    warnings: WarnLimiter,
-    warned_normalised: bool,
-    convention: super::params::InputConvention,
-    max_box_offset: f64,
-    pose_topic: String,
-    box_topic: String,
-}
-
-impl Intake {
-    fn new(setup: &NodeSetup, queue: Arc<JobQueue>, stats: SharedStats) -> Self {
-        let p = &setup.params;
-        Self {
-            pairer: Pairer::new(p.sync_slop, Duration::from_secs_f64(p.sync_timeout), p.queue_size),
-            timeline: Timeline::new(Duration::from_secs_f64(p.time_jump_threshold)),
-            queue,
-            stats,
-            warnings: WarnLimiter::new(WARN_INTERVAL),
-            warned_normalised: false,
-            convention: p.input_convention,
-            max_box_offset: p.max_box_offset,
-            pose_topic: setup.pose_topic.clone(),
-            box_topic: setup.box_topic.clone(),
-        }
-    }
-
-    fn source_name(&self, s: Source) -> String {
-        match s {
-            Source::Pose => self.pose_topic.clone(),
-            Source::Box => self.box_topic.clone(),
-            Source::Pair => format!("{} + {}", self.pose_topic, self.box_topic),
-        }
-    }
-
-    fn reject(&mut self, source: Source, inv: &Invalid, now: Instant) {
-        lock(&self.stats).counters.count_invalid(source, inv.reason);
-        let topic = self.source_name(source);
-        if let Some(held) = self.warnings.allow(&format!("{topic}/{}", inv.reason.name()), now) {
-            warn!("{topic}: {}: {}; no answer for it{}", inv.reason.name(), inv.detail, held_back(held));
-        }
-    }
-
-    fn pose(&mut self, msg: Result<PoseStamped, String>, now: Instant) {
-        lock(&self.stats).counters.received_pose += 1;
-        let msg = match msg {
-            Ok(m) => m,
-            Err(e) => return self.reject(Source::Pose, &Invalid { reason: Reason::Undecodable, detail: e }, now),
-        };
-        match check_pose(&msg) {
-            Err(inv) => return self.reject(Source::Pose, &inv, now),
-            Ok(check) if check.normalised => self.normalised(),
-            Ok(_) => {}
-        }
-        self.observe_time(Source::Pose, msg.header.stamp);
-        let mut dropped = Vec::new();
-        let pair = self.pairer.push_pose(msg.header.stamp, msg, now, &mut dropped);
-        self.sync_dropped(dropped, now);
-        if let Some((pose, boxed)) = pair {
-            self.pair(pose, boxed, now);
-        }
-    }
-
-    fn boxed(&mut self, msg: Result<ObjectBox, String>, now: Instant) {
-        lock(&self.stats).counters.received_box += 1;
-        let msg = match msg {
-            Ok(m) => m,
-            Err(e) => return self.reject(Source::Box, &Invalid { reason: Reason::Undecodable, detail: e }, now),
-        };
-        if let Err(inv) = check_box(&msg) {
-            return self.reject(Source::Box, &inv, now);
-        }
-        self.observe_time(Source::Box, msg.header.stamp);
-        let mut dropped = Vec::new();
-        let pair = self.pairer.push_box(msg.header.stamp, msg, now, &mut dropped);
-        self.sync_dropped(dropped, now);
-        if let Some((pose, boxed)) = pair {
-            self.pair(pose, boxed, now);
-        }
-    }
-
-    fn normalised(&mut self) {
-        lock(&self.stats).counters.normalised_quaternions += 1;
-        if !self.warned_normalised {
-            self.warned_normalised = true;
-            warn!("{}: orientation is not a unit quaternion; normalising it (warned once)", self.pose_topic);
-        }
-    }
-
-    fn expire(&mut self, now: Instant) {
-        let mut dropped = Vec::new();
-        self.pairer.expire(now, &mut dropped);
-        self.sync_dropped(dropped, now);
-    }
-
-    /// A jump back in time (a looped bag, a replay, a restarted simulation) clears the pairing
-    /// queues, whose stamps belong to the old timeline; pairing goes on from the new stamps.
-    fn observe_time(&mut self, topic: Source, stamp: super::msgs::Time) {
-        let Some(TimeJump { from, to }) = self.timeline.observe(topic, stamp) else { return };
-        let mut cleared = Vec::new();
-        self.pairer.clear(&mut cleared);
-        let mut s = lock(&self.stats);
-        s.counters.time_jumps += 1;
-        cleared.iter().for_each(|d| s.counters.count_dropped(d.reason));
-        drop(s);
-        warn!("time jumped back from {from} to {to} (a looped or replayed bag, or a restarted clock): cleared {} unpaired messages", cleared.len());
-    }
-
-    fn sync_dropped(&mut self, dropped: Vec<Dropped>, now: Instant) {
-        for Dropped { topic, stamp, reason } in dropped {
-            let name = self.source_name(topic.into());
-            self.dropped(&name, reason, &format!("stamp {stamp}"), now);
-        }
-    }
-
-    fn dropped(&mut self, topic: &str, reason: DropReason, what: &str, now: Instant) {
-        lock(&self.stats).counters.count_dropped(reason);
-        if let Some(held) = self.warnings.allow(&format!("{topic}/{}", reason.name()), now) {
-            warn!("{topic}: dropped {what}: {}{}", reason.name(), held_back(held));
-        }
-    }
-
-    fn pair(&mut self, pose: PoseStamped, boxed: ObjectBox, now: Instant) {
-        lock(&self.stats).counters.paired += 1;
-        match build_condition(&pose, &boxed, self.convention, self.max_box_offset) {
-            Err(inv) => self.reject(Source::Pair, &inv, now),
-            Ok(condition) => {
-                let job = Job { request: Request { header: pose.header, object: boxed, condition } };
-                if let Some(old) = self.queue.push(job) {
-                    let what = format!("pair at stamp {}", old.request.header.stamp);
-                    let name = self.source_name(Source::Pair);
-                    self.dropped(&name, DropReason::DecodeBacklog, &what, now);
-                }
-            }
-        }
-    }
-}
-
-fn held_back(n: u64) -> String {
-    if n == 0 { String::new() } else { format!(" ({n} more like it held back)") }
-}
-
-/// One pair waiting for the decoder.
-struct Job {
-    request: Request,
-}
-
-/// A bounded queue that makes room by dropping its oldest job, so the freshest input is served.
-struct JobQueue {
-    state: Mutex<(VecDeque<Job>, bool)>,
-    ready: Condvar,
-    capacity: usize,
-}
-
-impl JobQueue {
-    fn new(capacity: usize) -> Self {
-        Self { state: Mutex::new((VecDeque::with_capacity(capacity), false)), ready: Condvar::new(), capacity }
-    }
-
-    /// Queues a job; returns the one dropped to make room, if any.
-    fn push(&self, job: Job) -> Option<Job> {
-        let mut s = self.state.lock().unwrap_or_else(|e| e.into_inner());
-        let dropped = if s.0.len() >= self.capacity { s.0.pop_front() } else { None };
-        s.0.push_back(job);
-        self.ready.notify_one();
-        dropped
-    }
-
-    /// The next job; `None` once closed (jobs still queued are served first).
-    fn pop(&self) -> Option<Job> {
-        let mut s = self.state.lock().unwrap_or_else(|e| e.into_inner());
-        loop {
-            if let Some(j) = s.0.pop_front() {
-                return Some(j);
-            }
-            if s.1 {
-                return None;
-            }
-            s = self.ready.wait(s).unwrap_or_else(|e| e.into_inner());
-        }
-    }
-
-    fn close(&self) {
-        self.state.lock().unwrap_or_else(|e| e.into_inner()).1 = true;
-        self.ready.notify_all();
-    }
-}
-
 struct Outputs {
     hands: Publisher<HandGraspArray>,
+    detection_grasps: Publisher<DetectionGrasps>,
+    gripper_poses: Publisher<PoseArray>,
     markers: Publisher<MarkerArray>,
     hands_topic: String,
+    tcp_offset: f64,
 }
 
-fn decode_worker(model: GraspModel, settings: AnswerSettings, mut throttle: MarkerThrottle, queue: Arc<JobQueue>, out: Outputs, stats: SharedStats) {
+fn decode_worker(model: GraspModel, mut throttle: MarkerThrottle, queue: Arc<JobQueue>, out: Outputs, responses: Responses, stats: SharedStats) {
     let mut scratch = Scratch::default();
     let mut warnings = WarnLimiter::new(WARN_INTERVAL);
     while let Some(job) = queue.pop() {
+        let Job { request, placement, settings, reply } = job;
+        let answered = match answer_objects(&model, &settings, &request, &placement, &mut scratch) {
+            Ok(a) => a,
+            Err(e) => {
+                // the settings were checked at start-up or with the request: this is a bug
+                error!("no answer for the input at stamp {}: {e}", request.header.stamp);
+                if let Reply::Service { id, .. } = reply {
+                    let _ = responses.send((id, failure(&request.header, model.model_id(), e.to_string())));
+                }
+                continue;
+            }
+        };
+        let header = super::msgs::Header { stamp: request.header.stamp, frame_id: placement.frame_id.clone() };
         let started = Instant::now();
-        let hands_msg = hands(&model, &settings, &job.request, &mut scratch);
-        let decode = started.elapsed();
-        // the hands go out first (they are what clients wait for); the markers are drawn after
-        let hands_sent = out.hands.publish(hands_msg.clone()).map_err(|e| format!("{e:?}"));
-        let publish_hands = started.elapsed() - decode;
-        let markers_sent = match throttle.admit(job.request.header.stamp) {
-            true => out.markers.publish(markers(&hands_msg, &job.request.object)).map_err(|e| format!("{e:?}")),
+        // the grasps go out first (they are what clients wait for); poses and markers after
+        let sent = match reply {
+            Reply::Pair => out.hands.publish(pair_answer(&answered)).map_err(|e| format!("{e:?}")),
+            Reply::Detections { skipped } => out.detection_grasps.publish(detection_answer(&model, &answered, &header, skipped)).map_err(|e| format!("{e:?}")),
+            Reply::Service { id, skipped } => {
+                let resp = GenerateGraspsResponse { success: true, message: String::new(), grasps: detection_answer(&model, &answered, &header, skipped) };
+                let _ = responses.send((id, resp));
+                Ok(())
+            }
+        };
+        let publish = started.elapsed();
+        let topics = !matches!(reply, Reply::Service { .. });
+        let poses_sent = match topics {
+            true => out.gripper_poses.publish(all_gripper_poses(&answered, &header)).map_err(|e| format!("{e:?}")),
             false => Ok(()),
         };
-        let drawing = started.elapsed() - decode - publish_hands;
+        let markers_sent = match topics && throttle.admit(request.header.stamp) {
+            true => out.markers.publish(markers(&answered, out.tcp_offset, matches!(reply, Reply::Detections { .. }))).map_err(|e| format!("{e:?}")),
+            false => Ok(()),
+        };
+        let drawing = started.elapsed() - publish;
         let mut s = lock(&stats);
-        s.timings.decode.record(decode);
-        s.timings.publish.record(publish_hands);
+        s.timings.decode.record(answered.times.decode);
+        s.timings.quality.record(answered.times.quality);
+        s.timings.gripper.record(answered.times.gripper);
+        s.timings.publish.record(publish);
         s.timings.markers.record(drawing);
-        match hands_sent.and(markers_sent) {
+        s.counters.cone_short += answered.cone_short as u64;
+        match sent.and(poses_sent).and(markers_sent) {
             Ok(()) => s.counters.published += 1,
             Err(e) => {
                 s.counters.publish_errors += 1;
@@ -525,27 +471,6 @@ fn decode_worker(model: GraspModel, settings: AnswerSettings, mut throttle: Mark
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn job(sec: i32) -> Job {
-        use crate::ros::validate::tests::{box_at, pose_at};
-        use crate::ros::msgs::Time;
-        let pose = pose_at([0.0, 0.0, -0.5], [0.0; 3], Time::new(sec, 0), "c");
-        let object = box_at([0.0, 0.0, -0.5], Time::new(sec, 0), "c");
-        let condition = build_condition(&pose, &object, super::super::params::InputConvention::OpenGl, 0.5).unwrap();
-        Job { request: Request { header: pose.header, object, condition } }
-    }
-
-    #[test]
-    fn the_job_queue_drops_its_oldest_and_drains_after_close() {
-        let q = JobQueue::new(2);
-        assert!(q.push(job(1)).is_none());
-        assert!(q.push(job(2)).is_none());
-        assert_eq!(q.push(job(3)).map(|j| j.request.header.stamp.sec), Some(1));
-        q.close();
-        assert_eq!(q.pop().map(|j| j.request.header.stamp.sec), Some(2));
-        assert_eq!(q.pop().map(|j| j.request.header.stamp.sec), Some(3));
-        assert!(q.pop().is_none());
-    }
 
     #[test]
     fn default_qos_is_rclpys() {

@@ -12,6 +12,12 @@ pub enum Source {
     Pose,
     Box,
     Pair,
+    /// A detection array (one of its detections, or the whole message).
+    Detections,
+    /// A generate_grasps request.
+    Service,
+    /// `/tf` or `/tf_static`.
+    Tf,
 }
 
 impl From<Topic> for Source {
@@ -29,6 +35,9 @@ impl Source {
             Source::Pose => "pose",
             Source::Box => "box",
             Source::Pair => "pair",
+            Source::Detections => "detections",
+            Source::Service => "service",
+            Source::Tf => "tf",
         }
     }
 }
@@ -39,7 +48,14 @@ pub struct Counters {
     pub received_pose: u64,
     pub received_box: u64,
     pub paired: u64,
+    pub received_detections: u64,
+    pub service_requests: u64,
+    /// Service requests answered with success false.
+    pub service_failures: u64,
+    /// Answers published (every topic input) and service requests answered.
     pub published: u64,
+    /// Objects whose answer is short because too few draws lay in the approach cone.
+    pub cone_short: u64,
     /// Inputs rejected, by where they came from and why.
     pub invalid: BTreeMap<(Source, Reason), u64>,
     pub dropped: BTreeMap<DropReason, u64>,
@@ -133,8 +149,12 @@ fn breakdown<K>(map: &BTreeMap<K, u64>, name: impl Fn(&K) -> String) -> String {
 /// The worker's timings of one stats period.
 #[derive(Debug, Clone, Default)]
 pub struct PeriodTimings {
-    /// Model and HandGraspArray building.
+    /// Latents and the decoder batch.
     pub decode: Timings,
+    /// Refinement, quality, scores and selection.
+    pub quality: Timings,
+    /// Output frame, gripper grasps and building the answer.
+    pub gripper: Timings,
     /// Publishing the HandGraspArray.
     pub publish: Timings,
     /// Building and publishing the MarkerArray (after the hands are out).
@@ -144,6 +164,8 @@ pub struct PeriodTimings {
 impl PeriodTimings {
     pub fn clear(&mut self) {
         self.decode.clear();
+        self.quality.clear();
+        self.gripper.clear();
         self.publish.clear();
         self.markers.clear();
     }
@@ -156,18 +178,24 @@ pub fn stats_line(c: &Counters, t: &PeriodTimings) -> String {
         None => format!("{name}: none"),
     };
     format!(
-        "stats: received pose={} box={} | paired={} | invalid={}{} | dropped={}{} | time_jumps={} | published={}{} | {}, {}, {} (n={} this period)",
+        "stats: received pose={} box={} detections={} service={} | paired={} | invalid={}{} | dropped={}{} | time_jumps={} | cone_short={} | service_failures={} | published={}{} | {}, {}, {}, {}, {} (n={} this period)",
         c.received_pose,
         c.received_box,
+        c.received_detections,
+        c.service_requests,
         c.paired,
         c.invalid_total(),
         breakdown(&c.invalid, |(s, r)| format!("{}:{}", s.name(), r.name())),
         c.dropped_total(),
         breakdown(&c.dropped, |r| r.name().to_string()),
         c.time_jumps,
+        c.cone_short,
+        c.service_failures,
         c.published,
         if c.publish_errors > 0 { format!(" (publish errors {})", c.publish_errors) } else { String::new() },
         timing("decode", &t.decode),
+        timing("quality", &t.quality),
+        timing("gripper", &t.gripper),
         timing("publish", &t.publish),
         timing("markers", &t.markers),
         t.decode.len(),

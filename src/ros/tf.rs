@@ -105,12 +105,25 @@ impl LookupError {
 #[derive(Debug)]
 pub struct TfBuffer {
     registry: Registry<Time>,
+    duration: std::time::Duration,
+    /// The accepted static transforms, kept to rebuild the tree without its dynamic edges.
+    statics: Vec<TransformStamped>,
 }
 
 impl TfBuffer {
     /// A buffer keeping each dynamic edge's transforms for `duration` back from its newest stamp.
     pub fn new(duration: std::time::Duration) -> Self {
-        Self { registry: Registry::with_max_age(duration) }
+        Self { registry: Registry::with_max_age(duration), duration, statics: Vec::new() }
+    }
+
+    /// Forgets every dynamic transform and keeps the static ones: after a jump back in time (a
+    /// looped bag, a restarted simulation) the old stamps belong to another timeline.
+    pub fn clear_dynamic(&mut self) {
+        self.registry = Registry::with_max_age(self.duration);
+        for t in std::mem::take(&mut self.statics) {
+            // accepted once, accepted again
+            let _ = self.insert_one(&t, TfTopic::Static);
+        }
     }
 
     /// Adds the transforms of one message; returns those refused, with why.
@@ -149,7 +162,12 @@ impl TfBuffer {
         };
         let transform = TfTransform::new(parent, child, TfVector3::new(v.x, v.y, v.z), rotation, when)
             .map_err(|e| rejected(e.into()))?;
-        self.registry.add_transform(transform).map_err(rejected)
+        self.registry.add_transform(transform).map_err(rejected)?;
+        if topic == TfTopic::Static {
+            self.statics.retain(|s| frame_name(&s.child_frame_id) != child);
+            self.statics.push(t.clone());
+        }
+        Ok(())
     }
 
     /// The transform taking coordinates in `source` to coordinates in `target` at `stamp`

@@ -22,15 +22,25 @@ pub struct HandGrasp {
     pub mano_trans: Vector3,
     pub mano_betas: [f32; MANO_BETAS_DIM],
     pub sample_index: u32,
+    /// In [0, 1]; -1 when the model has no quality calibration.
+    pub score: f32,
+    pub quality: GraspQuality,
+    pub gripper: GripperGrasp,
 }
 
 /// grasp_pose_msgs/HandGraspArray (output, `grasp/hands`).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct HandGraspArray {
     pub header: Header,
+    /// Empty for an ObjectBox + PoseStamped pair.
+    pub detection_id: String,
     pub object_name: String,
     pub model_id: String,
     pub grasps: Vec<HandGrasp>,
+    /// How many grasps were asked for.
+    pub requested: u32,
+    /// Why fewer than `requested` are published (empty when all are).
+    pub message: String,
 }
 
 /// grasp_pose_msgs/GraspQuality.
@@ -40,7 +50,14 @@ pub struct GraspQuality {
     /// Thumb, index, middle, ring, little (the .msg's bool[5]).
     pub fingertip_contact: [bool; 5],
     pub thumb_opposed: bool,
-    pub anatomical: bool,
+    /// [`GraspQuality::ANATOMICAL_UNKNOWN`], `_PLAUSIBLE` or `_IMPLAUSIBLE`.
+    pub anatomical: u8,
+}
+
+impl GraspQuality {
+    pub const ANATOMICAL_UNKNOWN: u8 = 0;
+    pub const ANATOMICAL_PLAUSIBLE: u8 = 1;
+    pub const ANATOMICAL_IMPLAUSIBLE: u8 = 2;
 }
 
 /// grasp_pose_msgs/GripperGrasp.
@@ -111,15 +128,22 @@ mod tests {
             mano_trans: Vector3 { x: 0.1, y: 0.2, z: -0.6 },
             mano_betas: std::array::from_fn(|i| i as f32),
             sample_index: 7,
+            score: 0.625,
+            quality: GraspQuality { penetration_depth: 0.002, fingertip_contact: [true, true, false, false, true], thumb_opposed: true, anatomical: GraspQuality::ANATOMICAL_PLAUSIBLE },
+            gripper: gripper(0.05),
         }
     }
 
     #[test]
     fn hand_grasp_has_the_cdr_size_of_its_definition() {
-        // Point[21] = 504 bytes, float32[48] = 192, Vector3 = 24, float32[10] = 40, uint32 = 4;
-        // no length prefixes anywhere and no padding (every field ends 8-aligned but the last two).
+        // Point[21] = 504 bytes, float32[48] = 192, Vector3 = 24, float32[10] = 40, uint32 = 4:
+        // 764, no length prefixes and no padding; score 4 = 768; GraspQuality 4 + 5 + 1 + 1 = 779;
+        // GripperGrasp (8-aligned, it starts with doubles) 784 + 146 = 930.
         let bytes = payload(&sample_grasp());
-        assert_eq!(bytes.len(), 504 + 192 + 24 + 40 + 4);
+        assert_eq!(bytes.len(), 930);
+        assert_eq!(f32::from_le_bytes(bytes[764..768].try_into().unwrap()), 0.625);
+        assert_eq!(&bytes[772..779], [1, 1, 0, 0, 1, 1, GraspQuality::ANATOMICAL_PLAUSIBLE]);
+        assert_eq!(f64_at(&bytes, 784 + 136), 0.05);
         assert_eq!(back::<HandGrasp>(&bytes), sample_grasp());
     }
 
@@ -127,16 +151,23 @@ mod tests {
     fn hand_grasp_array_round_trips_with_a_counted_sequence() {
         let msg = HandGraspArray {
             header: Header { stamp: Time::new(12, 34), frame_id: "camera".into() },
+            detection_id: "d7".into(),
             object_name: "003_cracker_box".into(),
             model_id: "m1".into(),
             grasps: vec![sample_grasp(), HandGrasp { sample_index: 8, ..sample_grasp() }],
+            requested: 16,
+            message: "two".into(),
         };
         let bytes = payload(&msg);
         assert_eq!(back::<HandGraspArray>(&bytes), msg);
-        // stamp (8) | frame_id len 4 + "camera\0" 7 = 19 -> pad to 20 | object_name 4 + 16 = 40 |
-        // model_id 4 + 3 = 47 -> pad to 48 | count 4 = 52 -> pad to 56 (Point is 8-aligned)
-        assert_eq!(u32_at(&bytes, 48), 2);
-        assert_eq!(bytes.len(), 56 + 2 * 764 + 4); // the second grasp starts after 4 bytes of padding
+        // stamp (8) | frame_id len 4 + "camera\0" 7 = 19 -> pad to 20 | detection_id 4 + 3 = 27 ->
+        // 28 | object_name 4 + 16 = 48 | model_id 4 + 3 = 55 -> 56 | count 4 = 60 -> pad to 64
+        // (Point is 8-aligned) | 930 -> 994 -> 1000 | 930 -> 1930 | requested 1932 | message
+        assert_eq!(string_at(&bytes, 20), "d7");
+        assert_eq!(u32_at(&bytes, 56), 2);
+        assert_eq!(u32_at(&bytes, 1932), 16);
+        assert_eq!(string_at(&bytes, 1936), "two");
+        assert_eq!(bytes.len(), 1944);
     }
 
     #[test]
@@ -161,10 +192,10 @@ mod tests {
 
     #[test]
     fn grasp_quality_packs_its_booleans_as_bytes() {
-        let q = GraspQuality { penetration_depth: 0.004, fingertip_contact: [true, false, true, false, false], thumb_opposed: true, anatomical: false };
+        let q = GraspQuality { penetration_depth: 0.004, fingertip_contact: [true, false, true, false, false], thumb_opposed: true, anatomical: GraspQuality::ANATOMICAL_IMPLAUSIBLE };
         let bytes = payload(&q);
-        // float32 4 | bool[5] 5 | bool | bool: 11 bytes, no padding
-        assert_eq!(bytes, [&0.004f32.to_le_bytes()[..], &[1, 0, 1, 0, 0, 1, 0]].concat());
+        // float32 4 | bool[5] 5 | bool | uint8: 11 bytes, no padding
+        assert_eq!(bytes, [&0.004f32.to_le_bytes()[..], &[1, 0, 1, 0, 0, 1, 2]].concat());
         assert_eq!(back::<GraspQuality>(&bytes), q);
     }
 
@@ -249,13 +280,14 @@ mod tests {
         let bytes = payload(&resp);
         // success 1 -> 4 | "no detections" 4 + 14 = 22 -> 24 | stamp 8 = 32 | "cam" 8 = 40 |
         // "m" 4 + 2 = 46 -> 48 | objects count 52 | HandGraspArray: stamp 60 | "" 4 + 1 = 65 -> 68 |
-        // "mug" 76 | "" 81 -> 84 | grasps count 88 | HandGrasp (8-aligned) 88 + 764 = 852 | skipped
+        // detection_id "" 73 -> 76 | "mug" 84 | model_id "" 89 -> 92 | grasps count 96 |
+        // HandGrasp (8-aligned) 96 + 930 = 1026 | requested 1028 | message "" 1037 -> skipped 1040
         assert_eq!(bytes[0], 0);
         assert_eq!(string_at(&bytes, 4), "no detections");
-        assert_eq!(string_at(&bytes, 68), "mug");
-        assert_eq!(u32_at(&bytes, 84), 1);
-        assert_eq!(u32_at(&bytes, 852), 2);
-        assert_eq!(bytes.len(), 856);
+        assert_eq!(string_at(&bytes, 76), "mug");
+        assert_eq!(u32_at(&bytes, 92), 1);
+        assert_eq!(u32_at(&bytes, 1040), 2);
+        assert_eq!(bytes.len(), 1044);
         assert_eq!(back::<GenerateGraspsResponse>(&bytes), resp);
     }
 }

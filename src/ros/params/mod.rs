@@ -34,6 +34,8 @@ pub enum Rule {
     Boolean,
     /// Exactly `len` finite numbers.
     Numbers { len: usize },
+    /// A finite number from `min` (excluded when `min_exclusive`) to `max`.
+    Range { min: f64, max: f64, min_exclusive: bool },
 }
 
 impl Rule {
@@ -41,7 +43,7 @@ impl Rule {
     pub fn ros_type(&self) -> &'static str {
         match self {
             Rule::Integer { .. } => "integer",
-            Rule::Number { .. } => "double",
+            Rule::Number { .. } | Rule::Range { .. } => "double",
             Rule::Text | Rule::OneOf(_) => "string",
             Rule::Boolean => "bool",
             Rule::Numbers { .. } => "double array",
@@ -58,6 +60,8 @@ impl Rule {
             Rule::OneOf(words) => words.join(" | "),
             Rule::Boolean => "true | false".into(),
             Rule::Numbers { len } => format!("{len} numbers"),
+            Rule::Range { min, max, min_exclusive: false } => format!("{min:?} to {max:?}"),
+            Rule::Range { min, max, min_exclusive: true } => format!("> {min:?}, <= {max:?}"),
         }
     }
 }
@@ -123,9 +127,10 @@ macro_rules! node_parameters {
 }
 
 /// Limits that keep a typo from exhausting memory or the decoder.
-const MAX_NUM_SAMPLES: i64 = 1024;
+pub const MAX_NUM_SAMPLES: i64 = 1024;
 const MAX_QUEUE: i64 = 100_000;
 const MAX_OVERSAMPLE: i64 = 16;
+const MAX_REFINE_STEPS: i64 = 1000;
 const NON_NEGATIVE: Rule = Rule::Number { min: 0.0, exclusive: false };
 const POSITIVE: Rule = Rule::Number { min: 0.0, exclusive: true };
 
@@ -164,6 +169,32 @@ node_parameters! {
     stats_period: f64 = 10.0, NON_NEGATIVE;
     /// Most grasp/markers messages per second of input stamp time (a replay draws the same ones); 0 draws every answer.
     markers_max_rate: f64 = 30.0, NON_NEGATIVE;
+    /// Publish each object's grasps best first by score; false: in draw order. Without the model's quality calibration the draw order is kept.
+    rank: bool = true, Rule::Boolean;
+    /// Grasps scoring below this are left out (the answer's message says how many); a positive value needs the model's quality calibration.
+    min_score: f64 = 0.0, Rule::Range { min: 0.0, max: 1.0, min_exclusive: false };
+    /// Publish only grasps whose approach (wrist to palm centre) lies within approach_max_angle of this direction of the output frame, the best of 4 times as many draws; [0, 0, 0]: no constraint.
+    approach_direction: [f64; 3] = [0.0; 3], Rule::Numbers { len: 3 };
+    /// Half-angle (degrees) of the approach cone round approach_direction.
+    approach_max_angle: f64 = 60.0, Rule::Range { min: 0.0, max: 180.0, min_exclusive: true };
+    /// Steps of rigid refinement of each grasp against the object's box before it is judged (0: none).
+    refine_steps: usize = 0, Rule::Integer { min: 0, max: MAX_REFINE_STEPS };
+    /// Widest opening (m) of the parallel-jaw gripper; wider grasps are marked infeasible.
+    gripper_max_width: f64 = crate::gripper::DEFAULT_MAX_WIDTH, POSITIVE;
+    /// Distance (m) from the gripper's parent link (the published pose) to its fingertip centre along the approach.
+    gripper_tcp_offset: f64 = crate::gripper::DEFAULT_TCP_OFFSET, NON_NEGATIVE;
+    /// Distance (m) of the pre-grasp pose back along the approach from the grasp pose.
+    pregrasp_distance: f64 = crate::gripper::DEFAULT_PREGRASP_DISTANCE, NON_NEGATIVE;
+    /// Leave out grasps wider than gripper_max_width instead of publishing them marked infeasible.
+    drop_infeasible: bool = false, Rule::Boolean;
+    /// Largest extent (m) of a detection's box; a larger detection is skipped and counted.
+    max_object_size: f64 = 1.0, POSITIVE;
+    /// Frame every answer is expressed in, through /tf and /tf_static; empty: the input's frame.
+    target_frame: String = String::new(), Rule::Text;
+    /// Seconds of /tf history kept for lookups at an input's stamp.
+    tf_buffer_duration: f64 = 10.0, POSITIVE;
+    /// Seconds an input waits for its transform to target_frame before it is dropped and counted as no_transform.
+    transform_timeout: f64 = 0.1, NON_NEGATIVE;
     /// ROS's built-in parameter, accepted so that shared params files work; output stamps are input stamps, so it changes nothing.
     use_sim_time: bool = false, Rule::Boolean;
 }
@@ -303,6 +334,8 @@ fn yaml_value(v: &ParameterValue) -> String {
         ParameterValue::Boolean(b) => b.to_string(),
         ParameterValue::Integer(i) => i.to_string(),
         ParameterValue::Double(d) => format!("{d:?}"),
+        // YAML reads nothing at all as null, not as the empty string
+        ParameterValue::String(s) if s.is_empty() => "''".into(),
         ParameterValue::String(s) => s.clone(),
         ParameterValue::DoubleArray(a) => format!("[{}]", a.iter().map(|d| format!("{d:?}")).collect::<Vec<_>>().join(", ")),
         other => format!("{other:?}"),

@@ -67,6 +67,9 @@ impl ParamValue for f64 {
         match rule {
             Rule::Number { min, exclusive: false } if x < *min => Err(format!("expected a number >= {min}, got {x}")),
             Rule::Number { min, exclusive: true } if x <= *min => Err(format!("expected a number > {min}, got {x}")),
+            Rule::Range { min, max, min_exclusive } if x > *max || x < *min || (*min_exclusive && x == *min) => {
+                Err(format!("expected a number {}, got {x}", rule.accepted()))
+            }
             _ => Ok(x),
         }
     }
@@ -102,17 +105,31 @@ impl ParamValue for PathBuf {
     }
 }
 
+/// A list of exactly `N` finite numbers.
+fn numbers<const N: usize>(v: &Value) -> Result<[f64; N], String> {
+    let Value::Sequence(items) = v else { return Err(format!("expected a list of {N} numbers, got {}", describe(v))) };
+    if items.len() != N {
+        return Err(format!("expected {N} numbers, got {}", items.len()));
+    }
+    let mut out = [0f64; N];
+    for (k, (slot, item)) in out.iter_mut().zip(items).enumerate() {
+        *slot = number(item).map_err(|e| format!("element {k}: {e}"))?;
+    }
+    Ok(out)
+}
+
+impl<const N: usize> ParamValue for [f64; N] {
+    fn parse(v: &Value, _: &Rule) -> Result<Self, String> {
+        numbers(v)
+    }
+    fn to_ros(&self) -> ParameterValue {
+        ParameterValue::DoubleArray(self.to_vec())
+    }
+}
+
 impl<const N: usize> ParamValue for [f32; N] {
     fn parse(v: &Value, _: &Rule) -> Result<Self, String> {
-        let Value::Sequence(items) = v else { return Err(format!("expected a list of {N} numbers, got {}", describe(v))) };
-        if items.len() != N {
-            return Err(format!("expected {N} numbers, got {}", items.len()));
-        }
-        let mut out = [0f32; N];
-        for (k, (slot, item)) in out.iter_mut().zip(items).enumerate() {
-            *slot = number(item).map_err(|e| format!("element {k}: {e}"))? as f32;
-        }
-        Ok(out)
+        numbers::<N>(v).map(|a| a.map(|x| x as f32))
     }
     fn to_ros(&self) -> ParameterValue {
         ParameterValue::DoubleArray(self.iter().map(|b| *b as f64).collect())

@@ -10,8 +10,8 @@ use std::time::{Duration, Instant};
 
 use futures::StreamExt;
 
-use crate::ros::client::{example_pair, reliable, ClientError, ClientTopics, Drain, NodeClient, OutputWatcher};
-use crate::ros::msgs::{ObjectBox, PoseStamped, Time};
+use crate::ros::client::{example_pair, reliable, ClientError, ClientTopics, Drain, NodeClient, OutputWatcher, PROBE_LIMIT};
+use crate::ros::msgs::{type_names, Detection3D, Detection3DArray, DetectionGrasps, Header, ObjectBox, Point, PoseStamped, Time, Vector3};
 use crate::ros::stats::percentile;
 
 /// What can stop a measurement.
@@ -341,4 +341,85 @@ pub fn model_dir(model: &Path, synthetic: bool) -> Result<PathBuf, BenchError> {
     let dir = std::env::temp_dir().join(format!("gpg_bench_node_model_{}", std::process::id()));
     crate::model_dir::synthetic::save_synthetic_model(&dir, 1)?;
     Ok(dir)
+}
+
+/// A perception stack's side of the node: Detection3DArray messages of `objects` detections in,
+/// grasp/detection_grasps out, one message at a time.
+pub struct DetectionBench {
+    publisher: ros2_client::Publisher<Detection3DArray>,
+    answers: ros2_client::Subscription<DetectionGrasps>,
+    objects: usize,
+    _node: ros2_client::Node,
+    _context: ros2_client::Context,
+}
+
+impl DetectionBench {
+    pub fn new(domain: u16, objects: usize) -> Result<DetectionBench, BenchError> {
+        let dds = |e: String| BenchError::Client(ClientError::Dds(e));
+        let context = crate::ros::node::dds_context(domain, true).map_err(|e| dds(e.to_string()))?;
+        let options = ros2_client::NodeOptions::new().enable_rosout(false).start_parameter_services(false);
+        let mut node = context.new_node(ros2_client::NodeName::new("/", "detection_bench").map_err(|e| dds(format!("{e:?}")))?, options).map_err(|e| dds(format!("{e:?}")))?;
+        let qos = reliable(10);
+        let topic = |name: &str, t| node.create_topic(&ros2_client::Name::parse(name).expect("a valid name"), t, &qos).map_err(|e| dds(format!("{e:?}")));
+        let (det_t, ans_t) = (topic("/object/detections", type_names::detection_3d_array())?, topic("/grasp/detection_grasps", type_names::detection_grasps())?);
+        let publisher = node.create_publisher(&det_t, Some(qos.clone())).map_err(|e| dds(format!("{e:?}")))?;
+        let answers = node.create_subscription(&ans_t, Some(qos.clone())).map_err(|e| dds(format!("{e:?}")))?;
+        let bench = DetectionBench { publisher, answers, objects, _node: node, _context: context };
+        bench.warm_up()?;
+        Ok(bench)
+    }
+
+    /// `objects` boxes side by side, 12 cm apart, 60 cm in front of an OpenGL camera.
+    fn message(&self, stamp: Time) -> Detection3DArray {
+        let detections = (0..self.objects)
+            .map(|i| {
+                let mut d = Detection3D { id: format!("object_{i}"), ..Default::default() };
+                d.bbox.center.position = Point { x: 0.12 * i as f64 - 0.06 * self.objects as f64, y: 0.0, z: -0.6 };
+                d.bbox.center.orientation.w = 1.0;
+                d.bbox.size = Vector3 { x: 0.06, y: 0.2, z: 0.06 };
+                d
+            })
+            .collect();
+        Detection3DArray { header: Header { stamp, frame_id: "camera".into() }, detections }
+    }
+
+    fn wait_for(&self, stamp: Time, timeout: Duration) -> bool {
+        let start = Instant::now();
+        while start.elapsed() < timeout {
+            match self.answers.take() {
+                Ok(Some((m, _))) if m.header.stamp == stamp => return true,
+                Ok(Some(_)) => {}
+                _ => std::thread::sleep(Duration::from_micros(50)),
+            }
+        }
+        false
+    }
+
+    fn warm_up(&self) -> Result<(), BenchError> {
+        for k in 1..=PROBE_LIMIT {
+            let t = Time::new(k as i32, 0);
+            self.publisher.publish(self.message(t)).map_err(|e| BenchError::Client(ClientError::Dds(format!("{e:?}"))))?;
+            if self.wait_for(t, Duration::from_millis(250)) {
+                return Ok(());
+            }
+        }
+        Err(BenchError::Client(ClientError::NoAnswer(PROBE_LIMIT)))
+    }
+
+    /// One array at a time, each sent after the previous answer; the sorted latencies.
+    pub fn latencies(&self, messages: usize) -> Result<Vec<Duration>, BenchError> {
+        let mut out = Vec::with_capacity(messages);
+        for i in 0..messages {
+            let t = Time::from_nanos(1000 * 1_000_000_000 + (i as i64 + 1) * 1_000_000);
+            let sent = Instant::now();
+            self.publisher.publish(self.message(t)).map_err(|e| BenchError::Client(ClientError::Dds(format!("{e:?}"))))?;
+            if !self.wait_for(t, ANSWER_TIMEOUT) {
+                return Err(BenchError::Timeout { stamp: t, timeout: ANSWER_TIMEOUT });
+            }
+            out.push(sent.elapsed());
+            std::thread::sleep(Duration::from_micros(500));
+        }
+        out.sort_unstable();
+        Ok(out)
+    }
 }

@@ -14,7 +14,7 @@ use std::time::Duration;
 use anyhow::{bail, Result};
 use clap::Args;
 
-use crate::bench::node::{load_average, model_dir, BenchClient, MemoryFigures, NodeProcess, OutputReaders};
+use crate::bench::node::{load_average, model_dir, BenchClient, DetectionBench, MemoryFigures, NodeProcess, OutputReaders};
 use crate::ros::stats::percentile;
 
 #[derive(Args, Debug)]
@@ -60,6 +60,10 @@ pub struct BenchNodeArgs {
     /// Extra `-p name:=value` settings for the node, e.g. `--node-param queue_size:=64`.
     #[arg(long)]
     pub node_param: Vec<String>,
+    /// Detections per Detection3DArray: the latency measurement sends arrays of this many objects
+    /// on object/detections (and reads grasp/detection_grasps) instead of pose + box pairs.
+    #[arg(long)]
+    pub objects: Option<usize>,
     /// Measurements to run.
     #[arg(long, value_delimiter = ',', default_values_t = vec!["latency".to_string(), "throughput".into(), "memory".into()])]
     pub only: Vec<String>,
@@ -88,6 +92,14 @@ pub fn run(a: BenchNodeArgs) -> Result<()> {
     if measure("latency") {
         println!("\nlatency, publish pair -> HandGraspArray received ({} pairs one at a time):", a.latency_pairs);
         for &n in &a.latency_samples {
+            if let Some(objects) = a.objects {
+                let node = NodeProcess::start(&model, a.domain, n, a.node_stats, &a.node_param)?;
+                let lat = DetectionBench::new(a.domain, objects)?.latencies(a.latency_pairs)?;
+                let (p50, p99, max) = (percentile(&lat, 50.0), percentile(&lat, 99.0), lat[lat.len() - 1]);
+                println!("  {objects} objects x num_samples {n:>3} (Detection3DArray -> DetectionGrasps): p50 {:.3} ms  p99 {:.3} ms  max {:.3} ms", ms(p50), ms(p99), ms(max));
+                node.stop()?;
+                continue;
+            }
             let (node, client) = start(n)?;
             let lat = client.latencies(a.latency_pairs)?;
             let (p50, p99, max) = (percentile(&lat, 50.0), percentile(&lat, 99.0), lat[lat.len() - 1]);

@@ -402,6 +402,21 @@ mod tests {
     }
 
     #[test]
+    fn clearing_forgets_dynamic_transforms_and_keeps_static_ones() {
+        let pose = Isometry3::from_parts(Translation3::new(0.1, 0.2, 0.3), nalgebra::UnitQuaternion::identity());
+        let mut tf = TfBuffer::new(Duration::from_secs(10));
+        tf.insert(&message(vec![stamped("base", "mount", sec(0.0), &pose)]), TfTopic::Static);
+        tf.insert(&message(vec![stamped("mount", "cam", sec(5.0), &pose)]), TfTopic::Dynamic);
+        assert!(tf.lookup("base", "cam", sec(5.0)).is_ok());
+        tf.clear_dynamic();
+        assert!(tf.lookup("base", "cam", sec(5.0)).unwrap_err().may_succeed_later());
+        assert!(tf.lookup("base", "mount", sec(1.0)).is_ok(), "the static transform is kept");
+        // a bag played again: the old timeline's stamps no longer stand in the way
+        tf.insert(&message(vec![stamped("mount", "cam", sec(1.0), &pose)]), TfTopic::Dynamic);
+        assert!(tf.lookup("base", "cam", sec(1.0)).is_ok());
+    }
+
+    #[test]
     fn time_is_a_time_point_of_the_registry() {
         let (a, b) = (Time::new(3, 900_000_000), Time::new(5, 100_000_000));
         assert_eq!(b.duration_since(a).unwrap(), Duration::from_millis(1200));

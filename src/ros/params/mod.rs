@@ -323,7 +323,9 @@ pub fn params_file_text() -> String {
 pub fn markdown_table() -> String {
     let mut out = String::from("| name | type | default | accepted | description |\n|---|---|---|---|---|\n");
     for (spec, (_, value)) in PARAMETERS.iter().zip(NodeParams::default().to_ros_parameters()) {
-        out += &format!("| `{}` | {} | `{}` | {} | {} |\n", spec.name, spec.rule.ros_type(), yaml_value(&value), spec.rule.accepted(), spec.description);
+        // a bare `|` would end the cell ("opengl | optical")
+        let cell = |text: String| text.replace('|', "\\|");
+        out += &format!("| `{}` | {} | `{}` | {} | {} |\n", spec.name, spec.rule.ros_type(), yaml_value(&value), cell(spec.rule.accepted()), cell(spec.description.to_string()));
     }
     out
 }

@@ -1,0 +1,248 @@
+"""The node between perception and a planner, seen from rclpy: vision_msgs detections in (one bad
+among good ones), answers in a target frame through a TF chain that moves between stamps, a missing
+transform, the generate_grasps service with a good and a bad request, and gripper grasps that match
+the README's formula computed here in numpy. Each test runs its own node on a fresh domain."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+CONNECT_TIMEOUT_S = 60.0
+ANSWER_TIMEOUT_S = 10.0
+K = 4
+TCP_OFFSET = 0.1034
+PREGRASP = 0.1
+MAX_WIDTH = 0.08
+
+
+@pytest.fixture
+def planner_factory(ros_context):
+    from grasp_harness.planner import PlannerClient
+    made = []
+
+    def make(namespace: str = ""):
+        client = PlannerClient(ros_context, namespace=namespace)
+        made.append(client)
+        return client
+
+    yield make
+    for client in made:
+        client.close()
+
+
+def _connect(start_node, planner_factory, params):
+    from grasp_harness.env import wait_until
+    node = start_node({"num_samples": K, "seed": 3, **params})
+    planner = planner_factory()
+    assert wait_until(lambda: planner.connected() or not node.alive(), CONNECT_TIMEOUT_S), \
+        "the node's object/detections and grasp/detection_grasps never appeared"
+    assert node.alive(), node.log_text()
+    return node, planner
+
+
+def _detections(frames, stamp_ns, frame_id="camera", bad_index=None):
+    from grasp_harness.planner import detection_array, detection_from_frame
+    dets = [detection_from_frame(f, f"det{i}", "opengl", class_id=f.obj_name) for i, f in enumerate(frames)]
+    if bad_index is not None:
+        dets[bad_index].bbox.size.y = 0.0  # a box with no volume
+    return detection_array(dets, stamp_ns, frame_id)
+
+
+def _publish_until_answered(planner, msg, stamp_ns, attempts: int = 3):
+    """Publishes, and again each ANSWER_TIMEOUT_S / attempts until the answer to this stamp comes
+    (a sample published before RustDDS matched the publisher is lost; the node answers a stamp
+    sent again with the same grasps)."""
+    from grasp_harness.messages import stamp_to_ns
+    assert stamp_to_ns(msg.header.stamp) == stamp_ns
+    for _ in range(attempts):
+        planner.detections_pub.publish(msg)
+        answer = planner.wait_for("answers", stamp_ns, ANSWER_TIMEOUT_S / attempts)
+        if answer is not None:
+            return answer
+    return None
+
+
+def _joints(hand_array) -> dict[int, np.ndarray]:
+    return {g.sample_index: np.array([[p.x, p.y, p.z] for p in g.joints]) for g in hand_array.grasps}
+
+
+def _quat_to_matrix(q) -> np.ndarray:
+    from grasp_harness.geometry import quaternion_to_matrix
+    return quaternion_to_matrix(np.array([q.x, q.y, q.z, q.w]))
+
+
+def test_detections_are_answered_in_one_message_and_a_bad_one_is_skipped(start_node, planner_factory,
+                                                                          ho3d_mini_frames):
+    frames = [ho3d_mini_frames[0], ho3d_mini_frames[100], ho3d_mini_frames[200]]
+    node, planner = _connect(start_node, planner_factory, {})
+    stamp = 5_000_000_123
+    answer = _publish_until_answered(planner, _detections(frames, stamp, bad_index=1), stamp)
+    assert answer is not None, node.log_text()
+    assert answer.header.frame_id == "camera" and answer.skipped == 1
+    assert [o.detection_id for o in answer.objects] == ["det0", "det2"]
+    assert [o.object_name for o in answer.objects] == [frames[0].obj_name, frames[2].obj_name]
+    for obj in answer.objects:
+        assert obj.requested == K and len(obj.grasps) == K and obj.message == ""
+        scores = [g.score for g in obj.grasps]
+        assert all(0.0 <= s <= 1.0 for s in scores), scores
+        assert scores == sorted(scores, reverse=True), "ranking is on by default: best first"
+        assert sorted(g.sample_index for g in obj.grasps) == list(range(K))
+    # an empty array gets an empty answer
+    empty = _publish_until_answered(planner, _detections([], stamp + 1), stamp + 1)
+    assert empty is not None and list(empty.objects) == [] and empty.skipped == 0
+    assert node.alive()
+
+
+def test_gripper_grasps_follow_the_readme_formula(start_node, planner_factory, ho3d_mini_frames):
+    from grasp_harness.planner import gripper_from_hand
+    frames = ho3d_mini_frames[10:13]
+    node, planner = _connect(start_node, planner_factory, {"gripper_tcp_offset": TCP_OFFSET,
+                                                           "pregrasp_distance": PREGRASP,
+                                                           "gripper_max_width": MAX_WIDTH})
+    stamp = 7_000_000_000
+    answer = _publish_until_answered(planner, _detections(frames, stamp), stamp)
+    assert answer is not None, node.log_text()
+    poses = planner.wait_for("gripper_poses", stamp, ANSWER_TIMEOUT_S)
+    assert poses is not None and poses.header.frame_id == "camera"
+    published = []
+    for obj in answer.objects:
+        for g in obj.grasps:
+            joints = np.array([[p.x, p.y, p.z] for p in g.joints])
+            expected = gripper_from_hand(joints, list(g.quality.fingertip_contact), TCP_OFFSET, PREGRASP, MAX_WIDTH)
+            gg = g.gripper
+            got = np.array([gg.pose.position.x, gg.pose.position.y, gg.pose.position.z])
+            np.testing.assert_allclose(got, expected["position"], atol=1e-3)
+            pre = np.array([gg.pregrasp_pose.position.x, gg.pregrasp_pose.position.y, gg.pregrasp_pose.position.z])
+            np.testing.assert_allclose(pre, expected["pregrasp"], atol=1e-3)
+            # a rotation error of 1e-3 rad moves a point 0.1 m away by 0.1 mm
+            np.testing.assert_allclose(_quat_to_matrix(gg.pose.orientation), expected["rotation"], atol=1e-3)
+            np.testing.assert_allclose([gg.approach.x, gg.approach.y, gg.approach.z], expected["approach"], atol=1e-3)
+            assert abs(gg.width - expected["width"]) < 1e-3
+            assert gg.mode == (1 if expected["power"] else 0)
+            assert gg.feasible == expected["feasible"]
+            published.append(got)
+    got_poses = np.array([[p.position.x, p.position.y, p.position.z] for p in poses.poses])
+    np.testing.assert_allclose(got_poses, np.array(published), atol=1e-9)
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
+    d = float(np.dot(q0, q1))
+    if d < 0:
+        q1, d = -q1, -d
+    angle = np.arccos(min(d, 1.0))
+    if angle < 1e-9:
+        return q0
+    return (np.sin((1 - t) * angle) * q0 + np.sin(t * angle) * q1) / np.sin(angle)
+
+
+def _yaw(angle: float) -> np.ndarray:
+    return np.array([0.0, 0.0, np.sin(angle / 2), np.cos(angle / 2)])
+
+
+def test_answers_land_in_the_target_frame_through_a_moving_chain(start_node, planner_factory,
+                                                                  ho3d_mini_frames):
+    """base_link -> mount (static), mount -> camera (dynamic, moving between two stamps); the
+    detection is stamped between them, so its transform is interpolated as tf2 does."""
+    from grasp_harness.geometry import quaternion_to_matrix
+    from grasp_harness.planner import transform
+    from tf2_msgs.msg import TFMessage
+    frames = [ho3d_mini_frames[20]]
+    t0, t1 = 20_000_000_000, 20_200_000_000
+    stamp = 20_050_000_000  # a quarter of the way from t0 to t1
+    static_t, static_q = np.array([0.1, 0.0, 0.5]), _yaw(0.3)
+    moving = {t0: (np.array([0.0, 0.2, 0.0]), _yaw(0.0)), t1: (np.array([0.04, 0.2, 0.08]), _yaw(0.4))}
+
+    # the same detection answered in its own frame, by a node without target_frame
+    node, planner = _connect(start_node, planner_factory, {})
+    plain = _publish_until_answered(planner, _detections(frames, stamp), stamp)
+    assert plain is not None, node.log_text()
+    planner.close()
+    assert node.stop() == 0
+
+    node, planner = _connect(start_node, planner_factory, {"target_frame": "base_link"})
+    from grasp_harness.env import wait_until
+    assert wait_until(lambda: planner.tf_pub.get_subscription_count() > 0
+                      and planner.tf_static_pub.get_subscription_count() > 0, CONNECT_TIMEOUT_S), \
+        "the node never subscribed /tf and /tf_static"
+    # RustDDS matches a Fast DDS writer a little after Fast DDS matched its reader, and samples
+    # sent in between are not delivered: publish as a tf2 broadcaster does, repeatedly
+    static = TFMessage(transforms=[transform("base_link", "mount", 0, static_t, static_q)])
+    dynamic = TFMessage(transforms=[transform("mount", "camera", t, *moving[t]) for t in (t0, t1)])
+    for _ in range(20):
+        planner.tf_static_pub.publish(static)
+        planner.tf_pub.publish(dynamic)
+        time.sleep(0.1)
+    moved = _publish_until_answered(planner, _detections(frames, stamp), stamp)
+    assert moved is not None, node.log_text()
+    assert moved.header.frame_id == "base_link"
+
+    ratio = (stamp - t0) / (t1 - t0)
+    trans = (1 - ratio) * moving[t0][0] + ratio * moving[t1][0]
+    rot = quaternion_to_matrix(_slerp(moving[t0][1], moving[t1][1], ratio))
+    static_rot = quaternion_to_matrix(static_q)
+    to_base = lambda p: static_rot @ (rot @ p + trans) + static_t  # noqa: E731
+    before, after = _joints(plain.objects[0]), _joints(moved.objects[0])
+    assert before.keys() == after.keys()
+    for index, joints in before.items():
+        expected = np.array([to_base(p) for p in joints])
+        np.testing.assert_allclose(after[index], expected, atol=1e-6)
+
+
+def test_a_missing_transform_is_counted_and_named(start_node, planner_factory, ho3d_mini_frames):
+    node, planner = _connect(start_node, planner_factory, {"target_frame": "base_link",
+                                                           "transform_timeout": 0.1,
+                                                           "stats_period": 0.5})
+    stamp = 30_000_000_000
+    assert _publish_until_answered(planner, _detections(ho3d_mini_frames[:1], stamp), stamp) is None
+    from grasp_harness.env import wait_until
+    assert wait_until(lambda: "no_transform" in node.log_text(20000), 5.0), node.log_text()
+    log = node.log_text(20000)
+    warning = next(line for line in log.splitlines() if "base_link" in line and "camera" in line)
+    assert "transform" in warning
+    assert node.alive()
+
+
+def test_the_service_answers_a_good_request_and_refuses_a_bad_one(start_node, planner_factory, ho3d_mini_frames):
+    """From rclpy (Fast DDS) with answers that fit one datagram: one detection, one grasp. A larger
+    response is fragmented by RustDDS and Fast DDS does not hand it to the rclpy client (README,
+    "Use it on a robot"); Rust clients get every size (tests/detections_dds.rs)."""
+    from grasp_pose_msgs.srv import GenerateGrasps
+    frames = [ho3d_mini_frames[30]]
+    node, planner = _connect(start_node, planner_factory, {"num_samples": 1})
+    assert planner.service.wait_for_service(timeout_sec=CONNECT_TIMEOUT_S), "no generate_grasps service"
+    # rclpy sees the service once its request writer matched the node's reader; the node's response
+    # writer matches rclpy's reader a little later, and a response sent before that is lost
+    time.sleep(2.0)
+    stamp = 40_000_000_000
+    request = GenerateGrasps.Request(detections=_detections(frames, stamp), num_samples=0)
+    response = planner.call(request, ANSWER_TIMEOUT_S)
+    assert response is not None and response.success, response and response.message
+    assert [o.detection_id for o in response.grasps.objects] == ["det0"]
+    assert [len(o.grasps) for o in response.grasps.objects] == [1]
+
+    # the topic gives the same answer for the same detections (latents from seed, stamp, index)
+    topic = _publish_until_answered(planner, _detections(frames, stamp), stamp)
+    assert topic is not None
+    for a, b in zip(response.grasps.objects, topic.objects):
+        assert [g.sample_index for g in a.grasps] == [g.sample_index for g in b.grasps]
+        for index, joints in _joints(a).items():
+            np.testing.assert_array_equal(joints, _joints(b)[index])
+
+    # a request's own seed changes the grasp; the same seed again gives it again
+    seeded = GenerateGrasps.Request(detections=_detections(frames, stamp), use_seed=True, seed=99)
+    first, second = planner.call(seeded, ANSWER_TIMEOUT_S), planner.call(seeded, ANSWER_TIMEOUT_S)
+    assert first is not None and second is not None and first.success and second.success
+    np.testing.assert_array_equal(_joints(first.grasps.objects[0])[0], _joints(second.grasps.objects[0])[0])
+    assert not np.array_equal(_joints(first.grasps.objects[0])[0], _joints(response.grasps.objects[0])[0])
+
+    bad = GenerateGrasps.Request(detections=_detections(frames, stamp), num_samples=1_000_000)
+    refused = planner.call(bad, ANSWER_TIMEOUT_S)
+    assert refused is not None and not refused.success
+    assert "num_samples" in refused.message
+    # and the node goes on serving
+    again = planner.call(request, ANSWER_TIMEOUT_S)
+    assert again is not None and again.success
+    assert node.alive()

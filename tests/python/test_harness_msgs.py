@@ -16,9 +16,18 @@ EXPECTED_FIELDS = {
                   ("corners", "geometry_msgs/Point[8]")],
     "HandGrasp": [("joints", "geometry_msgs/Point[21]"), ("mano_pose", "float[48]"),
                   ("mano_trans", "geometry_msgs/Vector3"), ("mano_betas", "float[10]"),
-                  ("sample_index", "uint32")],
-    "HandGraspArray": [("header", "std_msgs/Header"), ("object_name", "string"),
-                       ("model_id", "string"), ("grasps", "sequence<grasp_pose_msgs/HandGrasp>")],
+                  ("sample_index", "uint32"), ("score", "float"),
+                  ("quality", "grasp_pose_msgs/GraspQuality"), ("gripper", "grasp_pose_msgs/GripperGrasp")],
+    "HandGraspArray": [("header", "std_msgs/Header"), ("detection_id", "string"), ("object_name", "string"),
+                       ("model_id", "string"), ("grasps", "sequence<grasp_pose_msgs/HandGrasp>"),
+                       ("requested", "uint32"), ("message", "string")],
+    "GraspQuality": [("penetration_depth", "float"), ("fingertip_contact", "boolean[5]"),
+                     ("thumb_opposed", "boolean"), ("anatomical", "uint8")],
+    "GripperGrasp": [("pose", "geometry_msgs/Pose"), ("pregrasp_pose", "geometry_msgs/Pose"),
+                     ("approach", "geometry_msgs/Vector3"), ("width", "double"), ("mode", "uint8"),
+                     ("feasible", "boolean")],
+    "DetectionGrasps": [("header", "std_msgs/Header"), ("model_id", "string"),
+                        ("objects", "sequence<grasp_pose_msgs/HandGraspArray>"), ("skipped", "uint32")],
 }
 
 

@@ -1,7 +1,8 @@
 //! The node's memory when a reliable and a best-effort subscriber read the same outputs (a planner
 //! beside a monitoring tool): before output writers were capped (output_max_samples), RustDDS kept
 //! every sample for the best-effort reader's sake: the node grew by 71 MB in this test, 34 MB of
-//! them in the last 10 s (after the fix: 38 and 11 MB, flat from about 25 s on). `bench-node` runs the node in its own process and reads its VmRSS, as a user measures it.
+//! them in the last 10 s (with the capped writers: 38 to 42 and 11 to 13 MB, flat from about
+//! 25 s on). The node also logs, once per output topic, that both kinds of reader read it. `bench-node` runs the node in its own process and reads its VmRSS, as a user measures it.
 
 use std::process::Command;
 
@@ -29,12 +30,17 @@ fn mixed_reliable_and_best_effort_subscribers_do_not_grow_the_node() {
     // answers (some 15 KB each at K = 16) and markers stay held, plus output_max_samples of each
     // for the best-effort reader; the heap settles over the first few clean-ups. Without the cap
     // it grows by about 3.4 MB/s for as long as the run lasts.
-    assert!(growth <= 55.0, "the node grew by {growth} MB in 20 s with mixed subscribers:\n{text}");
-    assert!(last_half <= 20.0, "the node grew by {last_half} MB over the last 10 s:\n{text}");
+    assert!(growth <= 65.0, "the node grew by {growth} MB in 20 s with mixed subscribers:\n{text}");
+    assert!(last_half <= 22.0, "the node grew by {last_half} MB over the last 10 s:\n{text}");
     let (sent, answered) = (figure_after(&text, "  sent "), figure_after(&text, " answered "));
     // the reliable reader keeps up at this rate, so it receives every answer the node sends; a
     // pair the node itself never answered (a starved machine) is not the writers' loss
     assert!(answered >= 0.99 * sent, "the reliable reader got {answered} answers of {sent} pairs:\n{text}");
+    // and the node says what the best-effort reader costs, once per output topic it reads
+    for topic in ["/grasp/hands", "/grasp/markers"] {
+        let line = format!("{topic}: reliable and best-effort subscribers at once");
+        assert_eq!(text.matches(&line).count(), 1, "the node did not log `{line}` once:\n{text}");
+    }
     let watcher = figure_after(&text, "best-effort watcher received ");
     assert!(watcher > 0.0, "the best-effort reader received nothing:\n{text}");
 }

@@ -13,6 +13,7 @@ pub mod msgs;
 pub mod node;
 pub mod parameter_services;
 pub mod params;
+pub mod reader_mix;
 pub mod stats;
 pub mod sync;
 pub mod tf;

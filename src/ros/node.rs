@@ -24,6 +24,7 @@ use super::msgs::{
 };
 use super::parameter_services::ParameterServices;
 use super::params::{Choice, NodeParams, QosReliability};
+use super::reader_mix::{DiscoveredReader, ReaderMix};
 use super::stats::{stats_line, Counters, PeriodTimings};
 use super::tf::TfTopic;
 use crate::gripper::GripperParams;
@@ -48,6 +49,8 @@ const TF_DEPTH: usize = 100;
 
 /// How often queued messages are checked against `sync_timeout`.
 const EXPIRY_TICK: Duration = Duration::from_millis(20);
+/// How often the output topics' discovered readers are looked at (see `reader_mix`).
+const READER_CHECK_PERIOD: Duration = Duration::from_secs(1);
 /// At most one warning per topic and reason per this long.
 pub(crate) const WARN_INTERVAL: Duration = Duration::from_secs(2);
 
@@ -260,6 +263,8 @@ async fn serve(setup: &NodeSetup, model: GraspModel, shutdown: impl Future<Outpu
     let mut tick = tokio::time::interval(EXPIRY_TICK);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut last_stats = Instant::now();
+    let mut reader_mix = ReaderMix::new([&setup.hands_topic, &setup.detection_grasps_topic, &setup.gripper_poses_topic, &setup.markers_topic].map(String::as_str));
+    let mut last_reader_check = Instant::now();
     let text = |e: ros2_client::ReadError| format!("{e:?}");
     loop {
         tokio::select! {
@@ -286,6 +291,10 @@ async fn serve(setup: &NodeSetup, model: GraspModel, shutdown: impl Future<Outpu
             _ = tick.tick() => {
                 let now = Instant::now();
                 intake.expire(now);
+                if now.duration_since(last_reader_check) >= READER_CHECK_PERIOD {
+                    last_reader_check = now;
+                    warn_of_mixed_readers(&context, &mut reader_mix, p.output_max_samples);
+                }
                 if p.stats_period > 0.0 && now.duration_since(last_stats).as_secs_f64() >= p.stats_period {
                     last_stats = now;
                     log_stats(&stats);
@@ -305,6 +314,26 @@ async fn serve(setup: &NodeSetup, model: GraspModel, shutdown: impl Future<Outpu
     // the node tells its spinner to stop when dropped, so it goes before the spinner does
     drop(node);
     Ok(counters)
+}
+
+/// Logs once per output topic that reliable and best-effort subscribers read at once, and what it
+/// costs (`reader_mix`).
+fn warn_of_mixed_readers(context: &Context, mix: &mut ReaderMix, output_max_samples: usize) {
+    let readers: Vec<DiscoveredReader> = context
+        .domain_participant()
+        .discovered_readers()
+        .iter()
+        .map(|d| DiscoveredReader {
+            dds_topic: d.subscription_topic_data.topic_name().clone(),
+            // a reader that announces no reliability is best effort, the DDS default for readers
+            reliable: matches!(d.subscription_topic_data.qos().reliability(), Some(rustdds::policy::Reliability::Reliable { .. })),
+        })
+        .collect();
+    for topic in mix.newly_mixed(&readers) {
+        warn!(
+            "{topic}: reliable and best-effort subscribers at once; the writer then keeps up to output_max_samples ({output_max_samples}) answers more, since a best-effort reader never acknowledges (memory, not answers, is what it costs)"
+        );
+    }
 }
 
 /// tf2_ros's listener QoS: `/tf` reliable and volatile, `/tf_static` reliable and transient-local

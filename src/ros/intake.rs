@@ -23,6 +23,20 @@ use super::tf::{LookupError, TfBuffer, TfTopic};
 use super::validate::{build_condition, check_box, check_pose, Invalid, Reason};
 use super::logging::WarnLimiter;
 use crate::quality::ranking::ApproachCone;
+use crate::quality::QualityError;
+
+/// A sample a subscription could not decode, in the reader's words.
+#[derive(Debug, Clone)]
+pub struct Undecodable(pub String);
+
+/// Why a GenerateGrasps request is refused before its detections are looked at.
+#[derive(Debug, thiserror::Error)]
+pub enum RequestError {
+    #[error("num_samples is {0}: at most {MAX_NUM_SAMPLES} (0: the node's num_samples)")]
+    TooManySamples(i64),
+    #[error(transparent)]
+    Approach(#[from] QualityError),
+}
 
 /// Where a job's answer goes.
 #[derive(Debug, Clone)]
@@ -127,11 +141,11 @@ impl Intake {
         }
     }
 
-    pub fn pose(&mut self, msg: Result<PoseStamped, String>, now: Instant) {
+    pub fn pose(&mut self, msg: Result<PoseStamped, Undecodable>, now: Instant) {
         lock(&self.stats).counters.received_pose += 1;
         let msg = match msg {
             Ok(m) => m,
-            Err(e) => return self.reject(Source::Pose, &Invalid { reason: Reason::Undecodable, detail: e }, now),
+            Err(e) => return self.reject(Source::Pose, &Invalid { reason: Reason::Undecodable, detail: e.0 }, now),
         };
         match check_pose(&msg) {
             Err(inv) => return self.reject(Source::Pose, &inv, now),
@@ -147,11 +161,11 @@ impl Intake {
         }
     }
 
-    pub fn boxed(&mut self, msg: Result<ObjectBox, String>, now: Instant) {
+    pub fn boxed(&mut self, msg: Result<ObjectBox, Undecodable>, now: Instant) {
         lock(&self.stats).counters.received_box += 1;
         let msg = match msg {
             Ok(m) => m,
-            Err(e) => return self.reject(Source::Box, &Invalid { reason: Reason::Undecodable, detail: e }, now),
+            Err(e) => return self.reject(Source::Box, &Invalid { reason: Reason::Undecodable, detail: e.0 }, now),
         };
         if let Err(inv) = check_box(&msg) {
             return self.reject(Source::Box, &inv, now);
@@ -166,11 +180,11 @@ impl Intake {
     }
 
     /// A detection array: its good detections are one job; each bad one is skipped and counted.
-    pub fn detections(&mut self, msg: Result<Detection3DArray, String>, now: Instant) {
+    pub fn detections(&mut self, msg: Result<Detection3DArray, Undecodable>, now: Instant) {
         lock(&self.stats).counters.received_detections += 1;
         let msg = match msg {
             Ok(m) => m,
-            Err(e) => return self.reject(Source::Detections, &Invalid { reason: Reason::Undecodable, detail: e }, now),
+            Err(e) => return self.reject(Source::Detections, &Invalid { reason: Reason::Undecodable, detail: e.0 }, now),
         };
         let batch = match self.checked_detections(&msg, Source::Detections, now) {
             Ok(b) => b,
@@ -203,7 +217,7 @@ impl Intake {
         let header = req.detections.header.clone();
         let settings = match self.service_settings(&req) {
             Ok(s) => s,
-            Err(message) => return self.fail(id, &header, message),
+            Err(e) => return self.fail(id, &header, e.to_string()),
         };
         let batch = match self.checked_detections(&req.detections, Source::Service, now) {
             Ok(b) => b,
@@ -215,11 +229,11 @@ impl Intake {
         self.submit(job, target, now);
     }
 
-    fn service_settings(&self, req: &GenerateGraspsRequest) -> Result<AnswerSettings, String> {
+    fn service_settings(&self, req: &GenerateGraspsRequest) -> Result<AnswerSettings, RequestError> {
         let mut s = (*self.settings).clone();
         match req.num_samples as i64 {
             0 => {}
-            n if n > MAX_NUM_SAMPLES => return Err(format!("num_samples is {n}: at most {MAX_NUM_SAMPLES} (0: the node's num_samples)")),
+            n if n > MAX_NUM_SAMPLES => return Err(RequestError::TooManySamples(n)),
             n => s.num_samples = n as usize,
         }
         if req.use_seed {
@@ -228,10 +242,10 @@ impl Intake {
         let d = req.approach_direction;
         if [d.x, d.y, d.z] != [0.0; 3] {
             let angle = if req.approach_max_angle == 0.0 { s.cone.map_or(60.0, |c| c.max_angle_deg) } else { req.approach_max_angle };
-            s.cone = ApproachCone::new([d.x, d.y, d.z], angle).map_err(|e| e.to_string())?;
+            s.cone = ApproachCone::new([d.x, d.y, d.z], angle)?;
         } else if req.approach_max_angle != 0.0 {
             if let Some(c) = s.cone {
-                s.cone = ApproachCone::new(c.direction.into_inner().into(), req.approach_max_angle).map_err(|e| e.to_string())?;
+                s.cone = ApproachCone::new(c.direction.into_inner().into(), req.approach_max_angle)?;
             }
         }
         Ok(s)
@@ -247,10 +261,10 @@ impl Intake {
     }
 
     /// A TFMessage of `/tf` or `/tf_static`: into the buffer, then the waiting inputs are tried again.
-    pub fn tf(&mut self, msg: Result<TFMessage, String>, topic: TfTopic, now: Instant) {
+    pub fn tf(&mut self, msg: Result<TFMessage, Undecodable>, topic: TfTopic, now: Instant) {
         let msg = match msg {
             Ok(m) => m,
-            Err(e) => return self.reject(Source::Tf, &Invalid { reason: Reason::Undecodable, detail: e }, now),
+            Err(e) => return self.reject(Source::Tf, &Invalid { reason: Reason::Undecodable, detail: e.0 }, now),
         };
         for e in self.tf.insert(&msg, topic) {
             if let Some(held) = self.warnings.allow("tf/refused", now) {

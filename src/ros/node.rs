@@ -17,7 +17,7 @@ use tracing::{error, info, warn};
 
 use super::answer::{all_gripper_poses, answer_objects, detection_answer, markers, pair_answer, AnswerSettings, MarkerThrottle};
 use super::args::RosArgs;
-use super::intake::{failure, held_back, Intake, Job, JobQueue, Reply, Responses};
+use super::intake::{failure, held_back, Intake, Job, JobQueue, Reply, Responses, Undecodable};
 use super::logging::{self, WarnLimiter};
 use super::msgs::{
     type_names, Detection3DArray, DetectionGrasps, GenerateGraspsRequest, GenerateGraspsResponse, HandGraspArray, MarkerArray, ObjectBox, PoseArray, PoseStamped, TFMessage,
@@ -265,7 +265,7 @@ async fn serve(setup: &NodeSetup, model: GraspModel, shutdown: impl Future<Outpu
     let mut last_stats = Instant::now();
     let mut reader_mix = ReaderMix::new([&setup.hands_topic, &setup.detection_grasps_topic, &setup.gripper_poses_topic, &setup.markers_topic].map(String::as_str));
     let mut last_reader_check = Instant::now();
-    let text = |e: ros2_client::ReadError| format!("{e:?}");
+    let text = |e: ros2_client::ReadError| Undecodable(format!("{e:?}"));
     loop {
         tokio::select! {
             _ = &mut shutdown => break,

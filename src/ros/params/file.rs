@@ -5,6 +5,7 @@ use std::path::Path;
 
 use serde_yaml::Value;
 
+use super::value::ValueProblem;
 use super::{describe, ParamError, PARAMETERS};
 
 /// One parameter value and where it came from (for error messages).
@@ -18,7 +19,7 @@ pub struct Override {
 /// Parses a `-p name:=value` value as rcl does: as a YAML value.
 pub fn parse_value_text(text: &str) -> Result<Value, ParamError> {
     let problem = |problem: String| ParamError::Text { text: text.to_string(), problem };
-    check_nesting(text).map_err(problem)?;
+    check_nesting(text).map_err(|e| problem(e.0))?;
     serde_yaml::from_str(text).map_err(|e| problem(e.to_string()))
 }
 
@@ -35,7 +36,7 @@ pub fn params_file_overrides(path: &Path, node_fqn: &str) -> Result<Vec<Override
 /// [`params_file_overrides`] on text; `source` names it in errors.
 pub fn parse_params_yaml(text: &str, node_fqn: &str, source: &str) -> Result<Vec<Override>, ParamError> {
     let error = |problem: String| ParamError::File { file: source.to_string(), problem };
-    check_nesting(text).map_err(error)?;
+    check_nesting(text).map_err(|e| error(e.0))?;
     let doc: Value = serde_yaml::from_str(text).map_err(|e| error(format!("not YAML: {e}")))?;
     let Value::Mapping(root) = doc else {
         return Err(error("expected a mapping of node names to ros__parameters".into()));
@@ -112,7 +113,7 @@ const MAX_FLOW_NESTING: usize = 64;
 
 /// Refuses flow collections nested deeper than [`MAX_FLOW_NESTING`] (brackets inside quotes and
 /// comments do not count).
-fn check_nesting(text: &str) -> Result<(), String> {
+fn check_nesting(text: &str) -> Result<(), ValueProblem> {
     let (mut depth, mut deepest) = (0usize, 0usize);
     for (number, line) in text.lines().enumerate() {
         let mut quote: Option<char> = None;
@@ -126,7 +127,7 @@ fn check_nesting(text: &str) -> Result<(), String> {
                     depth += 1;
                     deepest = deepest.max(depth);
                     if deepest > MAX_FLOW_NESTING {
-                        return Err(format!("line {}: lists or mappings nested deeper than {MAX_FLOW_NESTING} levels", number + 1));
+                        return Err(ValueProblem(format!("line {}: lists or mappings nested deeper than {MAX_FLOW_NESTING} levels", number + 1)));
                     }
                 }
                 (None, ']' | '}') => depth = depth.saturating_sub(1),

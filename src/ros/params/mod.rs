@@ -15,7 +15,7 @@ use ros2_client::ParameterValue;
 use serde_yaml::Value;
 
 pub use file::{node_pattern_matches, params_file_overrides, parse_params_yaml, parse_value_text, Override};
-pub use value::{describe, ParamValue};
+pub use value::{describe, ParamValue, ValueProblem};
 
 use crate::layout::MANO_BETAS_DIM;
 use crate::sampler::DEFAULT_OVERSAMPLE;
@@ -110,7 +110,7 @@ macro_rules! node_parameters {
 
         impl NodeParams {
             /// Sets one parameter from a YAML value; `Ok(false)` when no parameter has that name.
-            fn set(&mut self, name: &str, v: &Value) -> Result<bool, String> {
+            fn set(&mut self, name: &str, v: &Value) -> Result<bool, value::ValueProblem> {
                 match name {
                     $( stringify!($name) => self.$name = <$ty as ParamValue>::parse(v, &$rule)?, )*
                     _ => return Ok(false),
@@ -211,7 +211,7 @@ impl NodeParams {
                     let known = PARAMETERS.iter().map(|s| s.name).collect::<Vec<_>>().join(", ");
                     return Err(ParamError::Unknown { origin: o.source.clone(), name: o.name.clone(), known });
                 }
-                Err(problem) => return Err(ParamError::BadValue { origin: o.source.clone(), name: o.name.clone(), problem }),
+                Err(value::ValueProblem(problem)) => return Err(ParamError::BadValue { origin: o.source.clone(), name: o.name.clone(), problem }),
             }
         }
         Ok(p)

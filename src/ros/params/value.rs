@@ -7,10 +7,15 @@ use serde_yaml::Value;
 
 use super::{Choice, InputConvention, LogLevel, QosReliability, Rule};
 
-/// A type a parameter can have. `parse` returns the problem in words; the caller adds where the
-/// value came from and the parameter's name.
+/// What is wrong with a parameter's value, in words; the caller adds where the value came from and
+/// the parameter's name.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct ValueProblem(pub String);
+
+/// A type a parameter can have.
 pub trait ParamValue: Sized {
-    fn parse(v: &Value, rule: &Rule) -> Result<Self, String>;
+    fn parse(v: &Value, rule: &Rule) -> Result<Self, ValueProblem>;
     fn to_ros(&self) -> ParameterValue;
 }
 
@@ -19,32 +24,32 @@ pub fn describe(v: &Value) -> String {
     serde_yaml::to_string(v).map(|s| s.trim().to_string()).unwrap_or_else(|_| format!("{v:?}"))
 }
 
-fn integer(v: &Value, rule: &Rule) -> Result<i64, String> {
-    let n = v.as_i64().ok_or_else(|| format!("expected an integer, got {}", describe(v)))?;
+fn integer(v: &Value, rule: &Rule) -> Result<i64, ValueProblem> {
+    let n = v.as_i64().ok_or_else(|| ValueProblem(format!("expected an integer, got {}", describe(v))))?;
     match rule {
-        Rule::Integer { min, max } if n < *min || n > *max => Err(format!("expected an integer from {min} to {max}, got {n}")),
+        Rule::Integer { min, max } if n < *min || n > *max => Err(ValueProblem(format!("expected an integer from {min} to {max}, got {n}"))),
         _ => Ok(n),
     }
 }
 
 /// A finite number; integers are accepted too (`sync_slop: 0`), as nobody means anything else.
-fn number(v: &Value) -> Result<f64, String> {
-    let x = v.as_f64().ok_or_else(|| format!("expected a number, got {}", describe(v)))?;
+fn number(v: &Value) -> Result<f64, ValueProblem> {
+    let x = v.as_f64().ok_or_else(|| ValueProblem(format!("expected a number, got {}", describe(v))))?;
     if !x.is_finite() {
-        return Err(format!("expected a finite number, got {x}"));
+        return Err(ValueProblem(format!("expected a finite number, got {x}")));
     }
     Ok(x)
 }
 
-fn text(v: &Value) -> Result<String, String> {
+fn text(v: &Value) -> Result<String, ValueProblem> {
     match v {
         Value::String(s) => Ok(s.clone()),
-        other => Err(format!("expected a string, got {}", describe(other))),
+        other => Err(ValueProblem(format!("expected a string, got {}", describe(other)))),
     }
 }
 
 impl ParamValue for usize {
-    fn parse(v: &Value, rule: &Rule) -> Result<Self, String> {
+    fn parse(v: &Value, rule: &Rule) -> Result<Self, ValueProblem> {
         integer(v, rule).map(|n| n as usize)
     }
     fn to_ros(&self) -> ParameterValue {
@@ -53,7 +58,7 @@ impl ParamValue for usize {
 }
 
 impl ParamValue for u64 {
-    fn parse(v: &Value, rule: &Rule) -> Result<Self, String> {
+    fn parse(v: &Value, rule: &Rule) -> Result<Self, ValueProblem> {
         integer(v, rule).map(|n| n as u64)
     }
     fn to_ros(&self) -> ParameterValue {
@@ -62,13 +67,13 @@ impl ParamValue for u64 {
 }
 
 impl ParamValue for f64 {
-    fn parse(v: &Value, rule: &Rule) -> Result<Self, String> {
+    fn parse(v: &Value, rule: &Rule) -> Result<Self, ValueProblem> {
         let x = number(v)?;
         match rule {
-            Rule::Number { min, exclusive: false } if x < *min => Err(format!("expected a number >= {min}, got {x}")),
-            Rule::Number { min, exclusive: true } if x <= *min => Err(format!("expected a number > {min}, got {x}")),
+            Rule::Number { min, exclusive: false } if x < *min => Err(ValueProblem(format!("expected a number >= {min}, got {x}"))),
+            Rule::Number { min, exclusive: true } if x <= *min => Err(ValueProblem(format!("expected a number > {min}, got {x}"))),
             Rule::Range { min, max, min_exclusive } if x > *max || x < *min || (*min_exclusive && x == *min) => {
-                Err(format!("expected a number {}, got {x}", rule.accepted()))
+                Err(ValueProblem(format!("expected a number {}, got {x}", rule.accepted())))
             }
             _ => Ok(x),
         }
@@ -79,8 +84,8 @@ impl ParamValue for f64 {
 }
 
 impl ParamValue for bool {
-    fn parse(v: &Value, _: &Rule) -> Result<Self, String> {
-        v.as_bool().ok_or_else(|| format!("expected true or false, got {}", describe(v)))
+    fn parse(v: &Value, _: &Rule) -> Result<Self, ValueProblem> {
+        v.as_bool().ok_or_else(|| ValueProblem(format!("expected true or false, got {}", describe(v))))
     }
     fn to_ros(&self) -> ParameterValue {
         ParameterValue::Boolean(*self)
@@ -88,7 +93,7 @@ impl ParamValue for bool {
 }
 
 impl ParamValue for String {
-    fn parse(v: &Value, _: &Rule) -> Result<Self, String> {
+    fn parse(v: &Value, _: &Rule) -> Result<Self, ValueProblem> {
         text(v)
     }
     fn to_ros(&self) -> ParameterValue {
@@ -97,7 +102,7 @@ impl ParamValue for String {
 }
 
 impl ParamValue for PathBuf {
-    fn parse(v: &Value, _: &Rule) -> Result<Self, String> {
+    fn parse(v: &Value, _: &Rule) -> Result<Self, ValueProblem> {
         text(v).map(PathBuf::from)
     }
     fn to_ros(&self) -> ParameterValue {
@@ -106,20 +111,20 @@ impl ParamValue for PathBuf {
 }
 
 /// A list of exactly `N` finite numbers.
-fn numbers<const N: usize>(v: &Value) -> Result<[f64; N], String> {
-    let Value::Sequence(items) = v else { return Err(format!("expected a list of {N} numbers, got {}", describe(v))) };
+fn numbers<const N: usize>(v: &Value) -> Result<[f64; N], ValueProblem> {
+    let Value::Sequence(items) = v else { return Err(ValueProblem(format!("expected a list of {N} numbers, got {}", describe(v)))) };
     if items.len() != N {
-        return Err(format!("expected {N} numbers, got {}", items.len()));
+        return Err(ValueProblem(format!("expected {N} numbers, got {}", items.len())));
     }
     let mut out = [0f64; N];
     for (k, (slot, item)) in out.iter_mut().zip(items).enumerate() {
-        *slot = number(item).map_err(|e| format!("element {k}: {e}"))?;
+        *slot = number(item).map_err(|e| ValueProblem(format!("element {k}: {e}")))?;
     }
     Ok(out)
 }
 
 impl<const N: usize> ParamValue for [f64; N] {
-    fn parse(v: &Value, _: &Rule) -> Result<Self, String> {
+    fn parse(v: &Value, _: &Rule) -> Result<Self, ValueProblem> {
         numbers(v)
     }
     fn to_ros(&self) -> ParameterValue {
@@ -128,7 +133,7 @@ impl<const N: usize> ParamValue for [f64; N] {
 }
 
 impl<const N: usize> ParamValue for [f32; N] {
-    fn parse(v: &Value, _: &Rule) -> Result<Self, String> {
+    fn parse(v: &Value, _: &Rule) -> Result<Self, ValueProblem> {
         numbers::<N>(v).map(|a| a.map(|x| x as f32))
     }
     fn to_ros(&self) -> ParameterValue {
@@ -140,9 +145,9 @@ impl<const N: usize> ParamValue for [f32; N] {
 macro_rules! choice_value {
     ($($t:ty),*) => {$(
         impl ParamValue for $t {
-            fn parse(v: &Value, _: &Rule) -> Result<Self, String> {
+            fn parse(v: &Value, _: &Rule) -> Result<Self, ValueProblem> {
                 let word = text(v)?;
-                <$t as Choice>::from_name(&word).ok_or_else(|| format!("expected {}, got {word:?}", <$t as Choice>::NAMES.join(" or ")))
+                <$t as Choice>::from_name(&word).ok_or_else(|| ValueProblem(format!("expected {}, got {word:?}", <$t as Choice>::NAMES.join(" or "))))
             }
             fn to_ros(&self) -> ParameterValue {
                 ParameterValue::String(self.name().into())

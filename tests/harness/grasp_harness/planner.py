@@ -166,7 +166,7 @@ def draw_picture(out, frame_index: int = 40, k: int = 8, tcp_offset: float = 0.1
     side by side."""
     from pathlib import Path
 
-    from .env import DEFAULT_MODEL, NodeProcess, lease_domain, node_command, ros_context, wait_until
+    from .env import DEFAULT_MODEL, OUT_DIR, NodeProcess, lease_domain, node_command, ros_context, wait_until
     from .geometry import quaternion_to_matrix
     from .ho3d import read_frames
     from .plot import draw_gripper_grasps
@@ -174,7 +174,7 @@ def draw_picture(out, frame_index: int = 40, k: int = 8, tcp_offset: float = 0.1
     lease = lease_domain()
     node = NodeProcess(node_command(None, {"model_path": str(DEFAULT_MODEL), "num_samples": k,
                                            "gripper_tcp_offset": tcp_offset}),
-                       lease.domain_id, Path(out).with_suffix(".node.log"))
+                       lease.domain_id, OUT_DIR / "planner_picture_node.log")
     try:
         with ros_context(lease.domain_id) as context:
             client = PlannerClient(context)

@@ -353,3 +353,38 @@ fn markers_are_drawn_at_most_at_their_rate_of_stamp_time_while_every_pair_is_ans
     assert_eq!(drawn, vec![0, 100, 200, 300], "one MarkerArray per 100 ms of stamps");
     node.stop();
 }
+
+/// A planner that reads slowly beside one that keeps up (both reliable): the fast one gets every
+/// answer while the slow one reads nothing, and the slow one then finds the newest answers, at
+/// least its history depth of them. Neither the node nor the fast reader waits for the slow one.
+#[test]
+fn a_slow_reliable_subscriber_gets_its_depth_and_does_not_hold_up_the_others() {
+    const SLOW_DEPTH: usize = 10;
+    let node = start_node(169, &[]);
+    let topics = ClientTopics::in_namespace("/");
+    let fast = test_client(169);
+    let slow = client_on(169, &topics, reliable(SLOW_DEPTH));
+    warm_up(&fast);
+    warm_up(&slow);
+    while slow.hands.take().ok().flatten().is_some() {} // the probes' answers
+    let stamps: Vec<Time> = (0..200).map(|k| Time::from_nanos(stamp(FIRST_STAMP).as_nanos() + 10_000_000 * k)).collect();
+    for &t in &stamps {
+        client_send_and_wait(&fast, t);
+    }
+    let mut late = Vec::new();
+    while let Ok(Some((m, _))) = slow.hands.take() {
+        late.push(m.header.stamp);
+    }
+    // the newest answers, in order, at least as many as its depth (a RustDDS reader keeps some
+    // more than its KeepLast depth until they are taken; an rclpy one keeps exactly that many)
+    assert!(late.len() >= SLOW_DEPTH, "the slow reader holds {} answers, fewer than its depth {SLOW_DEPTH}", late.len());
+    assert_eq!(late, stamps[stamps.len() - late.len()..], "the slow reader holds the newest answers, in order");
+    let c = node.stop();
+    assert_eq!((c.invalid_total(), c.dropped_total()), (0, 0), "{c:?}");
+}
+
+/// Sends one pair and waits for its answer: the fast reader keeps up with every one.
+fn client_send_and_wait(client: &TestClient, t: Time) {
+    client.send(&good_pose(t), &good_box(t)).unwrap();
+    assert!(client.wait_for(t, ANSWER_TIMEOUT).is_some(), "the fast reader got no answer for {t:?} while the slow one read nothing");
+}

@@ -371,9 +371,14 @@ fn a_slow_reliable_subscriber_gets_its_depth_and_does_not_hold_up_the_others() {
     for &t in &stamps {
         client_send_and_wait(&fast, t);
     }
-    let mut late = Vec::new();
-    while let Ok(Some((m, _))) = slow.hands.take() {
-        late.push(m.header.stamp);
+    // what the slow reader holds, once the last answer reached it too
+    let (mut late, last) = (Vec::new(), stamps[stamps.len() - 1]);
+    let deadline = std::time::Instant::now() + ANSWER_TIMEOUT;
+    while late.last() != Some(&last) && std::time::Instant::now() < deadline {
+        match slow.hands.take() {
+            Ok(Some((m, _))) => late.push(m.header.stamp),
+            _ => std::thread::sleep(Duration::from_millis(1)),
+        }
     }
     // the newest answers, in order, at least as many as its depth (a RustDDS reader keeps some
     // more than its KeepLast depth until they are taken; an rclpy one keeps exactly that many)

@@ -4,14 +4,15 @@
 
 mod node_support;
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use grasp_pose_gen::geometry::RigidTransform;
 use grasp_pose_gen::model::kernels::Scratch;
 use grasp_pose_gen::ros::answer::{answer_objects, Placement, Request};
 use grasp_pose_gen::ros::detections::detection_requests;
 use grasp_pose_gen::ros::msgs::*;
-use grasp_pose_gen::ros::node::{answer_settings, dds_context, load_model};
+use grasp_pose_gen::ros::client::take_answer;
+use grasp_pose_gen::ros::node::{answer_settings, dds_context, load_model, service_qos};
 use grasp_pose_gen::ros::params::{InputConvention, NodeParams};
 use grasp_pose_gen::ros::validate::Reason;
 use nalgebra::{UnitQuaternion, Vector3 as V3};
@@ -50,9 +51,8 @@ impl Peer {
         let tf_static_t = topic(&node, "/tf_static", type_names::tf_message(), &latched);
         let answers_t = topic(&node, "/grasp/detection_grasps", type_names::detection_grasps(), &volatile);
         let poses_t = topic(&node, "/grasp/gripper_poses", type_names::pose_array(), &volatile);
-        let service_qos = QosProfile::publisher_default().reliability_reliable(WhenFull::DEFAULT).durability(Durability::Volatile).history(History::KeepLast { depth: 10 });
         let client = node
-            .create_client(ServiceMapping::Enhanced, &Name::parse("/grasp_pose_gen/generate_grasps").unwrap(), &type_names::generate_grasps(), service_qos.clone(), service_qos)
+            .create_client(ServiceMapping::Enhanced, &Name::parse("/grasp_pose_gen/generate_grasps").unwrap(), &type_names::generate_grasps(), service_qos(), service_qos())
             .unwrap();
         let peer_parts = (
             node.create_publisher(&det_t, Some(volatile.clone())).unwrap(),
@@ -70,27 +70,11 @@ impl Peer {
     }
 
     fn wait_for(&self, stamp: Time, timeout: Duration) -> Option<DetectionGrasps> {
-        let start = Instant::now();
-        while start.elapsed() < timeout {
-            match self.answers.take() {
-                Ok(Some((m, _))) if m.header.stamp == stamp => return Some(m),
-                Ok(Some(_)) => {}
-                _ => std::thread::sleep(Duration::from_micros(200)),
-            }
-        }
-        None
+        take_answer(&self.answers, timeout, |m| m.header.stamp == stamp)
     }
 
     fn poses_for(&self, stamp: Time, timeout: Duration) -> Option<PoseArray> {
-        let start = Instant::now();
-        while start.elapsed() < timeout {
-            match self.poses.take() {
-                Ok(Some((m, _))) if m.header.stamp == stamp => return Some(m),
-                Ok(Some(_)) => {}
-                _ => std::thread::sleep(Duration::from_micros(200)),
-            }
-        }
-        None
+        take_answer(&self.poses, timeout, |m| m.header.stamp == stamp)
     }
 
     /// Probes with one detection in `frame` until the node answers (discovery done both ways).

@@ -10,19 +10,10 @@ use std::time::Duration;
 
 use grasp_pose_gen::ros::args::parse_ros_args;
 use grasp_pose_gen::ros::msgs::*;
-use grasp_pose_gen::ros::node::dds_context;
-use ros2_client::qos::{Durability, History, WhenFull};
-use ros2_client::{Client, Context, Name, Node, NodeName, NodeOptions, QosProfile, ServiceMapping};
+use grasp_pose_gen::ros::node::{dds_context, service_qos};
+use ros2_client::{Client, Context, Name, Node, NodeName, NodeOptions, ServiceMapping};
 
 const CALL_TIMEOUT: Duration = Duration::from_secs(10);
-
-/// rclpy's default service QoS (`qos_profile_services_default`): reliable, volatile, keep last 10.
-fn service_qos() -> QosProfile {
-    QosProfile::publisher_default()
-        .reliability_reliable(WhenFull::DEFAULT)
-        .durability(Durability::Volatile)
-        .history(History::KeepLast { depth: 10 })
-}
 
 fn plain_node(context: &Context, name: &str) -> Node {
     let options = NodeOptions::new().enable_rosout(false).start_parameter_services(false);

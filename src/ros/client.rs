@@ -146,29 +146,12 @@ impl NodeClient {
 
     /// The answer for `stamp`, skipping others, or None after `timeout`.
     pub fn wait_for(&self, stamp: Time, timeout: Duration) -> Option<HandGraspArray> {
-        let start = Instant::now();
-        while start.elapsed() < timeout {
-            match self.hands.take() {
-                Ok(Some((m, _))) if m.header.stamp == stamp => return Some(m),
-                Ok(Some(_)) => {}
-                _ => std::thread::sleep(Duration::from_micros(200)),
-            }
-        }
-        None
+        take_answer(&self.hands, timeout, |m| m.header.stamp == stamp)
     }
 
     /// The MarkerArray drawn for `stamp`, skipping others, or None after `timeout` (or without markers).
     pub fn wait_for_markers(&self, stamp: Time, timeout: Duration) -> Option<MarkerArray> {
-        let markers = self.markers.as_ref()?;
-        let start = Instant::now();
-        while start.elapsed() < timeout {
-            match markers.take() {
-                Ok(Some((m, _))) if m.markers.first().is_some_and(|k| k.header.stamp == stamp) => return Some(m),
-                Ok(Some(_)) => {}
-                _ => std::thread::sleep(Duration::from_micros(200)),
-            }
-        }
-        None
+        take_answer(self.markers.as_ref()?, timeout, |m| m.markers.first().is_some_and(|k| k.header.stamp == stamp))
     }
 
     /// Sends `probe(stamp)` pairs at stamps 1 s, 2 s, ... until one is answered, so that discovery
@@ -186,6 +169,19 @@ impl NodeClient {
         }
         Err(ClientError::NoAnswer(PROBE_LIMIT))
     }
+}
+
+/// Takes samples of `sub` until one is `wanted` (the others are dropped), or None after `timeout`.
+pub fn take_answer<M: serde::de::DeserializeOwned + 'static>(sub: &Subscription<M>, timeout: Duration, wanted: impl Fn(&M) -> bool) -> Option<M> {
+    let start = Instant::now();
+    while start.elapsed() < timeout {
+        match sub.take() {
+            Ok(Some((m, _))) if wanted(&m) => return Some(m),
+            Ok(Some(_)) => {}
+            _ => std::thread::sleep(Duration::from_micros(200)),
+        }
+    }
+    None
 }
 
 /// Takes and counts every sample of a subscription on a thread of its own, as a visualiser or a

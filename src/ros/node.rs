@@ -344,7 +344,8 @@ fn tf_qos() -> (QosProfile, QosProfile) {
 }
 
 /// rclpy's default service QoS (`qos_profile_services_default`): reliable, volatile, keep last 10.
-fn service_qos() -> QosProfile {
+/// The node's generate_grasps server uses it, and so do the tests' clients.
+pub fn service_qos() -> QosProfile {
     QosProfile::publisher_default()
         .reliability(Reliability::Reliable { when_full: WhenFull::DEFAULT })
         .durability(Durability::Volatile)

@@ -10,6 +10,8 @@
     num_samples: 16
     # Draws per published grasp: num_samples k-medoids representatives of num_samples x oversample draws cover the ways of holding more evenly; 1 publishes the draws. (1 to 16)
     oversample: 2
+    # Threads that share the decoding and judging of each answer (the decoder thread and decode_threads - 1 workers that spin briefly between answers); the answer is the same, bit for bit, on any number. (1 to 64)
+    decode_threads: 2
     # Latents come from an RNG seeded by (seed, input stamp, sample index): the same input always gets the same answer. (0 to 9223372036854775807)
     seed: 0
     # Camera-frame convention of the input and output: opengl (x right, y up, z backwards, HO-3D's) or optical (ROS camera optical frame). (opengl | optical)

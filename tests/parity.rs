@@ -8,7 +8,6 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use grasp_pose_gen::model::kernels::Scratch;
-use grasp_pose_gen::model::pool::WorkerPool;
 use grasp_pose_gen::model_dir::import::read_checkpoint;
 use grasp_pose_gen::model::weights::{load_safetensors, HostTensor, NamedTensors};
 use grasp_pose_gen::model::{decoder_kernel, encoder_kernel};
@@ -54,8 +53,7 @@ fn the_kernel_reproduces_pytorch_on_both_checkpoints() {
         let mut decoded = Vec::new();
         decoder.forward(&hstack(z, c), rows, &mut scratch, &mut decoded);
         assert_close(&decoded, tensor(&r, "decoded"), &format!("{name}: decoded"));
-        let pool = WorkerPool::new(2);
-        decoder.forward_parallel(&hstack(z, c), rows, &pool, &mut scratch, &mut decoded);
+        decoder.forward(&hstack(z, c), rows, &mut Scratch::with_threads(2), &mut decoded);
         assert_close(&decoded, tensor(&r, "decoded"), &format!("{name}: decoded on 2 threads"));
 
         let encoder = encoder_kernel(&checkpoint.arch, &checkpoint.weights).unwrap();

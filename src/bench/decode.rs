@@ -12,7 +12,6 @@ use serde::Serialize;
 use crate::model::arch::{ArchSpec, DEFAULT_ARCH};
 use crate::model::kernels::peak::FmaPeak;
 use crate::model::kernels::{FastMlp, Scratch};
-use crate::model::pool::WorkerPool;
 use crate::model_dir::import::load_any;
 
 use super::report::MeasureError;
@@ -66,7 +65,6 @@ fn distinct_inputs(floats: usize) -> usize {
 
 /// p50/p99 of `decoder` at each batch size on `threads` threads (after 50 warm-up decodes).
 pub fn decode_figures(decoder: &FastMlp, arch: &ArchSpec, threads: usize, batches: &[usize], peak: Option<FmaPeak>) -> Vec<DecodeFigure> {
-    let pool = WorkerPool::new(threads);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     batches
         .iter()
@@ -75,10 +73,10 @@ pub fn decode_figures(decoder: &FastMlp, arch: &ArchSpec, threads: usize, batche
             // input repeated would keep its few active weights in cache, unlike a stream of requests.
             let width = batch * arch.decoder_input_dim();
             let inputs: Vec<Vec<f32>> = (0..distinct_inputs(width)).map(|_| (0..width).map(|_| StandardNormal.sample(&mut rng)).collect()).collect();
-            let mut scratch = Scratch::default();
+            let mut scratch = Scratch::with_threads(threads);
             let mut out = Vec::new();
             for input in inputs.iter().cycle().take(50) {
-                decoder.forward_parallel(input, batch, &pool, &mut scratch, &mut out);
+                decoder.forward(input, batch, &mut scratch, &mut out);
             }
             let mut times: Vec<f64> = inputs
                 .iter()
@@ -86,7 +84,7 @@ pub fn decode_figures(decoder: &FastMlp, arch: &ArchSpec, threads: usize, batche
                 .take(repetitions(batch))
                 .map(|input| {
                     let t0 = Instant::now();
-                    decoder.forward_parallel(input, batch, &pool, &mut scratch, &mut out);
+                    decoder.forward(input, batch, &mut scratch, &mut out);
                     t0.elapsed().as_secs_f64() * 1e6
                 })
                 .collect();

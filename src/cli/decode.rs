@@ -6,7 +6,6 @@ use anyhow::bail;
 
 use crate::model::arch::ArchSpec;
 use crate::model::kernels::Scratch;
-use crate::model::pool::WorkerPool;
 use crate::model_dir::import::load_any;
 use crate::model::weights::{load_safetensors, save_safetensors, HostTensor, NamedTensors};
 
@@ -36,9 +35,8 @@ pub fn run(args: DecodeArgs) -> anyhow::Result<()> {
     let inputs = load_safetensors(&args.input)?;
     let (rows, stacked) = decoder_input(&args.input, &inputs, &arch)?;
     let decoder = crate::model::decoder_kernel(&arch, &weights)?;
-    let pool = WorkerPool::new(args.threads);
     let mut decoded = Vec::new();
-    decoder.forward_parallel(&stacked, rows, &pool, &mut Scratch::default(), &mut decoded);
+    decoder.forward(&stacked, rows, &mut Scratch::with_threads(args.threads), &mut decoded);
     let mut out = NamedTensors::new();
     out.insert("decoded".into(), HostTensor::new(vec![rows, arch.hand_dim], decoded));
     save_safetensors(&out, &args.output)?;

@@ -7,6 +7,8 @@
 //! the output frame, is turned into it. A rigid map changes no distance, so the quality figures and
 //! the scores are those of the output frame as well.
 
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use super::detections::DetectionBatch;
@@ -17,6 +19,7 @@ use crate::geometry::{opengl_from_optical, transform_hand, RigidTransform};
 use crate::gripper::{gripper_grasp, GripperParams};
 use crate::layout::{MANO_BETAS_DIM, NUM_CORNERS, NUM_JOINTS};
 use crate::model::kernels::Scratch;
+use crate::model::pool::WorkerPool;
 use crate::quality::ranking::{select, select_in_cone, ApproachCone};
 use crate::quality::{judge, scores, GraspQuality, JudgedGrasp, QualityError};
 use crate::sampler::{effective_oversample, keep_representatives, GraspModel, HandSample, ObjectCondition};
@@ -161,10 +164,7 @@ pub fn answer_objects(model: &GraspModel, settings: &AnswerSettings, req: &Reque
     let decoded = Instant::now();
     let output_from_gl = output_from_model_frame(settings.convention, placement);
     let cone_gl = settings.cone.map(|c| ApproachCone { direction: output_from_gl.rotation.inverse() * c.direction, ..c });
-    let mut chosen = Vec::with_capacity(req.objects.len());
-    for (draws, cond) in draws.into_iter().zip(&conds) {
-        chosen.push(choose(model, settings, draws, cond, cone_gl.as_ref())?);
-    }
+    let chosen = choose_each(model, settings, draws, &conds, cone_gl.as_ref(), scratch.pool())?;
     let judged = Instant::now();
     let header = Header { stamp: req.header.stamp, frame_id: placement.frame_id.clone() };
     let to_output = |p: Point| match &placement.output_from_input {
@@ -182,10 +182,32 @@ pub fn answer_objects(model: &GraspModel, settings: &AnswerSettings, req: &Reque
 }
 
 /// An object's selected grasps, still in the model's frame, and why fewer than asked.
+#[derive(Default)]
 struct Choice {
     grasps: Vec<(u32, JudgedGrasp)>,
     notes: Vec<String>,
     cone_short: bool,
+}
+
+/// [`choose`] for every object. With a pool the objects are shared between its threads: each
+/// object's choice depends on its own draws alone, so the answer is the same on any number.
+fn choose_each(model: &GraspModel, settings: &AnswerSettings, draws: Vec<Vec<HandSample>>, conds: &[Vec<f32>], cone: Option<&ApproachCone>, pool: Option<&WorkerPool>) -> Result<Vec<Choice>, QualityError> {
+    let Some(pool) = pool.filter(|_| draws.len() > 1) else {
+        return draws.into_iter().zip(conds).map(|(draws, cond)| choose(model, settings, draws, cond, cone)).collect();
+    };
+    // each thread claims the next object until none is left (a late worker leaves its share to the caller)
+    let slots: Vec<Mutex<Result<Choice, QualityError>>> = draws.iter().map(|_| Mutex::new(Ok(Choice::default()))).collect();
+    let draws: Vec<Mutex<Vec<HandSample>>> = draws.into_iter().map(Mutex::new).collect();
+    let next = AtomicUsize::new(0);
+    pool.share(&|_| loop {
+        let i = next.fetch_add(1, Ordering::Relaxed);
+        if i >= slots.len() {
+            return;
+        }
+        let taken = std::mem::take(&mut *draws[i].lock().unwrap_or_else(|e| e.into_inner()));
+        *slots[i].lock().unwrap_or_else(|e| e.into_inner()) = choose(model, settings, taken, &conds[i], cone);
+    });
+    slots.into_iter().map(|slot| slot.into_inner().unwrap_or_else(|e| e.into_inner())).collect()
 }
 
 /// Judges an object's draws and picks those to publish: without a cone, `k` representatives

@@ -243,10 +243,10 @@ async fn serve(setup: &NodeSetup, model: GraspModel, shutdown: impl Future<Outpu
     let throttle = MarkerThrottle::new(p.markers_max_rate);
     let mut intake = Intake::new(setup, settings, Arc::clone(&queue), Arc::clone(&stats), responses.clone(), model.model_id());
     let worker = {
-        let (queue, stats) = (Arc::clone(&queue), Arc::clone(&stats));
+        let (queue, stats, decode_threads) = (Arc::clone(&queue), Arc::clone(&stats), p.decode_threads);
         std::thread::Builder::new()
             .name("grasp_decoder".into())
-            .spawn(move || decode_worker(model, throttle, queue, outputs, responses, stats))
+            .spawn(move || decode_worker(model, Scratch::with_threads(decode_threads), throttle, queue, outputs, responses, stats))
             .context("cannot start the decoder thread")?
     };
 
@@ -387,7 +387,7 @@ fn announce(setup: &NodeSetup, model: &GraspModel) {
     let p = &setup.params;
     let pairing = if p.sync_slop > 0.0 { format!("stamps within {} s", p.sync_slop) } else { "exact stamps".into() };
     info!(
-        "{} on domain {}: model {} ({}, latent {}, latents from {}, {} kernel) from {}; {} samples per input, seed {}, {} convention",
+        "{} on domain {}: model {} ({}, latent {}, latents from {}, {} kernel on {} threads) from {}; {} samples per input, seed {}, {} convention",
         setup.node_fqn(),
         setup.domain_id,
         model.model_id(),
@@ -395,6 +395,7 @@ fn announce(setup: &NodeSetup, model: &GraspModel) {
         model.latent_dim(),
         model.latent_source(),
         model.kernel_name(),
+        p.decode_threads,
         p.model_path.display(),
         p.num_samples,
         p.seed,
@@ -439,8 +440,7 @@ struct Outputs {
     tcp_offset: f64,
 }
 
-fn decode_worker(model: GraspModel, mut throttle: MarkerThrottle, queue: Arc<JobQueue>, out: Outputs, responses: Responses, stats: SharedStats) {
-    let mut scratch = Scratch::default();
+fn decode_worker(model: GraspModel, mut scratch: Scratch, mut throttle: MarkerThrottle, queue: Arc<JobQueue>, out: Outputs, responses: Responses, stats: SharedStats) {
     let mut warnings = WarnLimiter::new(WARN_INTERVAL);
     while let Some(job) = queue.pop() {
         let Job { request, placement, settings, reply } = job;

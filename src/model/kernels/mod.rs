@@ -16,8 +16,9 @@
 //!   in L1 while the rows pass over it (see each file).
 //! - Large batches run the whole network on chunks of [`CHUNK_ROWS`] rows, so a chunk's activations
 //!   stay in the core's caches while the weights stream past.
-//! - With a [`WorkerPool`] of several threads, a large batch is split by rows (no synchronisation);
-//!   a small one has each layer's panels split between threads, with a spin barrier between layers.
+//! - With a [`WorkerPool`] of several threads ([`Scratch::with_threads`]), a large batch is split
+//!   by rows at tile boundaries (no synchronisation); a small one has each layer's panels split
+//!   between threads, with a spin barrier between layers. Neither changes a single sum.
 //!   Each core then reads only its share of the weights, and that share stays in its own L2 between
 //!   calls.
 //!
@@ -30,6 +31,7 @@
 //! [`KERNEL_ENV`] names ([`Isa::from_env`]), so one binary runs on any x86_64 (and elsewhere).
 
 use std::cell::RefCell;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 mod active;
 #[cfg(target_arch = "x86_64")]
@@ -53,7 +55,7 @@ pub const PANEL: usize = 64;
 /// Rows of a batch that go through the whole network together (a multiple of every tile height).
 pub const CHUNK_ROWS: usize = 96;
 /// Batches up to this many rows split each layer's columns between threads; larger ones split rows.
-pub const COLUMN_SPLIT_MAX_ROWS: usize = 48;
+pub const COLUMN_SPLIT_MAX_ROWS: usize = 4;
 /// The environment variable that picks the serving kernel: `avx512`, `avx2` or `portable`; unset or
 /// empty, the best this CPU supports.
 pub const KERNEL_ENV: &str = "GRASP_POSE_GEN_KERNEL";
@@ -207,19 +209,39 @@ struct Buffers {
     b: AlignedBuf,
 }
 
-/// Reusable buffers, so that serving allocates nothing per call (after the first call of a size).
+/// What one caller brings to its decodes: activation buffers it reuses, so that serving allocates
+/// nothing per call (after the first call of a size), and, made [`with_threads`](Self::with_threads),
+/// worker threads that share each decode. The result does not depend on how many threads share it,
+/// bit for bit: they split rows at tile boundaries or columns by panels, never a sum.
 #[derive(Debug, Default)]
 pub struct Scratch {
-    threads: Vec<Buffers>,
+    buffers: Vec<Buffers>,
+    pool: Option<WorkerPool>,
 }
 
 impl Scratch {
-    fn for_threads(&mut self, n: usize) -> &mut [Buffers] {
-        if self.threads.len() < n {
-            self.threads.resize_with(n, Buffers::default);
-        }
-        &mut self.threads[..n]
+    /// Scratch whose decodes run on `threads` threads: the caller's and `threads - 1` workers
+    /// (0 or 1: the caller's alone).
+    pub fn with_threads(threads: usize) -> Scratch {
+        Scratch { buffers: Vec::new(), pool: (threads > 1).then(|| WorkerPool::new(threads)) }
     }
+
+    /// The threads each decode runs on.
+    pub fn threads(&self) -> usize {
+        self.pool.as_ref().map_or(1, WorkerPool::threads)
+    }
+
+    /// The worker threads, for other work of the same caller that splits as a decode does.
+    pub fn pool(&self) -> Option<&WorkerPool> {
+        self.pool.as_ref()
+    }
+}
+
+fn buffers_for(buffers: &mut Vec<Buffers>, n: usize) -> &mut [Buffers] {
+    if buffers.len() < n {
+        buffers.resize_with(n, Buffers::default);
+    }
+    &mut buffers[..n]
 }
 
 impl FastMlp {
@@ -264,27 +286,17 @@ impl FastMlp {
         self.layers.iter().map(PackedLinear::padded_outputs).max().unwrap()
     }
 
-    /// Runs `batch` row-major input rows on this thread; writes `batch * output_dim` values to `out`.
+    /// Runs `batch` row-major input rows, on the threads of `scratch`; writes `batch * output_dim`
+    /// values to `out`.
     pub fn forward(&self, input: &[f32], batch: usize, scratch: &mut Scratch, out: &mut Vec<f32>) {
         assert_eq!(input.len(), batch * self.input_dim(), "input is not batch x input_dim");
         out.clear();
         out.resize(batch * self.output_dim(), 0.0);
-        self.forward_rows(input, batch, &mut scratch.for_threads(1)[0], out);
-    }
-
-    /// As [`forward`](Self::forward), on the threads of `pool`. Results agree with one thread to
-    /// rounding: a row that ends up alone in a tile is summed in two interleaved halves.
-    pub fn forward_parallel(&self, input: &[f32], batch: usize, pool: &WorkerPool, scratch: &mut Scratch, out: &mut Vec<f32>) {
-        assert_eq!(input.len(), batch * self.input_dim(), "input is not batch x input_dim");
-        if pool.threads() == 1 || batch == 0 {
-            return self.forward(input, batch, scratch, out);
-        }
-        out.clear();
-        out.resize(batch * self.output_dim(), 0.0);
-        if batch <= COLUMN_SPLIT_MAX_ROWS {
-            self.forward_split_columns(input, batch, pool, scratch, out);
-        } else {
-            self.forward_split_rows(input, batch, pool, scratch, out);
+        let Scratch { buffers, pool } = scratch;
+        match pool {
+            Some(pool) if batch > 0 && batch <= COLUMN_SPLIT_MAX_ROWS => self.forward_split_columns(input, batch, pool, buffers, out),
+            Some(pool) if batch > 0 => self.forward_pieces(input, batch, pool, buffers, out),
+            _ => self.forward_rows(input, batch, &mut buffers_for(buffers, 1)[0], out),
         }
     }
 
@@ -310,10 +322,10 @@ impl FastMlp {
 
     /// Small batch: every thread computes its share of each layer's panels, then waits for the
     /// others before the next layer reads the full activations.
-    fn forward_split_columns(&self, input: &[f32], rows: usize, pool: &WorkerPool, scratch: &mut Scratch, out: &mut [f32]) {
+    fn forward_split_columns(&self, input: &[f32], rows: usize, pool: &WorkerPool, buffers: &mut Vec<Buffers>, out: &mut [f32]) {
         let threads = pool.threads();
         let widest = self.widest_padded();
-        let bufs = &mut scratch.for_threads(1)[0];
+        let bufs = &mut buffers_for(buffers, 1)[0];
         bufs.a.ensure(rows * widest);
         bufs.b.ensure(rows * widest);
         let buffers = [SharedPtr(bufs.a.as_mut_slice().as_mut_ptr()), SharedPtr(bufs.b.as_mut_slice().as_mut_ptr())];
@@ -339,20 +351,26 @@ impl FastMlp {
         copy_rows(result, last.padded_outputs(), out, last.outputs);
     }
 
-    /// Large batch: each thread runs the whole network on its own contiguous rows.
-    fn forward_split_rows(&self, input: &[f32], rows: usize, pool: &WorkerPool, scratch: &mut Scratch, out: &mut [f32]) {
-        let threads = pool.threads();
+    /// Larger batch: the rows are cut into pieces that the threads claim one at a time and run
+    /// through the whole network, so a thread that is late (asleep, or not scheduled) leaves its
+    /// pieces to the others instead of holding them up ([`WorkerPool::share`]). Pieces start at
+    /// multiples of the tile height, so every row sits in the tile it has on one thread (chunks
+    /// are whole tiles too) and is summed exactly as there.
+    fn forward_pieces(&self, input: &[f32], rows: usize, pool: &WorkerPool, buffers: &mut Vec<Buffers>, out: &mut [f32]) {
         let (inputs, outputs) = (self.input_dim(), self.output_dim());
-        let bufs = scratch.for_threads(threads);
-        let bufs_ptr = SharedPtr(bufs.as_mut_ptr());
+        let piece = piece_rows(rows, pool.threads(), self.isa.tile_rows());
+        let pieces = rows.div_ceil(piece);
+        let next = AtomicUsize::new(0);
+        let bufs_ptr = SharedPtr(buffers_for(buffers, pool.threads()).as_mut_ptr());
         let out_ptr = SharedPtr(out.as_mut_ptr());
-        let job = |t: usize| {
-            let range = share(rows, threads, t);
-            if range.is_empty() {
+        let job = |t: usize| loop {
+            let p = next.fetch_add(1, Ordering::Relaxed);
+            if p >= pieces {
                 return;
             }
-            // SAFETY: thread t alone uses bufs[t] and output rows `range`; ranges are disjoint and
-            // `out` holds rows x outputs floats.
+            let range = p * piece..((p + 1) * piece).min(rows);
+            // SAFETY: thread t alone uses bufs[t]; each piece is claimed by one thread, pieces are
+            // disjoint, and `out` holds rows x outputs floats.
             let (mine, out_rows) = unsafe {
                 let mine = &mut *bufs_ptr.get().add(t);
                 let out_rows = std::slice::from_raw_parts_mut(out_ptr.get().add(range.start * outputs), range.len() * outputs);
@@ -360,14 +378,23 @@ impl FastMlp {
             };
             self.forward_rows(&input[range.start * inputs..range.end * inputs], range.len(), mine, out_rows);
         };
-        pool.run(&job);
+        pool.share(&job);
     }
+}
+
+/// Rows of each piece of a shared decode: one piece a thread for small batches (each piece then
+/// streams the weights once), four a thread for large ones (a thread that falls behind is made up
+/// for), rounded up to whole tiles.
+fn piece_rows(rows: usize, threads: usize, tile: usize) -> usize {
+    let pieces = if rows <= CHUNK_ROWS { threads } else { 4 * threads };
+    rows.div_ceil(pieces).div_ceil(tile) * tile
 }
 
 /// The `t`-th of `parts` near-equal contiguous shares of `0..n`.
 fn share(n: usize, parts: usize, t: usize) -> std::ops::Range<usize> {
     (n * t / parts)..(n * (t + 1) / parts)
 }
+
 
 fn copy_rows(src: &[f32], src_stride: usize, dst: &mut [f32], width: usize) {
     for (d, s) in dst.chunks_exact_mut(width).zip(src.chunks(src_stride)) {

@@ -128,24 +128,33 @@ fn the_fma_kernels_sum_each_output_as_one_fused_chain_bit_for_bit() {
 }
 
 #[test]
-fn threads_agree_with_one_thread() {
+fn threads_agree_with_one_thread_bit_for_bit() {
     let linears = random_mlp(SHAPES[0], 9);
     for isa in supported_isas() {
         let mlp = FastMlp::new(&linears).with_isa(isa);
         for threads in [2, 3] {
-            let pool = WorkerPool::new(threads);
-            let mut scratch = Scratch::default();
-            for batch in [1, 3, 16, COLUMN_SPLIT_MAX_ROWS, COLUMN_SPLIT_MAX_ROWS + 1, 200, 1024] {
+            let mut scratch = Scratch::with_threads(threads);
+            assert_eq!(scratch.threads(), threads);
+            // every batch to past two chunks (row splits landing on every tile offset), then large
+            for batch in (1..=2 * CHUNK_ROWS + 7).chain([1024]) {
                 let input = sparse_input(batch * 94, 94, 100 + batch as u64);
                 let (mut one, mut many) = (Vec::new(), Vec::new());
                 mlp.forward(&input, batch, &mut Scratch::default(), &mut one);
-                mlp.forward_parallel(&input, batch, &pool, &mut scratch, &mut many);
-                let what = format!("{} on {threads} threads, batch {batch}", isa.name());
-                // threads split rows or columns, never a sum, so only lone AVX-512 rows may differ
-                match isa {
-                    Isa::Avx512 => assert_close(&many, &one, &what),
-                    _ => assert_eq!(many, one, "{what}"),
-                }
+                mlp.forward(&input, batch, &mut scratch, &mut many);
+                assert_eq!(many, one, "{} on {threads} threads, batch {batch}", isa.name());
+            }
+        }
+    }
+}
+
+#[test]
+fn pieces_are_whole_tiles_and_cover_the_batch() {
+    for rows in 1..400 {
+        for threads in 2..5 {
+            for tile in [1, 3, 6] {
+                let piece = piece_rows(rows, threads, tile);
+                assert!(piece > 0 && piece % tile == 0, "{rows} rows, {threads} threads, tile {tile}");
+                assert!(rows.div_ceil(piece) <= 4 * threads);
             }
         }
     }

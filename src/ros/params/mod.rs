@@ -130,6 +130,7 @@ macro_rules! node_parameters {
 pub const MAX_NUM_SAMPLES: i64 = 1024;
 const MAX_QUEUE: i64 = 100_000;
 const MAX_OVERSAMPLE: i64 = 16;
+const MAX_DECODE_THREADS: i64 = 64;
 const MAX_REFINE_STEPS: i64 = 1000;
 const NON_NEGATIVE: Rule = Rule::Number { min: 0.0, exclusive: false };
 const POSITIVE: Rule = Rule::Number { min: 0.0, exclusive: true };
@@ -141,6 +142,8 @@ node_parameters! {
     num_samples: usize = 16, Rule::Integer { min: 1, max: MAX_NUM_SAMPLES };
     /// Draws per published grasp: num_samples k-medoids representatives of num_samples x oversample draws cover the ways of holding more evenly; 1 publishes the draws.
     oversample: usize = DEFAULT_OVERSAMPLE, Rule::Integer { min: 1, max: MAX_OVERSAMPLE };
+    /// Threads that share the decoding and judging of each answer (the decoder thread and decode_threads - 1 workers that spin briefly between answers); the answer is the same, bit for bit, on any number.
+    decode_threads: usize = 2, Rule::Integer { min: 1, max: MAX_DECODE_THREADS };
     /// Latents come from an RNG seeded by (seed, input stamp, sample index): the same input always gets the same answer.
     seed: u64 = 0, Rule::Integer { min: 0, max: i64::MAX };
     /// Camera-frame convention of the input and output: opengl (x right, y up, z backwards, HO-3D's) or optical (ROS camera optical frame).

@@ -133,7 +133,7 @@ impl WorkerPool {
     }
 
     /// Runs `job(t)` for every thread `t` of the pool (the caller runs `t = 0`) and returns when all
-    /// have finished: for jobs whose threads wait for each other (a barrier between layers).
+    /// have finished: for jobs that need every thread (each does its own share).
     pub fn run(&self, job: &Job<'_>) {
         self.dispatch(job, Attendance::Everyone);
     }
@@ -264,38 +264,6 @@ impl Drop for WorkerPool {
     }
 }
 
-
-/// A barrier for the threads of one [`WorkerPool::run`] job that spins: between layers of a decode the wait is microseconds, far less than a
-/// futex round trip. It yields after a while in case the machine is oversubscribed.
-pub(crate) struct SpinBarrier {
-    parties: usize,
-    arrived: AtomicUsize,
-    generation: AtomicUsize,
-}
-
-impl SpinBarrier {
-    pub(crate) fn new(parties: usize) -> Self {
-        Self { parties, arrived: AtomicUsize::new(0), generation: AtomicUsize::new(0) }
-    }
-
-    pub(crate) fn wait(&self) {
-        let generation = self.generation.load(Ordering::Acquire);
-        if self.arrived.fetch_add(1, Ordering::AcqRel) + 1 == self.parties {
-            self.arrived.store(0, Ordering::Relaxed);
-            self.generation.fetch_add(1, Ordering::Release);
-            return;
-        }
-        let mut spins = 0u32;
-        while self.generation.load(Ordering::Acquire) == generation {
-            spins = spins.saturating_add(1);
-            if spins < 1 << 16 {
-                std::hint::spin_loop();
-            } else {
-                std::thread::yield_now();
-            }
-        }
-    }
-}
 
 #[cfg(test)]
 mod tests {

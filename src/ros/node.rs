@@ -440,11 +440,15 @@ struct Outputs {
     tcp_offset: f64,
 }
 
-fn decode_worker(model: GraspModel, mut scratch: Scratch, mut throttle: MarkerThrottle, queue: Arc<JobQueue>, out: Outputs, responses: Responses, stats: SharedStats) {
+fn decode_worker(model: GraspModel, mut shared: Scratch, mut throttle: MarkerThrottle, queue: Arc<JobQueue>, out: Outputs, responses: Responses, stats: SharedStats) {
     let mut warnings = WarnLimiter::new(WARN_INTERVAL);
+    let mut solo = Scratch::default();
     while let Some(job) = queue.pop() {
         let Job { request, placement, settings, reply } = job;
-        let answered = match answer_objects(&model, &settings, &request, &placement, &mut scratch) {
+        // With inputs waiting, an answer on one thread: sharing one costs more CPU in all (both
+        // cores stream the weights), and the other core is needed by DDS. The answer is the same.
+        let scratch = if queue.is_empty() { &mut shared } else { &mut solo };
+        let answered = match answer_objects(&model, &settings, &request, &placement, scratch) {
             Ok(a) => a,
             Err(e) => {
                 // the settings were checked at start-up or with the request: this is a bug

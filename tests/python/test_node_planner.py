@@ -207,8 +207,8 @@ def test_a_missing_transform_is_counted_and_named(start_node, planner_factory, h
 
 def test_the_service_answers_a_good_request_and_refuses_a_bad_one(start_node, planner_factory, ho3d_mini_frames):
     """From rclpy (Fast DDS) with answers that fit one datagram: one detection, one grasp. A larger
-    response is fragmented by RustDDS and Fast DDS does not hand it to the rclpy client (README,
-    "Use it on a robot"); Rust clients get every size (tests/detections_dds.rs)."""
+    one is lost on the way (test_a_fragmented_service_response_reaches_rclpy); Rust clients get
+    every size (tests/detections_dds.rs)."""
     from grasp_pose_msgs.srv import GenerateGrasps
     frames = [ho3d_mini_frames[30]]
     node, planner = _connect(start_node, planner_factory, {"num_samples": 1})
@@ -246,3 +246,20 @@ def test_the_service_answers_a_good_request_and_refuses_a_bad_one(start_node, pl
     again = planner.call(request, ANSWER_TIMEOUT_S)
     assert again is not None and again.success
     assert node.alive()
+
+
+@pytest.mark.xfail(strict=True, reason="RustDDS 0.15.1 writes a stray Option tag byte before the inline QoS of "
+                   "DATA_FRAG submessages (src/messages/submessages/data_frag.rs, write_value(&self.inline_qos)); "
+                   "that inline QoS names the request answered, and Fast DDS drops the response. Strict: once a "
+                   "RustDDS release fixes it, this passes and the xfail (and the README's known limit) must go.")
+def test_a_fragmented_service_response_reaches_rclpy(start_node, planner_factory, ho3d_mini_frames):
+    """Three detections of K grasps: a response of several datagrams."""
+    from grasp_pose_msgs.srv import GenerateGrasps
+    node, planner = _connect(start_node, planner_factory, {})
+    assert planner.service.wait_for_service(timeout_sec=CONNECT_TIMEOUT_S), "no generate_grasps service"
+    time.sleep(2.0)  # the node's response writer matches rclpy's reader after the request side
+    request = GenerateGrasps.Request(detections=_detections(ho3d_mini_frames[30:33], 41_000_000_000), num_samples=0)
+    response = planner.call(request, ANSWER_TIMEOUT_S)
+    assert node.alive()
+    assert response is not None, "the response never reached the rclpy client"
+    assert response.success and [len(o.grasps) for o in response.grasps.objects] == [K, K, K]

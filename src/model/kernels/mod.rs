@@ -17,8 +17,9 @@
 //! - Large batches run the whole network on chunks of [`CHUNK_ROWS`] rows, so a chunk's activations
 //!   stay in the core's caches while the weights stream past.
 //! - With a [`WorkerPool`] of several threads ([`Scratch::with_threads`]), a large batch is split
-//!   by rows at tile boundaries (no synchronisation); a small one has each layer's panels split
-//!   between threads, with a spin barrier between layers. Neither changes a single sum.
+//!   into pieces of rows at tile boundaries; a small one has each layer's panels split between
+//!   threads, which wait for a layer to be complete before the next. Threads claim their work
+//!   piece by piece, so one that is late holds nothing up; neither split changes a single sum.
 //!   Each core then reads only its share of the weights, and that share stays in its own L2 between
 //!   calls.
 //!
@@ -47,7 +48,7 @@ mod tests;
 use active::ActiveInputs;
 use packing::{AlignedBuf, LayerIo, PackedLinear};
 
-use super::pool::{SpinBarrier, WorkerPool};
+use super::pool::WorkerPool;
 use super::weights::HostTensor;
 
 /// Output columns per packed weight panel: four AVX-512 vectors, eight AVX2 ones.
@@ -55,7 +56,10 @@ pub const PANEL: usize = 64;
 /// Rows of a batch that go through the whole network together (a multiple of every tile height).
 pub const CHUNK_ROWS: usize = 96;
 /// Batches up to this many rows split each layer's columns between threads; larger ones split rows.
-pub const COLUMN_SPLIT_MAX_ROWS: usize = 4;
+pub const COLUMN_SPLIT_MAX_ROWS: usize = 48;
+/// Groups of panels each layer of a column split is cut into, per thread: more than one, so that a
+/// thread that is late or slow leaves some to the others.
+const PANEL_GROUPS_PER_THREAD: usize = 2;
 /// The environment variable that picks the serving kernel: `avx512`, `avx2` or `portable`; unset or
 /// empty, the best this CPU supports.
 pub const KERNEL_ENV: &str = "GRASP_POSE_GEN_KERNEL";
@@ -320,32 +324,45 @@ impl FastMlp {
         }
     }
 
-    /// Small batch: every thread computes its share of each layer's panels, then waits for the
-    /// others before the next layer reads the full activations.
+    /// Small batch: the threads claim each layer's panels a few at a time, and wait for the layer
+    /// to be complete before the next reads it. A late thread finds the panels claimed and passes
+    /// through ([`WorkerPool::share`]); no one waits for a thread to arrive, only for panels
+    /// being computed.
     fn forward_split_columns(&self, input: &[f32], rows: usize, pool: &WorkerPool, buffers: &mut Vec<Buffers>, out: &mut [f32]) {
-        let threads = pool.threads();
         let widest = self.widest_padded();
         let bufs = &mut buffers_for(buffers, 1)[0];
         bufs.a.ensure(rows * widest);
         bufs.b.ensure(rows * widest);
         let buffers = [SharedPtr(bufs.a.as_mut_slice().as_mut_ptr()), SharedPtr(bufs.b.as_mut_slice().as_mut_ptr())];
         let input_ptr = SharedPtr(input.as_ptr() as *mut f32);
-        let barrier = SpinBarrier::new(threads);
-        let job = |t: usize| {
+        let groups: Vec<usize> = self.layers.iter().map(|l| l.panels.min(PANEL_GROUPS_PER_THREAD * pool.threads())).collect();
+        let claimed: Vec<AtomicUsize> = self.layers.iter().map(|_| AtomicUsize::new(0)).collect();
+        let done: Vec<AtomicUsize> = self.layers.iter().map(|_| AtomicUsize::new(0)).collect();
+        let job = |_: usize| {
             let mut lda = self.input_dim();
             let mut src = input_ptr;
             for (l, layer) in self.layers.iter().enumerate() {
                 let dst = buffers[l % 2];
                 let io = LayerIo { a: src.get(), lda, rows, c: dst.get(), ldc: layer.padded_outputs() };
-                // SAFETY: both buffers hold rows x widest floats (aligned, row strides multiples of
-                // 64); threads write disjoint panels of `dst` and only read `src`, which the barrier
-                // of the previous layer made complete and which nobody writes during this layer.
-                unsafe { run_panels(self.isa, layer, io, share(layer.panels, threads, t)) };
-                barrier.wait();
+                loop {
+                    let g = claimed[l].fetch_add(1, Ordering::Relaxed);
+                    if g >= groups[l] {
+                        break;
+                    }
+                    // SAFETY: both buffers hold rows x widest floats (aligned, row strides multiples
+                    // of 64); each group of panels of `dst` is claimed by one thread, and `src` is
+                    // complete (its layer's groups are all done) and written by no one meanwhile:
+                    // the layer after this one writes it only once this one is complete.
+                    unsafe { run_panels(self.isa, layer, io, share(layer.panels, groups[l], g)) };
+                    done[l].fetch_add(1, Ordering::Release);
+                }
+                while done[l].load(Ordering::Acquire) < groups[l] {
+                    std::hint::spin_loop();
+                }
                 (src, lda) = (dst, layer.padded_outputs());
             }
         };
-        pool.run(&job);
+        pool.share(&job);
         let last = self.layers.last().unwrap();
         let result = if self.layers.len() % 2 == 1 { bufs.a.as_slice() } else { bufs.b.as_slice() };
         copy_rows(result, last.padded_outputs(), out, last.outputs);

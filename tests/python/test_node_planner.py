@@ -248,6 +248,42 @@ def test_the_service_answers_a_good_request_and_refuses_a_bad_one(start_node, pl
     assert node.alive()
 
 
+def test_several_rclpy_clients_call_the_service_at_once(start_node, planner_factory, ros_context, ho3d_mini_frames):
+    """Three clients, each with requests of its own seeds, all in flight together: every response
+    comes to the client that asked, and equals the response to the same request asked alone."""
+    from concurrent.futures import ThreadPoolExecutor
+    from grasp_harness.planner import PlannerClient
+    from grasp_pose_msgs.srv import GenerateGrasps
+    frames = [ho3d_mini_frames[31]]
+    node, first = _connect(start_node, planner_factory, {"num_samples": 1})
+    clients = [first] + [PlannerClient(ros_context, node_name=f"planner_client_{i}") for i in (1, 2)]
+    try:
+        for c in clients:
+            assert c.service.wait_for_service(timeout_sec=CONNECT_TIMEOUT_S), "no generate_grasps service"
+        time.sleep(2.0)  # each client's response reader is matched a little after its request writer
+
+        def request(seed: int) -> GenerateGrasps.Request:
+            return GenerateGrasps.Request(detections=_detections(frames, 42_000_000_000), use_seed=True, seed=seed)
+
+        alone = {seed: first.call(request(seed), ANSWER_TIMEOUT_S) for seed in range(6)}
+        assert all(r is not None and r.success for r in alone.values()), "a request asked alone got no answer"
+
+        def ask(index: int) -> list[tuple[int, object]]:
+            seeds = [index, index + 3, index, index + 3]  # client i asks seeds i and i + 3, twice each
+            return [(seed, clients[index].call(request(seed), ANSWER_TIMEOUT_S)) for seed in seeds]
+
+        with ThreadPoolExecutor(len(clients)) as pool:
+            answers = [a for per_client in pool.map(ask, range(3)) for a in per_client]
+        assert len(answers) == 12
+        for seed, response in answers:
+            assert response is not None and response.success, f"seed {seed}: no answer"
+            np.testing.assert_array_equal(_joints(response.grasps.objects[0])[0], _joints(alone[seed].grasps.objects[0])[0])
+        assert node.alive()
+    finally:
+        for c in clients[1:]:
+            c.close()
+
+
 @pytest.mark.xfail(strict=True, reason="RustDDS 0.15.1 writes a stray Option tag byte before the inline QoS of "
                    "DATA_FRAG submessages (src/messages/submessages/data_frag.rs, write_value(&self.inline_qos)); "
                    "that inline QoS names the request answered, and Fast DDS drops the response. Strict: once a "

@@ -45,6 +45,8 @@ enum Attendance {
 struct Gate(AtomicU64);
 
 const GATE_CLOSED: u64 = 1 << 31;
+/// Job numbers wrap at 32 bits, the gate's share of its word.
+const EPOCH_MASK: u64 = u32::MAX as u64;
 const GATE_INSIDE: u64 = GATE_CLOSED - 1;
 
 impl Gate {
@@ -155,7 +157,8 @@ impl WorkerPool {
         // SAFETY: the previous job's gate was closed with no worker inside, so none reads `job`.
         unsafe { *shared.job.get() = Some((erased, attendance)) };
         shared.finished.store(0, Ordering::Relaxed);
-        let epoch = shared.epoch.load(Ordering::Relaxed) + 1;
+        // numbers of 32 bits, as the gate holds them, wrapping
+        let epoch = shared.epoch.load(Ordering::Relaxed).wrapping_add(1) & EPOCH_MASK;
         shared.gate.open(epoch);
         shared.epoch.store(epoch, Ordering::SeqCst);
         for (w, handle) in self.workers.iter().enumerate() {

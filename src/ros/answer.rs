@@ -182,7 +182,6 @@ pub fn answer_objects(model: &GraspModel, settings: &AnswerSettings, req: &Reque
 }
 
 /// An object's selected grasps, still in the model's frame, and why fewer than asked.
-#[derive(Default)]
 struct Choice {
     grasps: Vec<(u32, JudgedGrasp)>,
     notes: Vec<String>,
@@ -196,7 +195,7 @@ fn choose_each(model: &GraspModel, settings: &AnswerSettings, draws: Vec<Vec<Han
         return draws.into_iter().zip(conds).map(|(draws, cond)| choose(model, settings, draws, cond, cone)).collect();
     };
     // each thread claims the next object until none is left (a late worker leaves its share to the caller)
-    let slots: Vec<Mutex<Result<Choice, QualityError>>> = draws.iter().map(|_| Mutex::new(Ok(Choice::default()))).collect();
+    let slots: Vec<Mutex<Option<Result<Choice, QualityError>>>> = draws.iter().map(|_| Mutex::new(None)).collect();
     let draws: Vec<Mutex<Vec<HandSample>>> = draws.into_iter().map(Mutex::new).collect();
     let next = AtomicUsize::new(0);
     pool.share(&|_| loop {
@@ -205,9 +204,12 @@ fn choose_each(model: &GraspModel, settings: &AnswerSettings, draws: Vec<Vec<Han
             return;
         }
         let taken = std::mem::take(&mut *draws[i].lock().unwrap_or_else(|e| e.into_inner()));
-        *slots[i].lock().unwrap_or_else(|e| e.into_inner()) = choose(model, settings, taken, &conds[i], cone);
+        *slots[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(choose(model, settings, taken, &conds[i], cone));
     });
-    slots.into_iter().map(|slot| slot.into_inner().unwrap_or_else(|e| e.into_inner())).collect()
+    slots
+        .into_iter()
+        .map(|slot| slot.into_inner().unwrap_or_else(|e| e.into_inner()).expect("the caller's own thread claims every object left"))
+        .collect()
 }
 
 /// Judges an object's draws and picks those to publish: without a cone, `k` representatives

@@ -412,7 +412,6 @@ fn share(n: usize, parts: usize, t: usize) -> std::ops::Range<usize> {
     (n * t / parts)..(n * (t + 1) / parts)
 }
 
-
 fn copy_rows(src: &[f32], src_stride: usize, dst: &mut [f32], width: usize) {
     for (d, s) in dst.chunks_exact_mut(width).zip(src.chunks(src_stride)) {
         d.copy_from_slice(&s[..width]);

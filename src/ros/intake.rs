@@ -141,12 +141,14 @@ impl Intake {
         }
     }
 
+    /// The message, or `None` when it could not be decoded (rejected and counted).
+    fn decoded<T>(&mut self, msg: Result<T, Undecodable>, source: Source, now: Instant) -> Option<T> {
+        msg.map_err(|e| self.reject(source, &Invalid { reason: Reason::Undecodable, detail: e.0 }, now)).ok()
+    }
+
     pub fn pose(&mut self, msg: Result<PoseStamped, Undecodable>, now: Instant) {
         lock(&self.stats).counters.received_pose += 1;
-        let msg = match msg {
-            Ok(m) => m,
-            Err(e) => return self.reject(Source::Pose, &Invalid { reason: Reason::Undecodable, detail: e.0 }, now),
-        };
+        let Some(msg) = self.decoded(msg, Source::Pose, now) else { return };
         match check_pose(&msg) {
             Err(inv) => return self.reject(Source::Pose, &inv, now),
             Ok(check) if check.normalised => self.normalised(&self.pose_topic.clone()),
@@ -155,37 +157,25 @@ impl Intake {
         self.observe_time(Source::Pose, msg.header.stamp);
         let mut dropped = Vec::new();
         let pair = self.pairer.push_pose(msg.header.stamp, msg, now, &mut dropped);
-        self.sync_dropped(dropped, now);
-        if let Some((pose, boxed)) = pair {
-            self.pair(pose, boxed, now);
-        }
+        self.pushed(pair, dropped, now);
     }
 
     pub fn boxed(&mut self, msg: Result<ObjectBox, Undecodable>, now: Instant) {
         lock(&self.stats).counters.received_box += 1;
-        let msg = match msg {
-            Ok(m) => m,
-            Err(e) => return self.reject(Source::Box, &Invalid { reason: Reason::Undecodable, detail: e.0 }, now),
-        };
+        let Some(msg) = self.decoded(msg, Source::Box, now) else { return };
         if let Err(inv) = check_box(&msg) {
             return self.reject(Source::Box, &inv, now);
         }
         self.observe_time(Source::Box, msg.header.stamp);
         let mut dropped = Vec::new();
         let pair = self.pairer.push_box(msg.header.stamp, msg, now, &mut dropped);
-        self.sync_dropped(dropped, now);
-        if let Some((pose, boxed)) = pair {
-            self.pair(pose, boxed, now);
-        }
+        self.pushed(pair, dropped, now);
     }
 
     /// A detection array: its good detections are one job; each bad one is skipped and counted.
     pub fn detections(&mut self, msg: Result<Detection3DArray, Undecodable>, now: Instant) {
         lock(&self.stats).counters.received_detections += 1;
-        let msg = match msg {
-            Ok(m) => m,
-            Err(e) => return self.reject(Source::Detections, &Invalid { reason: Reason::Undecodable, detail: e.0 }, now),
-        };
+        let Some(msg) = self.decoded(msg, Source::Detections, now) else { return };
         let batch = match self.checked_detections(&msg, Source::Detections, now) {
             Ok(b) => b,
             Err(inv) => return self.reject(Source::Detections, &inv, now),
@@ -262,10 +252,7 @@ impl Intake {
 
     /// A TFMessage of `/tf` or `/tf_static`: into the buffer, then the waiting inputs are tried again.
     pub fn tf(&mut self, msg: Result<TFMessage, Undecodable>, topic: TfTopic, now: Instant) {
-        let msg = match msg {
-            Ok(m) => m,
-            Err(e) => return self.reject(Source::Tf, &Invalid { reason: Reason::Undecodable, detail: e.0 }, now),
-        };
+        let Some(msg) = self.decoded(msg, Source::Tf, now) else { return };
         for e in self.tf.insert(&msg, topic) {
             if let Some(held) = self.warnings.allow("tf/refused", now) {
                 warn!("{}: {e}; the transform is ignored{}", if topic == TfTopic::Static { "/tf_static" } else { "/tf" }, held_back(held));
@@ -369,6 +356,14 @@ impl Intake {
         cleared.iter().for_each(|d| s.counters.count_dropped(d.reason));
         drop(s);
         warn!("time jumped back from {from} to {to} (a looped or replayed bag, or a restarted clock): cleared {} unpaired messages and the /tf history", cleared.len());
+    }
+
+    /// After a pose or box went to the pairer: what it dropped, and the pair it completed.
+    fn pushed(&mut self, pair: Option<(PoseStamped, ObjectBox)>, dropped: Vec<Dropped>, now: Instant) {
+        self.sync_dropped(dropped, now);
+        if let Some((pose, boxed)) = pair {
+            self.pair(pose, boxed, now);
+        }
     }
 
     fn sync_dropped(&mut self, dropped: Vec<Dropped>, now: Instant) {

@@ -445,13 +445,9 @@ impl JobQueue {
         }
     }
 
-    /// Jobs waiting.
-    pub fn len(&self) -> usize {
-        self.state.lock().unwrap_or_else(|e| e.into_inner()).0.len()
-    }
-
+    /// Whether no job is waiting.
     pub fn is_empty(&self) -> bool {
-        self.len() == 0
+        self.state.lock().unwrap_or_else(|e| e.into_inner()).0.is_empty()
     }
 
     pub fn close(&self) {

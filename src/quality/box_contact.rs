@@ -14,10 +14,6 @@ use super::hand_shape::{bones, joint_radius, FINGERTIPS};
 /// box's surface, either side: GraspTTA's contact tolerance.
 pub const CONTACT_TOLERANCE: f64 = 0.005;
 
-/// How closely the deepest point of a bone is located (m along the bone): the depth is then
-/// exact to this (the signed distance is 1-Lipschitz).
-pub const SEGMENT_TOLERANCE: f64 = 1e-7;
-
 /// A hand's joints in a box's frame, with that box's half extents.
 #[derive(Debug, Clone)]
 pub struct HandInBox {
@@ -98,44 +94,128 @@ pub struct Solid {
 }
 
 /// The point of segment `a`-`b` (box frame) of least signed distance to a box centred at the
-/// origin: its parameter t in [0, 1] and that distance. The signed distance of a convex body is a
-/// convex function, so along a segment it has a single valley: a golden-section search finds it
-/// to [`SEGMENT_TOLERANCE`], and the ends are checked too.
+/// origin: its parameter t in [0, 1] and that distance, exact (no search tolerance).
+///
+/// The signed distance of a convex body is convex, so along a segment it has one valley, and on a
+/// box each side of the surface is simple enough to solve in closed form:
+/// - outside, the squared distance is a sum of per-axis clamped squares whose derivative is
+///   piecewise linear between the 6 parameters where the segment crosses a face plane
+///   ([`least_outside_distance`]);
+/// - inside, the distance is the largest of 6 linear functions of t, whose least value lies at an
+///   end or where two of them cross ([`deepest_inside`]).
+///
+/// Where a whole stretch of the segment is equally near (a bone parallel to a face), the middle of
+/// that stretch is returned, so that the answer is symmetric in `a` and `b`.
 pub fn segment_min_signed_distance(a: &Vector3<f64>, b: &Vector3<f64>, h: HalfExtents) -> (f64, f64) {
-    let f = |t: f64| signed_distance(&(a + t * (b - a)), h);
-    let length = (b - a).norm();
-    let (fa, fb) = (f(0.0), f(1.0));
-    let mut best = if fa <= fb { (0.0, fa) } else { (1.0, fb) };
+    let d = b - a;
+    let (fa, fb) = (signed_distance(a, h), signed_distance(b, h));
+    let ends = if fa <= fb { (0.0, fa) } else { (1.0, fb) };
     // 1-Lipschitz: no point of the segment lies deeper than this, so a bone far off is settled
-    if length < SEGMENT_TOLERANCE || 0.5 * (fa + fb - length) >= best.1 {
-        return best;
+    if 0.5 * (fa + fb - d.norm()) >= ends.1 {
+        return ends;
     }
-    const INV_PHI: f64 = 0.618_033_988_749_894_9;
-    let (mut lo, mut hi) = (0.0, 1.0);
-    let mut c = hi - INV_PHI * (hi - lo);
-    let mut d = lo + INV_PHI * (hi - lo);
-    let (mut fc, mut fd) = (f(c), f(d));
-    while (hi - lo) * length > SEGMENT_TOLERANCE {
-        if fc <= fd {
-            hi = d;
-            d = c;
-            fd = fc;
-            c = hi - INV_PHI * (hi - lo);
-            fc = f(c);
-        } else {
-            lo = c;
-            c = d;
-            fc = fd;
-            d = lo + INV_PHI * (hi - lo);
-            fd = f(d);
+    let t = match least_outside_distance(a, &d, h) {
+        Some(t) => t,
+        None => deepest_inside(a, &d, h),
+    };
+    let at_t = signed_distance(&(a + t * d), h);
+    // an end is as near only within rounding when the least value stretches to it (a bone lying
+    // along a face): keep the middle then, so that the answer does not depend on the direction
+    if at_t <= ends.1 + ROUNDING { (t, at_t) } else { ends }
+}
+
+/// Distances (m) closer than this are the same distance computed by different roundings.
+const ROUNDING: f64 = 1e-12;
+
+/// Axis index of a parameter that lies on no face plane.
+const NO_AXIS: usize = 3;
+
+/// The parameter in [0, 1] of the point of `a + t d` nearest the box when the segment stays
+/// outside it, or None when it touches or enters the box.
+///
+/// Minimises F(t) = sum_i max(|a_i + t d_i| - h_i, 0)^2, whose derivative F' is continuous,
+/// non-decreasing and linear between the knots where a coordinate crosses +-h_i (and the ends):
+/// the least value is where F' crosses zero, interpolated between the two knots around it.
+fn least_outside_distance(a: &Vector3<f64>, d: &Vector3<f64>, h: HalfExtents) -> Option<f64> {
+    // F'(t) / 2; at a knot on a face of axis `on_face`, that axis's term is 0 by definition (a
+    // direct evaluation may leave rounding there, which would make F' look non-monotone)
+    let slope = |t: f64, on_face: usize| -> f64 {
+        (0..3)
+            .filter(|&i| i != on_face)
+            .map(|i| {
+                let p = a[i] + t * d[i];
+                d[i] * p.signum() * (p.abs() - h[i]).max(0.0)
+            })
+            .sum()
+    };
+    // F' is monotone, so the knots need no sorting: the zero lies between the last knot below it
+    // and the first at or above it. `lo` is where F' reaches 0, `hi` where it leaves 0; between
+    // them F is flat at its least value (a bone parallel to a face).
+    let (mut below, mut at_or_above) = ((f64::NEG_INFINITY, 0.0), (f64::INFINITY, 0.0));
+    let (mut at_or_below, mut above) = ((f64::NEG_INFINITY, 0.0), (f64::INFINITY, 0.0));
+    let mut visit = |t: f64, on_face: usize| {
+        let s = slope(t, on_face);
+        if s < 0.0 && t > below.0 { below = (t, s) }
+        if s >= 0.0 && t < at_or_above.0 { at_or_above = (t, s) }
+        if s <= 0.0 && t > at_or_below.0 { at_or_below = (t, s) }
+        if s > 0.0 && t < above.0 { above = (t, s) }
+    };
+    visit(0.0, NO_AXIS);
+    visit(1.0, NO_AXIS);
+    for i in 0..3 {
+        if d[i] != 0.0 {
+            for face in [h[i], -h[i]] {
+                let t = (face - a[i]) / d[i];
+                if t > 0.0 && t < 1.0 {
+                    visit(t, i);
+                }
+            }
         }
     }
-    let t = 0.5 * (lo + hi);
-    let ft = f(t);
-    if ft < best.1 {
-        best = (t, ft);
+    let zero_between = |(t0, s0): (f64, f64), (t1, s1): (f64, f64)| t0 - s0 * (t1 - t0) / (s1 - s0);
+    let lo = if below.0 == f64::NEG_INFINITY { 0.0 } else if at_or_above.0 == f64::INFINITY { 1.0 } else { zero_between(below, at_or_above) };
+    let hi = if above.0 == f64::INFINITY { 1.0 } else if at_or_below.0 == f64::NEG_INFINITY { 0.0 } else { zero_between(at_or_below, above) };
+    let t = (0.5 * (lo + hi)).clamp(0.0, 1.0);
+    let outside = (0..3).any(|i| (a[i] + t * d[i]).abs() > h[i]);
+    outside.then_some(t)
+}
+
+/// The parameter in [0, 1] of the deepest point of `a + t d` for a segment that reaches the box.
+///
+/// Inside the box the signed distance is g(t) = max_i (|a_i + t d_i| - h_i): the upper envelope
+/// of 6 lines, +-(a_i + t d_i) - h_i, convex and piecewise linear. Its least value on [0, 1] lies
+/// at an end or where two of those lines cross. Returns the middle of the candidates within
+/// rounding of the least value.
+fn deepest_inside(a: &Vector3<f64>, d: &Vector3<f64>, h: HalfExtents) -> f64 {
+    let g = |t: f64| (0..3).map(|i| (a[i] + t * d[i]).abs() - h[i]).fold(f64::NEG_INFINITY, f64::max);
+    // each line as offset + t * rate
+    let lines: [(f64, f64); 6] = std::array::from_fn(|k| {
+        let (i, sign) = (k / 2, if k % 2 == 0 { 1.0 } else { -1.0 });
+        (sign * a[i] - h[i], sign * d[i])
+    });
+    let (mut least, mut lo, mut hi) = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    let mut visit = |t: f64| {
+        let v = g(t);
+        if v < least - ROUNDING {
+            (least, lo, hi) = (v, t, t);
+        } else if v <= least + ROUNDING {
+            least = least.min(v);
+            (lo, hi) = (lo.min(t), hi.max(t));
+        }
+    };
+    visit(0.0);
+    visit(1.0);
+    for (j, &(o0, r0)) in lines.iter().enumerate() {
+        for &(o1, r1) in &lines[j + 1..] {
+            if r0 != r1 {
+                let t = (o1 - o0) / (r0 - r1);
+                if t > 0.0 && t < 1.0 {
+                    visit(t);
+                }
+            }
+        }
     }
-    best
+    0.5 * (lo + hi)
 }
 
 /// The box's outward normal at a point (box frame): the gradient of the signed distance. Outside,
@@ -169,9 +249,9 @@ mod tests {
             let (a, b) = (point(&mut rng), point(&mut rng));
             let (t, d) = segment_min_signed_distance(&a, &b, h);
             let brute = (0..=100_000).map(|k| signed_distance(&(a + (k as f64 / 1e5) * (b - a)), h)).fold(f64::INFINITY, f64::min);
-            // never below the truth (it is a value at a point); above it by at most the search's
-            // tolerance (brute force itself lies above the truth by up to its sampling step)
-            assert!(d <= brute + SEGMENT_TOLERANCE, "case {case}: {d} above brute force {brute}");
+            // never below the truth (it is a value at a point), nor above any sampled point's
+            // (brute force itself lies above the truth by up to its sampling step)
+            assert!(d <= brute + 1e-12, "case {case}: {d} above brute force {brute}");
             assert!(d >= brute - (b - a).norm() * 1e-5 - 1e-9, "case {case}: {d} far below {brute}");
             assert!((signed_distance(&(a + t * (b - a)), h) - d).abs() < 1e-12);
         }
@@ -183,9 +263,31 @@ mod tests {
         // a segment through the centre along y: its deepest point is 2 cm inside (the z faces)
         let (t, d) = segment_min_signed_distance(&Vector3::new(0.0, -0.1, 0.0), &Vector3::new(0.0, 0.1, 0.0), h);
         assert!((d + 0.02).abs() < 1e-9 && (0.45..=0.55).contains(&t), "{t} {d}");
-        // one passing 1 cm off the +x face: 1 cm, wherever along the face
-        let (_, d) = segment_min_signed_distance(&Vector3::new(0.06, -0.02, 0.0), &Vector3::new(0.06, 0.02, 0.0), h);
-        assert!((d - 0.01).abs() < 1e-9);
+        // one passing 1 cm off the +x face: 1 cm all along, so the middle of the segment
+        let (t, d) = segment_min_signed_distance(&Vector3::new(0.06, -0.02, 0.0), &Vector3::new(0.06, 0.02, 0.0), h);
+        assert!((d - 0.01).abs() < 1e-15 && t == 0.5, "{t} {d}");
+        // one 5 mm under the +y face, from inside the box out through the +x face: 5 mm deep
+        // from its start to x = 4.5 cm (t = 0.65), so the middle of that stretch
+        let (t, d) = segment_min_signed_distance(&Vector3::new(-0.02, 0.025, 0.0), &Vector3::new(0.08, 0.025, 0.0), h);
+        assert!((d + 0.005).abs() < 1e-15 && (t - 0.325).abs() < 1e-12, "{t} {d}");
+    }
+
+    #[test]
+    fn a_segment_and_its_reverse_are_nearest_the_box_at_the_same_point() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        for case in 0..2000 {
+            let h = [rng.gen_range(0.005..0.1), rng.gen_range(0.005..0.1), rng.gen_range(0.005..0.1)];
+            let a = Vector3::from_fn(|i, _| rng.gen_range(-1.5..1.5) * h[i]);
+            // some along a box axis, as a bone lying on a face is
+            let mut d = Vector3::from_fn(|_, _| rng.gen_range(-0.05..0.05));
+            if case % 4 == 0 {
+                d[case % 3] = 0.0;
+            }
+            let b = a + d;
+            let ((t, dist), (u, back)) = (segment_min_signed_distance(&a, &b, h), segment_min_signed_distance(&b, &a, h));
+            assert!((dist - back).abs() < 1e-15, "case {case}: {dist} against {back}");
+            assert!((a + t * d - (b - u * d)).norm() < 1e-9, "case {case}: t {t}, reversed {u}, {a:?} {b:?} {h:?} {dist} {back}");
+        }
     }
 
     #[test]

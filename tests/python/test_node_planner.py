@@ -289,7 +289,8 @@ def test_several_rclpy_clients_call_the_service_at_once(start_node, planner_fact
                    "that inline QoS names the request answered, and Fast DDS drops the response. Strict: once a "
                    "RustDDS release fixes it, this passes and the xfail (and the README's known limit) must go.")
 def test_a_fragmented_service_response_reaches_rclpy(start_node, planner_factory, ho3d_mini_frames):
-    """Three detections of K grasps: a response of several datagrams."""
+    """Three detections of K grasps: a response of several datagrams of the host's interface (the
+    client's default set-up; on loopback alone it fits one, see the test below)."""
     from grasp_pose_msgs.srv import GenerateGrasps
     node, planner = _connect(start_node, planner_factory, {})
     assert planner.service.wait_for_service(timeout_sec=CONNECT_TIMEOUT_S), "no generate_grasps service"
@@ -299,3 +300,46 @@ def test_a_fragmented_service_response_reaches_rclpy(start_node, planner_factory
     assert node.alive()
     assert response is not None, "the response never reached the rclpy client"
     assert response.success and [len(o.grasps) for o in response.grasps.objects] == [K, K, K]
+
+
+def _call_in_own_process(request, domain_id: int, tmp_path, env: dict[str, str]):
+    """The service called once by `python -m grasp_harness.service_call` with `env` added to this
+    process's environment: (exit status, response or None, stderr)."""
+    import os
+    import subprocess
+    import sys
+    from grasp_pose_msgs.srv import GenerateGrasps
+    from rclpy.serialization import deserialize_message, serialize_message
+    request_file, response_file = tmp_path / "request.cdr", tmp_path / "response.cdr"
+    request_file.write_bytes(serialize_message(request))
+    done = subprocess.run([sys.executable, "-m", "grasp_harness.service_call", str(request_file),
+                           str(response_file), "--timeout", str(CONNECT_TIMEOUT_S)],
+                          env={**os.environ, "ROS_DOMAIN_ID": str(domain_id), **env},
+                          capture_output=True, text=True, timeout=3 * CONNECT_TIMEOUT_S)
+    response = deserialize_message(response_file.read_bytes(), GenerateGrasps.Response) \
+        if done.returncode == 0 else None
+    return done.returncode, response, done.stderr
+
+
+@pytest.mark.parametrize("objects", [3, 4])
+def test_a_same_host_client_on_the_loopback_profile_gets_a_response_of_many_kilobytes(
+        start_node, domain_id, tmp_path, ho3d_mini_frames, objects):
+    """The README's work-around for the RustDDS defect above: an rclpy client whose Fast DDS
+    participant talks over 127.0.0.1 only (params/fastdds_same_host.xml) gets responses of up to
+    one loopback datagram (about 64 KB) whole, here 3 and 4 objects x 16 grasps (44 and 59 KB)."""
+    from grasp_harness.env import REPO
+    from grasp_pose_msgs.srv import GenerateGrasps
+    from rclpy.serialization import serialize_message
+    node = start_node({"num_samples": 16, "seed": 3})
+    request = GenerateGrasps.Request(detections=_detections(ho3d_mini_frames[30:30 + objects], 42_000_000_000),
+                                     num_samples=0)
+    status, response, stderr = _call_in_own_process(request, domain_id, tmp_path, {
+        "FASTRTPS_DEFAULT_PROFILES_FILE": str(REPO / "params" / "fastdds_same_host.xml"),
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"})
+    assert node.alive(), node.log_text()
+    assert status == 0, stderr
+    assert response.success, response.message
+    assert [o.detection_id for o in response.grasps.objects] == [f"det{i}" for i in range(objects)]
+    assert [len(o.grasps) for o in response.grasps.objects] == [16] * objects
+    # far more than one datagram of an interface (eth0: 1,400 bytes): what the default set-up loses
+    assert len(serialize_message(response)) > 40_000

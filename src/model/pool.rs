@@ -225,6 +225,7 @@ fn worker_loop(shared: &PoolShared, w: usize) {
 fn wait_for_epoch(shared: &PoolShared, w: usize, seen: u64) -> bool {
     let mut idle_since = Instant::now();
     let mut spins = 0u32;
+    let mut yielding = false;
     loop {
         let epoch = shared.epoch.load(Ordering::Acquire);
         if epoch != seen {
@@ -233,8 +234,10 @@ fn wait_for_epoch(shared: &PoolShared, w: usize, seen: u64) -> bool {
         if shared.shutdown.load(Ordering::Acquire) {
             return false;
         }
+        // the clock is read every 1,024 checks while spinning, on every check once yielding (a
+        // yield takes longer than reading the clock)
         spins += 1;
-        if !spins.is_multiple_of(1024) {
+        if !yielding && !spins.is_multiple_of(1024) {
             std::hint::spin_loop();
             continue;
         }
@@ -243,9 +246,11 @@ fn wait_for_epoch(shared: &PoolShared, w: usize, seen: u64) -> bool {
             continue;
         }
         if idle < IDLE_SPIN {
+            yielding = true;
             std::thread::yield_now();
             continue;
         }
+        yielding = false;
         // Announce the sleep, then re-check: the caller either sees `sleeping` and unparks us, or
         // we see its new epoch here (both sides use SeqCst).
         shared.sleeping[w].store(true, Ordering::SeqCst);

@@ -343,3 +343,72 @@ def test_a_same_host_client_on_the_loopback_profile_gets_a_response_of_many_kilo
     assert [len(o.grasps) for o in response.grasps.objects] == [16] * objects
     # far more than one datagram of an interface (eth0: 1,400 bytes): what the default set-up loses
     assert len(serialize_message(response)) > 40_000
+
+
+README_SNIPPET_MARKER = "<!-- run by tests/python/test_node_planner.py::test_the_readme_service_snippet_picks_the_best_feasible_grasp -->"
+SNIPPET_DRIVER = '''
+# --- the test's driver: the detections from argv[1] (CDR), the grasp picked to stdout as JSON
+import json, sys
+from pathlib import Path
+from rclpy.serialization import deserialize_message
+from vision_msgs.msg import Detection3DArray
+picked = best_gripper_grasp(deserialize_message(Path(sys.argv[1]).read_bytes(), Detection3DArray), target_frame="")
+print(json.dumps(None if picked is None else {
+    "width": picked.width,
+    "position": [picked.pose.position.x, picked.pose.position.y, picked.pose.position.z],
+    "orientation": [picked.pose.orientation.x, picked.pose.orientation.y, picked.pose.orientation.z,
+                    picked.pose.orientation.w]}))
+node.destroy_node()
+rclpy.shutdown()
+'''
+
+
+def _readme_service_snippet() -> str:
+    """The Python block that follows the marker in the README."""
+    from grasp_harness.env import REPO
+    text = (REPO / "README.md").read_text()
+    assert README_SNIPPET_MARKER in text, "the README lost its service snippet (or its marker)"
+    after = text.split(README_SNIPPET_MARKER, 1)[1]
+    assert after.lstrip().startswith("```python"), "the marker is not followed by a Python block"
+    return after.split("```python", 1)[1].split("```", 1)[0]
+
+
+def test_the_readme_service_snippet_picks_the_best_feasible_grasp(start_node, planner_factory, domain_id,
+                                                                  tmp_path, ho3d_mini_frames):
+    """The README's rclpy service snippet, run as written in a process of its own on the Fast DDS
+    profile it names, picks the highest-scoring feasible gripper grasp of the answer the node gives
+    the same detections on the topic."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from grasp_harness.env import REPO
+    from rclpy.serialization import serialize_message
+    node, planner = _connect(start_node, planner_factory, {"num_samples": 16})
+    stamp = 43_000_000_000
+    detections = _detections([ho3d_mini_frames[i] for i in (5, 95, 185, 265)], stamp)
+    expected = _publish_until_answered(planner, detections, stamp)
+    assert expected is not None, node.log_text()
+    feasible = [g for o in expected.objects for g in o.grasps if g.gripper.feasible]
+    assert feasible, "no feasible grasp to pick: choose other frames"
+    best = max(feasible, key=lambda g: g.score).gripper
+    script, detections_file = tmp_path / "snippet.py", tmp_path / "detections.cdr"
+    script.write_text(_readme_service_snippet() + SNIPPET_DRIVER)
+    detections_file.write_bytes(serialize_message(detections))
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
+           "FASTRTPS_DEFAULT_PROFILES_FILE": str(REPO / "params" / "fastdds_same_host.xml")}
+    # the snippet waits 2 s for its answer; a client that has just appeared may need a second try
+    # while RustDDS matches the node's response writer with it
+    for _ in range(3):
+        done = subprocess.run([sys.executable, str(script), str(detections_file)], env=env,
+                              capture_output=True, text=True, timeout=CONNECT_TIMEOUT_S)
+        assert done.returncode == 0, done.stderr
+        picked = json.loads(done.stdout.strip().splitlines()[-1])
+        if picked is not None:
+            break
+    assert picked is not None, "the snippet got no answer"
+    assert node.alive()
+    assert picked["width"] == best.width
+    assert picked["position"] == [best.pose.position.x, best.pose.position.y, best.pose.position.z]
+    assert picked["orientation"] == [best.pose.orientation.x, best.pose.orientation.y,
+                                     best.pose.orientation.z, best.pose.orientation.w]

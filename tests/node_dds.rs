@@ -354,6 +354,29 @@ fn markers_are_drawn_at_most_at_their_rate_of_stamp_time_while_every_pair_is_ans
     node.stop();
 }
 
+/// Markers are the dearest part of an answer to make, and on a robot nobody may be watching: none
+/// are drawn while grasp/markers has no reader, and they come as soon as one subscribes.
+#[test]
+fn markers_are_drawn_only_while_someone_reads_them() {
+    let node = start_node(170, &["-p", "num_samples:=2", "-p", "markers_max_rate:=0.0"]); // every answer
+    let blind = NodeClient::new(170, &ClientTopics::in_namespace("/"), reliable(1000), reliable(1000), false).expect("the test client starts");
+    warm_up(&blind);
+    let stamps: Vec<Time> = (0..5).map(|i| Time::new(FIRST_STAMP, i * 1_000_000)).collect();
+    for &t in &stamps {
+        blind.send(&good_pose(t), &good_box(t)).unwrap();
+    }
+    assert_eq!(blind.collect_hands(Duration::from_millis(500), ANSWER_TIMEOUT).len(), stamps.len());
+    let watcher = test_client(170);
+    warm_up(&watcher);
+    let t = Time::new(FIRST_STAMP + 1, 0);
+    watcher.send(&good_pose(t), &good_box(t)).unwrap();
+    assert!(watcher.wait_for_markers(t, ANSWER_TIMEOUT).is_some(), "markers once someone reads them");
+    let c = node.stop();
+    // unread: the 5 pairs and at least the blind client's answered probe
+    let unread = stamps.len() as u64 + 1;
+    assert!(c.markers_drawn >= 1 && c.markers_drawn + unread <= c.published, "{c:?}");
+}
+
 /// A planner that reads slowly beside one that keeps up (both reliable): the fast one gets every
 /// answer while the slow one reads nothing, and the slow one then finds the newest answers, at
 /// least its history depth of them. Neither the node nor the fast reader waits for the slow one.

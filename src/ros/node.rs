@@ -24,7 +24,7 @@ use super::msgs::{
 };
 use super::parameter_services::ParameterServices;
 use super::params::{Choice, NodeParams, QosReliability};
-use super::reader_mix::{DiscoveredReader, ReaderMix};
+use super::reader_mix::{DiscoveredReader, ReaderMix, TopicReaders};
 use super::stats::{stats_line, Counters, PeriodTimings};
 use super::tf::TfTopic;
 use crate::gripper::GripperParams;
@@ -232,6 +232,8 @@ async fn serve(setup: &NodeSetup, model: GraspModel, shutdown: impl Future<Outpu
         detection_grasps: node.create_publisher::<DetectionGrasps>(&detection_grasps_topic, Some(qos.clone())).map_err(dds)?,
         gripper_poses: node.create_publisher::<PoseArray>(&gripper_poses_topic, Some(qos.clone())).map_err(dds)?,
         markers: node.create_publisher::<MarkerArray>(&markers_topic, Some(qos.clone())).map_err(dds)?,
+        markers_readers: TopicReaders::new(&setup.markers_topic),
+        context: context.clone(),
         hands_topic: setup.hands_topic.clone(),
         tcp_offset: p.gripper_tcp_offset,
     };
@@ -319,7 +321,16 @@ async fn serve(setup: &NodeSetup, model: GraspModel, shutdown: impl Future<Outpu
 /// Logs once per output topic that reliable and best-effort subscribers read at once, and what it
 /// costs (`reader_mix`).
 fn warn_of_mixed_readers(context: &Context, mix: &mut ReaderMix, output_max_samples: usize) {
-    let readers: Vec<DiscoveredReader> = context
+    for topic in mix.newly_mixed(&discovered_readers(context)) {
+        warn!(
+            "{topic}: reliable and best-effort subscribers at once; the writer then keeps up to output_max_samples ({output_max_samples}) answers more, since a best-effort reader never acknowledges (memory, not answers, is what it costs)"
+        );
+    }
+}
+
+/// Every reader discovery knows of, on any topic.
+fn discovered_readers(context: &Context) -> Vec<DiscoveredReader> {
+    context
         .domain_participant()
         .discovered_readers()
         .iter()
@@ -328,12 +339,7 @@ fn warn_of_mixed_readers(context: &Context, mix: &mut ReaderMix, output_max_samp
             // a reader that announces no reliability is best effort, the DDS default for readers
             reliable: matches!(d.subscription_topic_data.qos().reliability(), Some(rustdds::policy::Reliability::Reliable { .. })),
         })
-        .collect();
-    for topic in mix.newly_mixed(&readers) {
-        warn!(
-            "{topic}: reliable and best-effort subscribers at once; the writer then keeps up to output_max_samples ({output_max_samples}) answers more, since a best-effort reader never acknowledges (memory, not answers, is what it costs)"
-        );
-    }
+        .collect()
 }
 
 /// tf2_ros's listener QoS: `/tf` reliable and volatile, `/tf_static` reliable and transient-local
@@ -436,11 +442,15 @@ struct Outputs {
     detection_grasps: Publisher<DetectionGrasps>,
     gripper_poses: Publisher<PoseArray>,
     markers: Publisher<MarkerArray>,
+    /// Markers are drawn only while someone reads them (RViz is often closed on a robot).
+    markers_readers: TopicReaders,
+    /// For discovery's list of readers.
+    context: Context,
     hands_topic: String,
     tcp_offset: f64,
 }
 
-fn decode_worker(model: GraspModel, mut shared: Scratch, mut throttle: MarkerThrottle, queue: Arc<JobQueue>, out: Outputs, responses: Responses, stats: SharedStats) {
+fn decode_worker(model: GraspModel, mut shared: Scratch, mut throttle: MarkerThrottle, queue: Arc<JobQueue>, mut out: Outputs, responses: Responses, stats: SharedStats) {
     let mut warnings = WarnLimiter::new(WARN_INTERVAL);
     let mut solo = Scratch::default();
     while let Some(job) = queue.pop() {
@@ -477,7 +487,10 @@ fn decode_worker(model: GraspModel, mut shared: Scratch, mut throttle: MarkerThr
             true => out.gripper_poses.publish(all_gripper_poses(&answered, &header)).map_err(|e| format!("{e:?}")),
             false => Ok(()),
         };
-        let markers_sent = match topics && throttle.admit(request.header.stamp) {
+        // the throttle counts an admitted answer whether or not anyone reads its markers, so that a
+        // visualiser that subscribes later is shown the answers a replay would draw
+        let draw = topics && throttle.admit(request.header.stamp) && out.markers_readers.any(Instant::now(), || discovered_readers(&out.context));
+        let markers_sent = match draw {
             true => out.markers.publish(markers(&answered, out.tcp_offset, matches!(reply, Reply::Detections { .. }))).map_err(|e| format!("{e:?}")),
             false => Ok(()),
         };
@@ -489,6 +502,7 @@ fn decode_worker(model: GraspModel, mut shared: Scratch, mut throttle: MarkerThr
         s.timings.publish.record(publish);
         s.timings.markers.record(drawing);
         s.counters.cone_short += answered.cone_short as u64;
+        s.counters.markers_drawn += draw as u64;
         match sent.and(poses_sent).and(markers_sent) {
             Ok(()) => s.counters.published += 1,
             Err(e) => {

@@ -4,6 +4,7 @@
 //! `output_max_samples` samples more than it would otherwise: the node says so once per topic.
 
 use std::collections::BTreeSet;
+use std::time::{Duration, Instant};
 
 /// One discovered reader: its DDS topic name (`rt/grasp/hands`) and whether it is reliable.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -48,6 +49,36 @@ impl ReaderMix {
     }
 }
 
+/// Whether anyone reads one output topic, as discovery shows it: for the output that costs the
+/// most to make and that nobody may watch (the markers, for RViz). A reader once seen is trusted for
+/// [`READERS_TRUSTED_FOR`]; while none is seen, discovery is asked on every call, so that a
+/// visualiser that has just subscribed gets the very next output.
+#[derive(Debug)]
+pub struct TopicReaders {
+    dds_topic: String,
+    seen_at: Option<Instant>,
+}
+
+/// How long a seen reader is trusted before discovery is asked again.
+pub const READERS_TRUSTED_FOR: Duration = Duration::from_secs(1);
+
+impl TopicReaders {
+    /// `ros_topic`: the output's fully qualified ROS name.
+    pub fn new(ros_topic: &str) -> TopicReaders {
+        TopicReaders { dds_topic: dds_topic_name(ros_topic), seen_at: None }
+    }
+
+    /// Whether the topic has a reader at `now`; `discover` lists the readers discovery knows.
+    pub fn any(&mut self, now: Instant, discover: impl FnOnce() -> Vec<DiscoveredReader>) -> bool {
+        if self.seen_at.is_some_and(|at| now.saturating_duration_since(at) < READERS_TRUSTED_FOR) {
+            return true;
+        }
+        let seen = discover().iter().any(|r| r.dds_topic == self.dds_topic);
+        self.seen_at = seen.then_some(now);
+        seen
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -65,6 +96,27 @@ mod tests {
         assert_eq!(mix.newly_mixed(&both), Vec::<String>::new(), "once while it lasts");
         assert_eq!(mix.newly_mixed(&[reader("rt/grasp/hands", false)]), Vec::<String>::new());
         assert_eq!(mix.newly_mixed(&both), vec!["/grasp/hands".to_string()], "again after it stopped");
+    }
+
+    #[test]
+    fn a_topic_has_readers_while_discovery_shows_one_and_a_new_one_counts_at_once() {
+        let mut markers = TopicReaders::new("/robot/grasp/markers");
+        let t0 = Instant::now();
+        let asked = std::cell::Cell::new(0);
+        let discover = |readers: Vec<DiscoveredReader>| {
+            let asked = &asked;
+            move || {
+                asked.set(asked.get() + 1);
+                readers
+            }
+        };
+        assert!(!markers.any(t0, discover(vec![reader("rt/grasp/markers", true), reader("rt/robot/grasp/hands", true)])));
+        assert!(!markers.any(t0, discover(vec![])), "asked again while none is seen");
+        assert!(markers.any(t0, discover(vec![reader("rt/robot/grasp/markers", false)])), "a new reader counts at once");
+        assert_eq!(asked.get(), 3);
+        assert!(markers.any(t0 + READERS_TRUSTED_FOR / 2, discover(vec![])), "a seen reader is trusted for a while");
+        assert_eq!(asked.get(), 3, "without asking discovery");
+        assert!(!markers.any(t0 + READERS_TRUSTED_FOR, discover(vec![])), "then discovery is asked again");
     }
 
     #[test]

@@ -54,6 +54,9 @@ pub struct Counters {
     pub service_failures: u64,
     /// Answers published (every topic input) and service requests answered.
     pub published: u64,
+    /// Answers whose markers were drawn: those `markers_max_rate` admits while grasp/markers has a
+    /// reader (none are drawn for nobody).
+    pub markers_drawn: u64,
     /// Objects whose answer is short because too few draws lay in the approach cone.
     pub cone_short: u64,
     /// Inputs rejected, by where they came from and why.
@@ -178,7 +181,7 @@ pub fn stats_line(c: &Counters, t: &PeriodTimings) -> String {
         None => format!("{name}: none"),
     };
     format!(
-        "stats: received pose={} box={} detections={} service={} | paired={} | invalid={}{} | dropped={}{} | time_jumps={} | cone_short={} | service_failures={} | published={}{} | {}, {}, {}, {}, {} (n={} this period)",
+        "stats: received pose={} box={} detections={} service={} | paired={} | invalid={}{} | dropped={}{} | time_jumps={} | cone_short={} | service_failures={} | published={}{} | markers_drawn={} | {}, {}, {}, {}, {} (n={} this period)",
         c.received_pose,
         c.received_box,
         c.received_detections,
@@ -193,6 +196,7 @@ pub fn stats_line(c: &Counters, t: &PeriodTimings) -> String {
         c.service_failures,
         c.published,
         if c.publish_errors > 0 { format!(" (publish errors {})", c.publish_errors) } else { String::new() },
+        c.markers_drawn,
         timing("decode", &t.decode),
         timing("quality", &t.quality),
         timing("gripper", &t.gripper),

@@ -1,7 +1,10 @@
+//! Who reads the node's outputs, as discovery shows it.
+//!
 //! Output topics read by reliable and best-effort subscribers at once (a planner beside a
-//! monitoring tool). A reliable RustDDS writer frees a sample at its clean-up only once every
+//! monitoring tool): a reliable RustDDS writer frees a sample at its clean-up only once every
 //! matched reader acknowledged it, and a best-effort reader never does, so such a writer keeps
 //! `output_max_samples` samples more than it would otherwise: the node says so once per topic.
+//! And whether an output has a reader at all, so that markers nobody watches are not drawn.
 
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};

@@ -302,10 +302,17 @@ def test_a_fragmented_service_response_reaches_rclpy(start_node, planner_factory
     assert response.success and [len(o.grasps) for o in response.grasps.objects] == [K, K, K]
 
 
-def _call_in_own_process(request, domain_id: int, tmp_path, env: dict[str, str]):
-    """The service called once by `python -m grasp_harness.service_call` with `env` added to this
-    process's environment: (exit status, response or None, stderr)."""
+def _same_host_client_env(domain_id: int) -> dict[str, str]:
+    """This process's environment for an rclpy client process of its own on `domain_id`, on the
+    same-host Fast DDS profile."""
     import os
+    from grasp_harness.env import SAME_HOST_DDS_ENV
+    return {**os.environ, "ROS_DOMAIN_ID": str(domain_id), **SAME_HOST_DDS_ENV}
+
+
+def _call_in_own_process(request, env: dict[str, str], tmp_path):
+    """The service called once by `python -m grasp_harness.service_call` in a process with `env`:
+    (exit status, response or None, stderr)."""
     import subprocess
     import sys
     from grasp_pose_msgs.srv import GenerateGrasps
@@ -314,8 +321,7 @@ def _call_in_own_process(request, domain_id: int, tmp_path, env: dict[str, str])
     request_file.write_bytes(serialize_message(request))
     done = subprocess.run([sys.executable, "-m", "grasp_harness.service_call", str(request_file),
                            str(response_file), "--timeout", str(CONNECT_TIMEOUT_S)],
-                          env={**os.environ, "ROS_DOMAIN_ID": str(domain_id), **env},
-                          capture_output=True, text=True, timeout=3 * CONNECT_TIMEOUT_S)
+                          env=env, capture_output=True, text=True, timeout=3 * CONNECT_TIMEOUT_S)
     response = deserialize_message(response_file.read_bytes(), GenerateGrasps.Response) \
         if done.returncode == 0 else None
     return done.returncode, response, done.stderr
@@ -327,15 +333,12 @@ def test_a_same_host_client_on_the_loopback_profile_gets_a_response_of_many_kilo
     """The README's work-around for the RustDDS defect above: an rclpy client whose Fast DDS
     participant talks over 127.0.0.1 only (params/fastdds_same_host.xml) gets responses of up to
     one loopback datagram (about 64 KB) whole, here 3 and 4 objects x 16 grasps (44 and 59 KB)."""
-    from grasp_harness.env import REPO
     from grasp_pose_msgs.srv import GenerateGrasps
     from rclpy.serialization import serialize_message
     node = start_node({"num_samples": 16, "seed": 3})
     request = GenerateGrasps.Request(detections=_detections(ho3d_mini_frames[30:30 + objects], 42_000_000_000),
                                      num_samples=0)
-    status, response, stderr = _call_in_own_process(request, domain_id, tmp_path, {
-        "FASTRTPS_DEFAULT_PROFILES_FILE": str(REPO / "params" / "fastdds_same_host.xml"),
-        "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"})
+    status, response, stderr = _call_in_own_process(request, _same_host_client_env(domain_id), tmp_path)
     assert node.alive(), node.log_text()
     assert status == 0, stderr
     assert response.success, response.message
@@ -379,10 +382,8 @@ def test_the_readme_service_snippet_picks_the_best_feasible_grasp(start_node, pl
     profile it names, picks the highest-scoring feasible gripper grasp of the answer the node gives
     the same detections on the topic."""
     import json
-    import os
     import subprocess
     import sys
-    from grasp_harness.env import REPO
     from rclpy.serialization import serialize_message
     node, planner = _connect(start_node, planner_factory, {"num_samples": 16})
     stamp = 43_000_000_000
@@ -395,8 +396,7 @@ def test_the_readme_service_snippet_picks_the_best_feasible_grasp(start_node, pl
     script, detections_file = tmp_path / "snippet.py", tmp_path / "detections.cdr"
     script.write_text(_readme_service_snippet() + SNIPPET_DRIVER)
     detections_file.write_bytes(serialize_message(detections))
-    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
-           "FASTRTPS_DEFAULT_PROFILES_FILE": str(REPO / "params" / "fastdds_same_host.xml")}
+    env = _same_host_client_env(domain_id)
     # the snippet waits 2 s for its answer; a client that has just appeared may need a second try
     # while RustDDS matches the node's response writer with it
     for _ in range(3):

@@ -1,7 +1,9 @@
 //! One core's FMA peak for a kernel, derived as FMA units x lanes x 2 FLOP x clock, with the clock
 //! measured here: a chain of dependent integer additions runs at one addition per cycle on every
 //! x86_64 and aarch64 core, so its rate is the clock the core runs at now (boost included, which
-//! the nominal frequency in /proc/cpuinfo is not).
+//! the nominal frequency in /proc/cpuinfo is not). The addend is a register, not an immediate:
+//! Intel cores from Golden Cove on (Sapphire and Emerald Rapids Xeons) fold additions of
+//! immediates at register renaming, several a cycle, and such a chain reads four times the clock.
 
 use std::time::Instant;
 
@@ -46,8 +48,8 @@ pub fn measured_clock_ghz() -> Option<f64> {
     fastest.is_finite().then(|| ADDITIONS as f64 / fastest / 1e9)
 }
 
-/// Seconds for [`ADDITIONS`] additions, each waiting for the one before (8 per loop turn; the loop
-/// counter is an independent chain).
+/// Seconds for [`ADDITIONS`] additions of a register, each waiting for the one before (8 per loop
+/// turn; the loop counter is an independent chain).
 fn time_dependent_additions() -> Option<f64> {
     let mut turns = ADDITIONS / 8;
     let mut x = 0u64;
@@ -57,11 +59,11 @@ fn time_dependent_additions() -> Option<f64> {
     unsafe {
         std::arch::asm!(
             "2:",
-            "add {x}, 1", "add {x}, 1", "add {x}, 1", "add {x}, 1",
-            "add {x}, 1", "add {x}, 1", "add {x}, 1", "add {x}, 1",
+            "add {x}, {one}", "add {x}, {one}", "add {x}, {one}", "add {x}, {one}",
+            "add {x}, {one}", "add {x}, {one}", "add {x}, {one}", "add {x}, {one}",
             "sub {n}, 1",
             "jnz 2b",
-            x = inout(reg) x, n = inout(reg) turns,
+            x = inout(reg) x, n = inout(reg) turns, one = in(reg) 1u64,
             options(nomem, nostack),
         );
     }
@@ -70,11 +72,11 @@ fn time_dependent_additions() -> Option<f64> {
     unsafe {
         std::arch::asm!(
             "2:",
-            "add {x}, {x}, 1", "add {x}, {x}, 1", "add {x}, {x}, 1", "add {x}, {x}, 1",
-            "add {x}, {x}, 1", "add {x}, {x}, 1", "add {x}, {x}, 1", "add {x}, {x}, 1",
+            "add {x}, {x}, {one}", "add {x}, {x}, {one}", "add {x}, {x}, {one}", "add {x}, {x}, {one}",
+            "add {x}, {x}, {one}", "add {x}, {x}, {one}", "add {x}, {x}, {one}", "add {x}, {x}, {one}",
             "subs {n}, {n}, 1",
             "b.ne 2b",
-            x = inout(reg) x, n = inout(reg) turns,
+            x = inout(reg) x, n = inout(reg) turns, one = in(reg) 1u64,
             options(nomem, nostack),
         );
     }

@@ -6,8 +6,7 @@ After a change of models/default, regenerate it with tests/fixtures/golden_bag/r
 One golden for every kernel, exact where the kernel fuses multiply and add, with a tolerance where it
 does not. Every kernel sums each output as one chain over its inputs in increasing order from the bias
 (src/model/kernels/mod.rs); the AVX-512 and AVX2 kernels, and the portable one on aarch64, fuse each
-step, so their answers are the recorded ones bit for bit (at the bag's 8 draws per answer no AVX-512
-tile has a lone row, the one case summed differently). The portable kernel on x86_64 rounds each
+step, so their answers are the recorded ones bit for bit. The portable kernel on x86_64 rounds each
 product first: its floats come within about 1e-6 of the recorded ones (5.4e-7 m or rad when measured
 on an AMD EPYC), with the same grasps chosen, so it is held to every non-float field exactly and to
 FLOAT_TOLERANCE on floats: a tolerance far below anything a user sees (10 micrometres, 1e-5 rad), yet

@@ -12,8 +12,7 @@ pub(super) const BLOCK: usize = 64;
 /// An input that is zero in every row of a tile adds nothing to any of its sums, so the kernels skip
 /// it and never load its weights: at small batch, loading weights is most of a decode's time. A
 /// tile sums the remaining inputs in the same order, so its results are the dense loop's bit for bit
-/// (weights are finite, checked at load, so 0 x w is 0); a lone row's two interleaved partial sums
-/// (see `row`) may split the terms differently and round differently.
+/// (weights are finite, checked at load, so 0 x w is 0). The x86 kernels take one row per tile.
 #[derive(Default)]
 pub(super) struct ActiveInputs {
     inputs: usize,
@@ -114,6 +113,23 @@ impl ActiveInputs {
     #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))] // read by the AVX2 kernel
     pub(super) fn all_dense(&self) -> bool {
         self.dense.iter().all(|&d| d)
+    }
+}
+
+/// The set bits of a mask, lowest first: two ALU operations per input, no list in memory.
+pub(super) struct MaskBits(pub(super) u64);
+
+impl Iterator for MaskBits {
+    type Item = usize;
+
+    #[inline(always)]
+    fn next(&mut self) -> Option<usize> {
+        if self.0 == 0 {
+            return None;
+        }
+        let bit = self.0.trailing_zeros() as usize;
+        self.0 &= self.0 - 1;
+        Some(bit)
     }
 }
 

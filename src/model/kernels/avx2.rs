@@ -12,13 +12,13 @@
 //!   At half the inputs zero this does half the FMAs of the dense tile; a row's weight loads are its
 //!   FMAs' memory operands, which the two load ports of a Zen or Intel core sustain.
 
-use super::active::{ActiveInputs, BLOCK};
+use super::active::{ActiveInputs, MaskBits, BLOCK};
 use super::packing::{LayerIo, PackedLinear};
 use super::PANEL;
 use std::arch::x86_64::*;
 
 /// Rows of a dense tile: 3 rows x 4 vectors = 12 accumulators of the 16 registers.
-const MR: usize = 3;
+pub(super) const MR: usize = 3;
 /// A dense tile covers half a panel: 4 vectors of 8.
 const HALF: usize = PANEL / 2;
 /// Vectors of 8 in a panel.
@@ -129,23 +129,6 @@ unsafe fn sparse_panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Ran
                 store_panel_row(acc, layer.relu && last, c);
             }
         }
-    }
-}
-
-/// The set bits of a mask, lowest first: two ALU operations per input, no list in memory.
-struct MaskBits(u64);
-
-impl Iterator for MaskBits {
-    type Item = usize;
-
-    #[inline(always)]
-    fn next(&mut self) -> Option<usize> {
-        if self.0 == 0 {
-            return None;
-        }
-        let bit = self.0.trailing_zeros() as usize;
-        self.0 &= self.0 - 1;
-        Some(bit)
     }
 }
 

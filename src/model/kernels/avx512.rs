@@ -1,36 +1,37 @@
-//! The AVX-512F kernel: tiles of up to 6 rows x one 64-column panel (24 of the 32 registers).
+//! The AVX-512F kernel (32 registers of 16 floats).
+//!
+//! The AVX2 kernel's two ways through a layer, on vectors twice as wide, and so summing every
+//! output as the same FMA chain over its inputs in increasing order, seeded with the bias: the two
+//! kernels agree bit for bit at every batch size.
+//! - dense inputs (the first layer): tiles of up to 6 rows x one 64-column panel, 24
+//!   accumulators, each weight loaded once for 6 rows;
+//! - inputs after a ReLU: one row at a time over its own non-zero inputs, two panels (128 columns)
+//!   in 8 accumulators, enough independent chains to hide the FMA latency of two FMA units, the
+//!   inputs taken [`BLOCK`] at a time so that the block's 32 KB of weights stays in the L1 cache
+//!   while every row of the batch passes over it. A tile of rows would sum over the inputs that
+//!   are non-zero in any of its rows: at half of each row's inputs zero, nearly all of them.
 
-use super::active::{ActiveInputs, Inputs};
+use super::active::{ActiveInputs, MaskBits, BLOCK};
 use super::packing::{LayerIo, PackedLinear};
 use super::PANEL;
 use std::arch::x86_64::*;
 
-/// Tile height: 6 rows x 4 vectors = 24 accumulators, leaving registers for 4 weights and 1 broadcast.
-pub const MR: usize = 6;
+/// Rows of a dense tile: 6 rows x 4 vectors = 24 accumulators, leaving registers for 4 weights and
+/// 1 broadcast.
+pub(super) const MR: usize = 6;
+/// Vectors of 16 in a panel.
+const PANEL_VECTORS: usize = PANEL / 16;
 
+/// Computes panels `panels` of a layer; `active` holds each row's non-zero inputs.
+///
+/// # Safety
+/// As `super::run_panels`; `active` was filled for `io` with one row per tile.
 #[target_feature(enable = "avx512f")]
 pub unsafe fn panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>, active: &ActiveInputs) {
-    let k = layer.inputs;
-    let full_tiles = io.rows / MR;
-    for p in panels {
-        let w = layer.weights.as_slice().as_ptr().add(p * k * PANEL);
-        let bias = layer.bias.as_slice().as_ptr().add(p * PANEL);
-        let (a, c) = (io.a, io.c.add(p * PANEL));
-        for t in 0..full_tiles {
-            let r = t * MR;
-            tile::<MR>(a.add(r * io.lda), io.lda, active.tile(t), w, bias, layer.relu, c.add(r * io.ldc), io.ldc);
-        }
-        let r = full_tiles * MR;
-        let (a, c) = (a.add(r * io.lda), c.add(r * io.ldc));
-        let ks = if r < io.rows { active.tile(full_tiles) } else { Inputs::All(0) };
-        match io.rows - r {
-            0 => {}
-            1 => row(a, ks, w, bias, layer.relu, c),
-            2 => tile::<2>(a, io.lda, ks, w, bias, layer.relu, c, io.ldc),
-            3 => tile::<3>(a, io.lda, ks, w, bias, layer.relu, c, io.ldc),
-            4 => tile::<4>(a, io.lda, ks, w, bias, layer.relu, c, io.ldc),
-            _ => tile::<5>(a, io.lda, ks, w, bias, layer.relu, c, io.ldc),
-        }
+    if active.all_dense() {
+        dense_panels(layer, io, panels)
+    } else {
+        sparse_panels(layer, io, panels, active)
     }
 }
 
@@ -48,82 +49,130 @@ pub unsafe fn nonzero_mask(x: *const f32, width: usize) -> u64 {
     mask
 }
 
-#[inline]
 #[target_feature(enable = "avx512f")]
-unsafe fn load_panel_row(w: *const f32) -> [__m512; 4] {
-    [_mm512_load_ps(w), _mm512_load_ps(w.add(16)), _mm512_load_ps(w.add(32)), _mm512_load_ps(w.add(48))]
+unsafe fn dense_panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>) {
+    let k = layer.inputs;
+    let full_tiles = io.rows / MR;
+    for p in panels {
+        let w = layer.weights.as_slice().as_ptr().add(p * k * PANEL);
+        let bias = layer.bias.as_slice().as_ptr().add(p * PANEL);
+        let (a, c) = (io.a, io.c.add(p * PANEL));
+        for t in 0..full_tiles {
+            let r = t * MR;
+            tile::<MR>(a.add(r * io.lda), io.lda, k, w, bias, layer.relu, c.add(r * io.ldc), io.ldc);
+        }
+        let r = full_tiles * MR;
+        let (a, c) = (a.add(r * io.lda), c.add(r * io.ldc));
+        match io.rows - r {
+            0 => {}
+            1 => tile::<1>(a, io.lda, k, w, bias, layer.relu, c, io.ldc),
+            2 => tile::<2>(a, io.lda, k, w, bias, layer.relu, c, io.ldc),
+            3 => tile::<3>(a, io.lda, k, w, bias, layer.relu, c, io.ldc),
+            4 => tile::<4>(a, io.lda, k, w, bias, layer.relu, c, io.ldc),
+            _ => tile::<5>(a, io.lda, k, w, bias, layer.relu, c, io.ldc),
+        }
+    }
 }
 
 #[inline]
 #[target_feature(enable = "avx512f")]
-unsafe fn store(acc: [__m512; 4], relu: bool, c: *mut f32) {
+unsafe fn load_panel_row(x: *const f32) -> [__m512; PANEL_VECTORS] {
+    std::array::from_fn(|v| _mm512_load_ps(x.add(16 * v)))
+}
+
+#[inline]
+#[target_feature(enable = "avx512f")]
+unsafe fn store_panel_row(acc: [__m512; PANEL_VECTORS], relu: bool, c: *mut f32) {
     for (v, &x) in acc.iter().enumerate() {
         let y = if relu { _mm512_max_ps(x, _mm512_setzero_ps()) } else { x };
         _mm512_store_ps(c.add(16 * v), y);
     }
 }
 
-/// `R` rows x one panel over the inputs `ks`, accumulators seeded with the bias.
+/// `R` rows x one panel over inputs `0..k`, accumulators seeded with the bias.
 #[inline]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn tile<const R: usize>(a: *const f32, lda: usize, ks: Inputs, w: *const f32, bias: *const f32, relu: bool, c: *mut f32, ldc: usize) {
-    // one instance of the loop for each kind of input set, each compiled on its own
-    match ks {
-        Inputs::All(k) => tile_over::<R, _>(a, lda, 0..k, w, bias, relu, c, ldc),
-        Inputs::Listed(list) => tile_over::<R, _>(a, lda, list.iter().map(|&k| k as usize), w, bias, relu, c, ldc),
-    }
-}
-
-#[inline]
-#[target_feature(enable = "avx512f")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn tile_over<const R: usize, I: Iterator<Item = usize>>(a: *const f32, lda: usize, ks: I, w: *const f32, bias: *const f32, relu: bool, c: *mut f32, ldc: usize) {
+unsafe fn tile<const R: usize>(a: *const f32, lda: usize, k: usize, w: *const f32, bias: *const f32, relu: bool, c: *mut f32, ldc: usize) {
     let mut acc = [load_panel_row(bias); R];
-    for kk in ks {
+    for kk in 0..k {
         let wk = load_panel_row(w.add(kk * PANEL));
         for (r, acc_r) in acc.iter_mut().enumerate() {
             let x = _mm512_set1_ps(*a.add(r * lda + kk));
-            for v in 0..4 {
+            for v in 0..PANEL_VECTORS {
                 acc_r[v] = _mm512_fmadd_ps(x, wk[v], acc_r[v]);
             }
         }
     }
     for (r, acc_r) in acc.into_iter().enumerate() {
-        store(acc_r, relu, c.add(r * ldc));
+        store_panel_row(acc_r, relu, c.add(r * ldc));
     }
 }
 
-/// One row (a matrix-vector product) over the inputs `ks`: two interleaved sums (the 1st, 3rd,
-/// ... input and the 2nd, 4th, ...) give eight independent FMA chains, enough to hide FMA latency
-/// while weights stream in.
-#[inline]
+/// Two panels at a time (one where a range has an odd count), block of inputs by block, row by
+/// row: each row's partial sums go to its output between blocks and come back for the next, and
+/// the ReLU is applied after the last block.
 #[target_feature(enable = "avx512f")]
-unsafe fn row(a: *const f32, ks: Inputs, w: *const f32, bias: *const f32, relu: bool, c: *mut f32) {
-    match ks {
-        Inputs::All(k) => row_over(a, 0..k, w, bias, relu, c),
-        Inputs::Listed(list) => row_over(a, list.iter().map(|&k| k as usize), w, bias, relu, c),
+unsafe fn sparse_panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>, active: &ActiveInputs) {
+    let k = layer.inputs;
+    let blocks = k.div_ceil(BLOCK);
+    let mut p = panels.start;
+    while p < panels.end {
+        let pair = p + 1 < panels.end;
+        let w = layer.weights.as_slice().as_ptr().add(p * k * PANEL);
+        let bias = layer.bias.as_slice().as_ptr().add(p * PANEL);
+        for b in 0..blocks {
+            let (first, last) = (b == 0, b + 1 == blocks);
+            let span = b * BLOCK..k.min((b + 1) * BLOCK);
+            for r in 0..io.rows {
+                let (a, c) = (io.a.add(r * io.lda), io.c.add(r * io.ldc + p * PANEL));
+                let mask = active.tile_block_mask(r, b);
+                let relu = layer.relu && last;
+                if pair {
+                    let mut acc = [load_panel_row(if first { bias } else { c }), load_panel_row(if first { bias.add(PANEL) } else { c.add(PANEL) })];
+                    match mask {
+                        None => two_panels_over(a, span.clone(), w, k * PANEL, &mut acc),
+                        Some(mask) => two_panels_over(a, MaskBits(mask).map(|i| span.start + i), w, k * PANEL, &mut acc),
+                    }
+                    store_panel_row(acc[0], relu, c);
+                    store_panel_row(acc[1], relu, c.add(PANEL));
+                } else {
+                    let mut acc = load_panel_row(if first { bias } else { c });
+                    match mask {
+                        None => one_panel_over(a, span.clone(), w, &mut acc),
+                        Some(mask) => one_panel_over(a, MaskBits(mask).map(|i| span.start + i), w, &mut acc),
+                    }
+                    store_panel_row(acc, relu, c);
+                }
+            }
+        }
+        p += if pair { 2 } else { 1 };
     }
 }
 
+/// One row's two panels (the second `next_panel` floats after the first) over the inputs `ks`:
+/// 8 independent FMA chains.
 #[inline]
 #[target_feature(enable = "avx512f")]
-unsafe fn row_over(a: *const f32, mut ks: impl Iterator<Item = usize>, w: *const f32, bias: *const f32, relu: bool, c: *mut f32) {
-    let mut even = load_panel_row(bias);
-    let mut odd = [_mm512_setzero_ps(); 4];
-    while let Some(k0) = ks.next() {
-        let (w0, x0) = (load_panel_row(w.add(k0 * PANEL)), _mm512_set1_ps(*a.add(k0)));
-        for v in 0..4 {
-            even[v] = _mm512_fmadd_ps(x0, w0[v], even[v]);
-        }
-        let Some(k1) = ks.next() else { break };
-        let (w1, x1) = (load_panel_row(w.add(k1 * PANEL)), _mm512_set1_ps(*a.add(k1)));
-        for v in 0..4 {
-            odd[v] = _mm512_fmadd_ps(x1, w1[v], odd[v]);
+unsafe fn two_panels_over(a: *const f32, ks: impl Iterator<Item = usize>, w: *const f32, next_panel: usize, acc: &mut [[__m512; PANEL_VECTORS]; 2]) {
+    for kk in ks {
+        let (x, w0) = (_mm512_set1_ps(*a.add(kk)), w.add(kk * PANEL));
+        let w1 = w0.add(next_panel);
+        for v in 0..PANEL_VECTORS {
+            acc[0][v] = _mm512_fmadd_ps(x, _mm512_load_ps(w0.add(16 * v)), acc[0][v]);
+            acc[1][v] = _mm512_fmadd_ps(x, _mm512_load_ps(w1.add(16 * v)), acc[1][v]);
         }
     }
-    for v in 0..4 {
-        even[v] = _mm512_add_ps(even[v], odd[v]);
+}
+
+/// One row's panel over the inputs `ks`: 4 chains, for a lone last panel of a range.
+#[inline]
+#[target_feature(enable = "avx512f")]
+unsafe fn one_panel_over(a: *const f32, ks: impl Iterator<Item = usize>, w: *const f32, acc: &mut [__m512; PANEL_VECTORS]) {
+    for kk in ks {
+        let (x, wk) = (_mm512_set1_ps(*a.add(kk)), w.add(kk * PANEL));
+        for (v, acc_v) in acc.iter_mut().enumerate() {
+            *acc_v = _mm512_fmadd_ps(x, _mm512_load_ps(wk.add(16 * v)), *acc_v);
+        }
     }
-    store(even, relu, c);
 }

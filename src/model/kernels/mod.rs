@@ -11,9 +11,8 @@
 //!   layer is one sequential stream of memory, which is what the hardware prefetcher serves best.
 //! - Inputs that are exactly zero are skipped, with their weights ([`active`]). After a ReLU most
 //!   activations of a trained decoder are zero (more of them in the last hidden layer than in the
-//!   first), so at batch 1 a decode reads a fraction of the weights. The AVX-512 kernel skips inputs zero in every row of a tile of 6 rows and keeps
-//!   the tile in registers; the AVX2 kernel skips each row's own zeros and keeps a block of weights
-//!   in L1 while the rows pass over it (see each file).
+//!   first), so at batch 1 a decode reads a fraction of the weights. Each kernel skips each row's
+//!   own zeros, and keeps a block of weights in L1 while the rows pass over it (see each file).
 //! - Large batches run the whole network on chunks of [`CHUNK_ROWS`] rows, so a chunk's activations
 //!   stay in the core's caches while the weights stream past.
 //! - With a [`WorkerPool`] of several threads ([`Scratch::with_threads`]), a large batch is split
@@ -25,8 +24,7 @@
 //!
 //! Every kernel sums each output as one chain over its inputs in increasing order, seeded with the
 //! bias; the AVX-512 and AVX2 kernels do it with fused multiply-adds, so their results agree bit for
-//! bit (except the AVX-512 kernel's lone rows: see `avx512::row`), as does the portable kernel on
-//! aarch64, where it fuses too. The portable kernel on x86_64 rounds each product (no FMA there).
+//! bit, as does the portable kernel on aarch64, where it fuses too. The portable kernel on x86_64 rounds each product (no FMA there).
 //!
 //! The instruction set is chosen at run time: the best this CPU supports ([`Isa::best`]), or the one
 //! [`KERNEL_ENV`] names ([`Isa::from_env`]), so one binary runs on any x86_64 (and elsewhere).
@@ -129,19 +127,37 @@ impl Isa {
         }
     }
 
-    /// Rows of a batch whose zero inputs are found together ([`ActiveInputs`]): a tile of the
-    /// AVX-512 kernel; one row for the others, which skip each row's own zeros.
+    /// Rows of a batch whose zero inputs are found together ([`ActiveInputs`]): one, as every
+    /// kernel skips each row's own zeros.
     fn tile_rows(self) -> usize {
+        1
+    }
+
+    /// Panels a row's pass over its non-zero inputs computes at once: two 64-column panels for
+    /// AVX-512 (a lone one has too few FMA chains), one for the others. Column splits hand out
+    /// panels in such steps.
+    fn panels_per_pass(self) -> usize {
+        match self {
+            Isa::Avx512 => 2,
+            _ => 1,
+        }
+    }
+
+    /// Rows of the kernel's tiles over dense inputs (the first layer's), which share each weight
+    /// they load.
+    fn dense_tile_rows(self) -> usize {
         match self {
             #[cfg(target_arch = "x86_64")]
             Isa::Avx512 => avx512::MR,
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2Fma => avx2::MR,
             _ => 1,
         }
     }
 
     /// Whether the kernel reads lists of each tile's active inputs, or only their masks.
     fn lists_inputs(self) -> bool {
-        self != Isa::Avx2Fma
+        self == Isa::Portable
     }
 
     /// The kernel's name, as [`KERNEL_ENV`] takes it.
@@ -335,7 +351,8 @@ impl FastMlp {
         bufs.b.ensure(rows * widest);
         let buffers = [SharedPtr(bufs.a.as_mut_slice().as_mut_ptr()), SharedPtr(bufs.b.as_mut_slice().as_mut_ptr())];
         let input_ptr = SharedPtr(input.as_ptr() as *mut f32);
-        let groups: Vec<usize> = self.layers.iter().map(|l| l.panels.min(PANEL_GROUPS_PER_THREAD * pool.threads())).collect();
+        let step = self.isa.panels_per_pass();
+        let groups: Vec<usize> = self.layers.iter().map(|l| l.panels.div_ceil(step).min(PANEL_GROUPS_PER_THREAD * pool.threads())).collect();
         let claimed: Vec<AtomicUsize> = self.layers.iter().map(|_| AtomicUsize::new(0)).collect();
         let done: Vec<AtomicUsize> = self.layers.iter().map(|_| AtomicUsize::new(0)).collect();
         let job = |_: usize| {
@@ -353,7 +370,9 @@ impl FastMlp {
                     // of 64); each group of panels of `dst` is claimed by one thread, and `src` is
                     // complete (its layer's groups are all done) and written by no one meanwhile:
                     // the layer after this one writes it only once this one is complete.
-                    unsafe { run_panels(self.isa, layer, io, share(layer.panels, groups[l], g)) };
+                    let steps = share(layer.panels.div_ceil(step), groups[l], g);
+                    let panels = step * steps.start..layer.panels.min(step * steps.end);
+                    unsafe { run_panels(self.isa, layer, io, panels) };
                     done[l].fetch_add(1, Ordering::Release);
                 }
                 while done[l].load(Ordering::Acquire) < groups[l] {
@@ -370,12 +389,12 @@ impl FastMlp {
 
     /// Larger batch: the rows are cut into pieces that the threads claim one at a time and run
     /// through the whole network, so a thread that is late (asleep, or not scheduled) leaves its
-    /// pieces to the others instead of holding them up ([`WorkerPool::share`]). Pieces start at
-    /// multiples of the tile height, so every row sits in the tile it has on one thread (chunks
-    /// are whole tiles too) and is summed exactly as there.
+    /// pieces to the others instead of holding them up ([`WorkerPool::share`]). A row's sums do not
+    /// depend on the piece it is in; pieces start at multiples of the dense tile height, so that
+    /// the first layer runs whole tiles.
     fn forward_pieces(&self, input: &[f32], rows: usize, pool: &WorkerPool, buffers: &mut Vec<Buffers>, out: &mut [f32]) {
         let (inputs, outputs) = (self.input_dim(), self.output_dim());
-        let piece = piece_rows(rows, pool.threads(), self.isa.tile_rows());
+        let piece = piece_rows(rows, pool.threads(), self.isa.dense_tile_rows());
         let pieces = rows.div_ceil(piece);
         let next = AtomicUsize::new(0);
         let bufs_ptr = SharedPtr(buffers_for(buffers, pool.threads()).as_mut_ptr());

@@ -74,16 +74,6 @@ fn fused_chain_reference(linears: &[(HostTensor, HostTensor)], input: &[f32], ba
     reference_with(linears, input, batch, |w, x, bias| w.iter().zip(x).fold(bias, |acc, (&w, &x)| x.mul_add(w, acc)))
 }
 
-/// Whether `isa` promises the fused chain at this batch size: the FMA kernels do, except where the
-/// AVX-512 kernel leaves a lone row in a tile (batch % 6 == 1, in a chunk), which it sums in two
-/// interleaved halves.
-fn promises_fused_chain(isa: Isa, batch: usize) -> bool {
-    let (_, fused) = isa.lanes_and_fma();
-    let lone_row = |rows: usize| rows % isa.tile_rows() == 1 && isa.tile_rows() > 1;
-    let chunks = (0..batch).step_by(CHUNK_ROWS).map(|start| CHUNK_ROWS.min(batch - start));
-    fused && !chunks.into_iter().any(lone_row)
-}
-
 #[test]
 fn every_isa_matches_the_reference_at_every_batch_size() {
     for (s, dims) in SHAPES.iter().enumerate() {
@@ -110,10 +100,10 @@ fn the_fma_kernels_sum_each_output_as_one_fused_chain_bit_for_bit() {
         let linears = random_mlp(dims, 20 + s as u64);
         for isa in supported_isas() {
             let mlp = FastMlp::new(&linears).with_isa(isa);
-            for batch in [1, 2, 3, 6, 7, 8, 16, 32, 97] {
-                if !promises_fused_chain(isa, batch) {
-                    continue;
-                }
+            if !isa.lanes_and_fma().1 {
+                continue;
+            }
+            for batch in [1, 2, 3, 6, 7, 8, 16, 32, 97, 193] {
                 let len = batch * dims[0];
                 for (kind, input) in [("dense", random_input(len, batch as u64)), ("mixed", mixed_input(len, dims[0], batch as u64))] {
                     let mut out = Vec::new();

@@ -82,9 +82,13 @@ impl Gate {
     }
 }
 
-/// How long an idle worker spins for the next job before it sleeps. Back-to-back jobs find it
-/// awake (no wake-up latency); an idle node does not burn a core.
-const IDLE_SPIN: Duration = Duration::from_millis(2);
+/// How long an idle worker spins for the next job before it sleeps. Back-to-back jobs (the steps
+/// of one answer, the products of a training step: microseconds apart) find it awake, with no
+/// wake-up latency. Between a node's answers, milliseconds apart, it sleeps: a worker that kept
+/// yielding for milliseconds after each answer held a core while a client on the same machine was
+/// taking that answer, and doubled an rclpy client's p99 on a 2-core Xeon. The caller never waits
+/// for a sleeping worker ([`WorkerPool::share`]).
+const IDLE_SPIN: Duration = Duration::from_micros(300);
 /// Of which the first part is a pure spin; after it the worker yields its core on every check,
 /// so that other threads of the process (DDS, the caller's next input) run first.
 const IDLE_PURE_SPIN: Duration = Duration::from_micros(50);

@@ -418,11 +418,16 @@ impl FastMlp {
     }
 }
 
-/// Rows of each piece of a shared decode: one piece a thread for small batches (each piece then
-/// streams the weights once), four a thread for large ones (a thread that falls behind is made up
-/// for), rounded up to whole tiles.
+/// Rows a piece of a shared decode has at least, where the batch allows. Every piece streams all
+/// the weights, which do not fit in one core's L2, so small pieces (a batch of 10 objects cut in
+/// eight) paid that stream for too few rows.
+const MIN_PIECE_ROWS: usize = 48;
+
+/// Rows of each piece of a shared decode: as many pieces as threads, up to four a thread for large
+/// batches (a thread that falls behind is made up for), of at least [`MIN_PIECE_ROWS`], rounded up
+/// to whole tiles.
 fn piece_rows(rows: usize, threads: usize, tile: usize) -> usize {
-    let pieces = if rows <= CHUNK_ROWS { threads } else { 4 * threads };
+    let pieces = threads * (rows / (threads * MIN_PIECE_ROWS)).clamp(1, 4);
     rows.div_ceil(pieces).div_ceil(tile) * tile
 }
 

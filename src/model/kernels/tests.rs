@@ -145,6 +145,7 @@ fn pieces_are_whole_tiles_and_cover_the_batch() {
                 let piece = piece_rows(rows, threads, tile);
                 assert!(piece > 0 && piece % tile == 0, "{rows} rows, {threads} threads, tile {tile}");
                 assert!(rows.div_ceil(piece) <= 4 * threads);
+                assert!(piece >= MIN_PIECE_ROWS.min(rows.div_ceil(threads)), "{rows} rows, {threads} threads: pieces of {piece}");
             }
         }
     }

@@ -151,17 +151,35 @@ unsafe fn sparse_panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Ran
 }
 
 /// One row's two panels (the second `next_panel` floats after the first) over the inputs `ks`:
-/// 8 independent FMA chains.
+/// 8 independent FMA chains, in the order the intrinsics would give them (so the sums are the same
+/// bit for bit). Written out because LLVM addresses the weights as base + index, and an Intel core
+/// splits an FMA with such a memory operand into two micro-operations: with one pointer register
+/// per panel an input costs about 17 of them instead of 25 (measured: docs/benchmarks/2026-12-20.md).
 #[inline]
 #[target_feature(enable = "avx512f")]
 unsafe fn two_panels_over(a: *const f32, ks: impl Iterator<Item = usize>, w: *const f32, next_panel: usize, acc: &mut [[__m512; PANEL_VECTORS]; 2]) {
+    let [[a0, a1, a2, a3], [b0, b1, b2, b3]] = acc;
     for kk in ks {
-        let (x, w0) = (_mm512_set1_ps(*a.add(kk)), w.add(kk * PANEL));
+        let w0 = w.add(kk * PANEL);
         let w1 = w0.add(next_panel);
-        for v in 0..PANEL_VECTORS {
-            acc[0][v] = _mm512_fmadd_ps(x, _mm512_load_ps(w0.add(16 * v)), acc[0][v]);
-            acc[1][v] = _mm512_fmadd_ps(x, _mm512_load_ps(w1.add(16 * v)), acc[1][v]);
-        }
+        std::arch::asm!(
+            "vbroadcastss {x}, dword ptr [{xp}]",
+            "vfmadd231ps {a0}, {x}, zmmword ptr [{w0}]",
+            "vfmadd231ps {b0}, {x}, zmmword ptr [{w1}]",
+            "vfmadd231ps {a1}, {x}, zmmword ptr [{w0} + 64]",
+            "vfmadd231ps {b1}, {x}, zmmword ptr [{w1} + 64]",
+            "vfmadd231ps {a2}, {x}, zmmword ptr [{w0} + 128]",
+            "vfmadd231ps {b2}, {x}, zmmword ptr [{w1} + 128]",
+            "vfmadd231ps {a3}, {x}, zmmword ptr [{w0} + 192]",
+            "vfmadd231ps {b3}, {x}, zmmword ptr [{w1} + 192]",
+            x = out(zmm_reg) _,
+            xp = in(reg) a.add(kk),
+            w0 = in(reg) w0,
+            w1 = in(reg) w1,
+            a0 = inout(zmm_reg) *a0, a1 = inout(zmm_reg) *a1, a2 = inout(zmm_reg) *a2, a3 = inout(zmm_reg) *a3,
+            b0 = inout(zmm_reg) *b0, b1 = inout(zmm_reg) *b1, b2 = inout(zmm_reg) *b2, b3 = inout(zmm_reg) *b3,
+            options(nostack, readonly, preserves_flags),
+        );
     }
 }
 

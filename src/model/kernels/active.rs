@@ -6,7 +6,7 @@ use super::Isa;
 /// Inputs per non-zero mask, and per block of the kernels that sum over a block at a time.
 pub(super) const BLOCK: usize = 64;
 
-/// For each tile of a layer's rows (consecutive groups of [`Isa::tile_rows`], the last one possibly
+/// For each tile of a layer's rows (consecutive groups of `tile_rows`, the last one possibly
 /// shorter), the inputs that are non-zero in at least one row of the tile, in increasing order.
 ///
 /// An input that is zero in every row of a tile adds nothing to any of its sums, so the kernels skip

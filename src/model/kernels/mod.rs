@@ -24,7 +24,8 @@
 //!
 //! Every kernel sums each output as one chain over its inputs in increasing order, seeded with the
 //! bias; the AVX-512 and AVX2 kernels do it with fused multiply-adds, so their results agree bit for
-//! bit, as does the portable kernel on aarch64, where it fuses too. The portable kernel on x86_64 rounds each product (no FMA there).
+//! bit, as does the portable kernel on aarch64, where it fuses too. The portable kernel on x86_64
+//! rounds each product (no FMA there).
 //!
 //! The instruction set is chosen at run time: the best this CPU supports ([`Isa::best`]), or the one
 //! [`KERNEL_ENV`] names ([`Isa::from_env`]), so one binary runs on any x86_64 (and elsewhere).
@@ -127,12 +128,6 @@ impl Isa {
         }
     }
 
-    /// Rows of a batch whose zero inputs are found together ([`ActiveInputs`]): one, as every
-    /// kernel skips each row's own zeros.
-    fn tile_rows(self) -> usize {
-        1
-    }
-
     /// Panels a row's pass over its non-zero inputs computes at once: two 64-column panels for
     /// AVX-512 (a lone one has too few FMA chains), one for the others. Column splits hand out
     /// panels in such steps.
@@ -194,7 +189,8 @@ thread_local! {
 /// supported by this CPU.
 unsafe fn run_panels(isa: Isa, layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>) {
     ACTIVE_INPUTS.with_borrow_mut(|active| {
-        active.fill(isa, &io, layer.inputs, isa.tile_rows(), isa.lists_inputs());
+        // one row per tile: every kernel skips each row's own zeros
+        active.fill(isa, &io, layer.inputs, 1, isa.lists_inputs());
         match isa {
             #[cfg(target_arch = "x86_64")]
             Isa::Avx512 => avx512::panels(layer, io, panels, active),

@@ -355,7 +355,13 @@ import json, sys
 from pathlib import Path
 from rclpy.serialization import deserialize_message
 from vision_msgs.msg import Detection3DArray
-picked = best_gripper_grasp(deserialize_message(Path(sys.argv[1]).read_bytes(), Detection3DArray), target_frame="")
+detections = deserialize_message(Path(sys.argv[1]).read_bytes(), Detection3DArray)
+# as a planner would: the same client asks again when its first call, made while the node was
+# still discovering it, went unanswered
+for _ in range(3):
+    picked = best_gripper_grasp(detections, target_frame="")
+    if picked is not None:
+        break
 print(json.dumps(None if picked is None else {
     "width": picked.width,
     "position": [picked.pose.position.x, picked.pose.position.y, picked.pose.position.z],
@@ -397,8 +403,9 @@ def test_the_readme_service_snippet_picks_the_best_feasible_grasp(start_node, pl
     script.write_text(_readme_service_snippet() + SNIPPET_DRIVER)
     detections_file.write_bytes(serialize_message(detections))
     env = _same_host_client_env(domain_id)
-    # the snippet waits 2 s for its answer; a client that has just appeared may need a second try
-    # while RustDDS matches the node's response writer with it
+    # the snippet waits 2 s for its answer; a client that has just appeared may need a second call
+    # (the driver makes up to three) while the node's RustDDS matches it, and under load another
+    # process
     for _ in range(3):
         done = subprocess.run([sys.executable, str(script), str(detections_file)], env=env,
                               capture_output=True, text=True, timeout=CONNECT_TIMEOUT_S)

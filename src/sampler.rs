@@ -15,6 +15,7 @@ use crate::layout::{condition, hand, MANO_POSE_DIM, NUM_CORNERS, NUM_JOINTS};
 use crate::model_dir::{ModelBundle, ModelConfig, ModelError, Scalers};
 use crate::model::kernels::{FastMlp, KernelError, Scratch};
 use crate::model::latent_bank::LatentBank;
+use crate::model::pool::for_each_item;
 use crate::model_dir::quality_calibration::QualityCalibration;
 use crate::model_dir::synthetic::synthetic_bundle;
 
@@ -222,22 +223,29 @@ impl GraspModel {
     /// [`object_seed`]`(seed, i)`: a function of (seed, stamp, object index, draw index) alone, so
     /// objects are independent of each other and object 0 draws what a single object draws.
     pub fn draw_objects(&self, conds_cam: &[&[f32]], seed: u64, stamp: (i32, u32), count: usize, scratch: &mut Scratch) -> Vec<Vec<HandSample>> {
-        let (latent, cond_dim) = (self.latent_dim(), condition::DIM);
-        let mut input = Vec::with_capacity(conds_cam.len() * count * (latent + cond_dim));
-        for (i, cond_cam) in conds_cam.iter().enumerate() {
-            let cond_std = self.standardised_condition(cond_cam);
-            for z in self.latents(object_seed(seed, i), stamp, count).chunks_exact(latent) {
-                input.extend_from_slice(z);
-                input.extend_from_slice(&cond_std);
-            }
-        }
+        let row = self.latent_dim() + condition::DIM;
+        // the objects' inputs and hands are shared between the decoder's threads, object by object
+        let mut input = vec![0.0; conds_cam.len() * count * row];
+        let mut object_inputs: Vec<&mut [f32]> = input.chunks_mut((count * row).max(1)).collect();
+        for_each_item(scratch.pool(), &mut object_inputs, &|i, rows| self.fill_decoder_input(conds_cam[i], object_seed(seed, i), stamp, count, rows));
         let mut decoded = Vec::new();
         self.decoder.forward(&input, conds_cam.len() * count, scratch, &mut decoded);
-        conds_cam
-            .iter()
-            .zip(decoded.chunks(count * hand::DIM))
-            .map(|(cond_cam, rows)| self.hands_in_camera_frame(cond_cam, rows.to_vec()))
-            .collect()
+        let mut hands: Vec<Vec<HandSample>> = vec![Vec::new(); conds_cam.len()];
+        let object_rows = |i: usize| decoded[i * count * hand::DIM..(i + 1) * count * hand::DIM].to_vec();
+        for_each_item(scratch.pool(), &mut hands, &|i, hands| *hands = self.hands_in_camera_frame(conds_cam[i], object_rows(i)));
+        hands
+    }
+
+    /// One object's `count` decoder input rows: its latents, each followed by its standardised
+    /// condition.
+    fn fill_decoder_input(&self, cond_cam: &[f32], seed: u64, stamp: (i32, u32), count: usize, rows: &mut [f32]) {
+        let cond_std = self.standardised_condition(cond_cam);
+        let latents = self.latents(seed, stamp, count);
+        for (row, z) in rows.chunks_exact_mut(self.latent_dim() + cond_std.len()).zip(latents.chunks_exact(self.latent_dim())) {
+            let (row_z, row_cond) = row.split_at_mut(z.len());
+            row_z.copy_from_slice(z);
+            row_cond.copy_from_slice(&cond_std);
+        }
     }
 
     /// `count` latents for one request, `[count, latent]`, a function of (seed, stamp, count)

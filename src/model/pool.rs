@@ -10,6 +10,15 @@ use std::time::{Duration, Instant};
 /// A job for every thread of a pool: called with the thread's index, 0 being the caller.
 pub type Job<'a> = dyn Fn(usize) + Sync + 'a;
 
+/// [`WorkerPool::for_each`] where there is a pool and more than one item; otherwise the items in
+/// turn on this thread.
+pub fn for_each_item<T: Send>(pool: Option<&WorkerPool>, items: &mut [T], work: &(dyn Fn(usize, &mut T) + Sync)) {
+    match pool {
+        Some(pool) if items.len() > 1 => pool.for_each(items, work),
+        _ => items.iter_mut().enumerate().for_each(|(i, item)| work(i, item)),
+    }
+}
+
 /// State shared by a pool's caller and its workers.
 struct PoolShared {
     /// The current job and whether every worker must run it; written only while no worker is
@@ -150,6 +159,21 @@ impl WorkerPool {
     /// costs nothing, where [`run`](Self::run) would wait for it.
     pub fn share(&self, job: &Job<'_>) {
         self.dispatch(job, Attendance::WhoeverIsAwake);
+    }
+
+    /// Calls `work(i, &mut items[i])` for every item, the threads claiming items one at a time as
+    /// [`share`](Self::share) runs them: for items whose work is independent of each other's, so
+    /// that the results do not depend on which thread did which.
+    pub fn for_each<T: Send>(&self, items: &mut [T], work: &(dyn Fn(usize, &mut T) + Sync)) {
+        let slots: Vec<Mutex<&mut T>> = items.iter_mut().map(Mutex::new).collect();
+        let next = AtomicUsize::new(0);
+        self.share(&|_| loop {
+            let i = next.fetch_add(1, Ordering::Relaxed);
+            let Some(slot) = slots.get(i) else {
+                return;
+            };
+            work(i, &mut slot.lock().unwrap_or_else(|e| e.into_inner()));
+        });
     }
 
     fn dispatch(&self, job: &Job<'_>, attendance: Attendance) {
@@ -328,6 +352,21 @@ mod tests {
                     everyone.fetch_add(1, Ordering::Relaxed);
                 });
                 assert_eq!(everyone.load(Ordering::Relaxed), 3 * (round / 3 + 1));
+            }
+        }
+    }
+
+    #[test]
+    fn for_each_item_does_each_item_once_with_its_own_index() {
+        let pool = WorkerPool::new(3);
+        for pool in [Some(&pool), None] {
+            for n in [0, 1, 2, 37] {
+                let mut items: Vec<(usize, usize)> = vec![(usize::MAX, 0); n];
+                for_each_item(pool, &mut items, &|i, (index, visits)| {
+                    *index = i;
+                    *visits += 1;
+                });
+                assert!(items.iter().enumerate().all(|(i, &item)| item == (i, 1)), "{n} items, pool {}: {items:?}", pool.is_some());
             }
         }
     }

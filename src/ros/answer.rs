@@ -7,8 +7,6 @@
 //! the output frame, is turned into it. A rigid map changes no distance, so the quality figures and
 //! the scores are those of the output frame as well.
 
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use super::detections::DetectionBatch;
@@ -19,7 +17,7 @@ use crate::geometry::{opengl_from_optical, transform_hand, RigidTransform};
 use crate::gripper::{gripper_grasp, GripperParams};
 use crate::layout::{MANO_BETAS_DIM, NUM_CORNERS, NUM_JOINTS};
 use crate::model::kernels::Scratch;
-use crate::model::pool::WorkerPool;
+use crate::model::pool::{for_each_item, WorkerPool};
 use crate::quality::ranking::{select, select_in_cone, ApproachCone};
 use crate::quality::{judge, scores, GraspQuality, JudgedGrasp, QualityError};
 use crate::sampler::{effective_oversample, keep_representatives, GraspModel, HandSample, ObjectCondition};
@@ -191,25 +189,9 @@ struct Choice {
 /// [`choose`] for every object. With a pool the objects are shared between its threads: each
 /// object's choice depends on its own draws alone, so the answer is the same on any number.
 fn choose_each(model: &GraspModel, settings: &AnswerSettings, draws: Vec<Vec<HandSample>>, conds: &[Vec<f32>], cone: Option<&ApproachCone>, pool: Option<&WorkerPool>) -> Result<Vec<Choice>, QualityError> {
-    let Some(pool) = pool.filter(|_| draws.len() > 1) else {
-        return draws.into_iter().zip(conds).map(|(draws, cond)| choose(model, settings, draws, cond, cone)).collect();
-    };
-    // each thread claims the next object until none is left (a late worker leaves its share to the caller)
-    let slots: Vec<Mutex<Option<Result<Choice, QualityError>>>> = draws.iter().map(|_| Mutex::new(None)).collect();
-    let draws: Vec<Mutex<Vec<HandSample>>> = draws.into_iter().map(Mutex::new).collect();
-    let next = AtomicUsize::new(0);
-    pool.share(&|_| loop {
-        let i = next.fetch_add(1, Ordering::Relaxed);
-        if i >= slots.len() {
-            return;
-        }
-        let taken = std::mem::take(&mut *draws[i].lock().unwrap_or_else(|e| e.into_inner()));
-        *slots[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(choose(model, settings, taken, &conds[i], cone));
-    });
-    slots
-        .into_iter()
-        .map(|slot| slot.into_inner().unwrap_or_else(|e| e.into_inner()).expect("the caller's own thread claims every object left"))
-        .collect()
+    let mut objects: Vec<(Vec<HandSample>, Option<Result<Choice, QualityError>>)> = draws.into_iter().map(|d| (d, None)).collect();
+    for_each_item(pool, &mut objects, &|i, (draws, choice)| *choice = Some(choose(model, settings, std::mem::take(draws), &conds[i], cone)));
+    objects.into_iter().map(|(_, choice)| choice.expect("every object is chosen")).collect()
 }
 
 /// Judges an object's draws and picks those to publish: without a cone, `k` representatives

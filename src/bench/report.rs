@@ -8,7 +8,7 @@ use std::process::Command;
 use serde::Serialize;
 
 use crate::model::kernels::peak::FmaPeak;
-use crate::model::kernels::KernelError;
+use crate::model::kernels::{l2_bytes_per_core, KernelError};
 use crate::model_dir::import::ImportError;
 use crate::train::{EngineKind, TrainError};
 
@@ -37,6 +37,11 @@ pub struct Report {
     /// One core's FMA peak for that kernel, with the clock measured (see `model::kernels::peak`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fma_peak: Option<FmaPeak>,
+    /// Rows a decode runs through the network at once, chosen by the L2 cache of a core.
+    pub chunk_rows: usize,
+    /// One core's L2 cache as CPUID reports it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub l2_bytes_per_core: Option<usize>,
     pub mflop_per_decode: f64,
     /// `/proc/loadavg` when the measurement started and ended (Linux).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -71,6 +76,8 @@ pub fn measure(m: Measure<'_>) -> Result<Report, MeasureError> {
         model: arch.name.clone(),
         kernel: decoder.isa().name().into(),
         fma_peak,
+        chunk_rows: decoder.chunk_rows(),
+        l2_bytes_per_core: l2_bytes_per_core(),
         mflop_per_decode: 2.0 * decoder.macs_per_row() as f64 / 1e6,
         load_before,
         load_after: load_average(),

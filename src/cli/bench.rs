@@ -80,6 +80,8 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
 
 fn print_table(r: &Report) {
     println!("model {} (decode {:.2} MFLOP), kernel {} ({KERNEL_ENV} to choose)", r.model, r.mflop_per_decode, r.kernel);
+    let l2 = r.l2_bytes_per_core.map_or("not reported".into(), |b| format!("{} KB", b >> 10));
+    println!("chunks of {} rows (a core's L2: {l2})", r.chunk_rows);
     match &r.fma_peak {
         Some(p) => println!("one core's FMA peak: {} (clock measured by timing dependent integer additions)", p.derivation()),
         None => println!("one core's FMA peak: not derived (a kernel without FMA, or no clock measurement on this architecture)"),

@@ -13,8 +13,8 @@
 //!   activations of a trained decoder are zero (more of them in the last hidden layer than in the
 //!   first), so at batch 1 a decode reads a fraction of the weights. Each kernel skips each row's
 //!   own zeros, and keeps a block of weights in L1 while the rows pass over it (see each file).
-//! - Large batches run the whole network on chunks of [`CHUNK_ROWS`] rows, so a chunk's activations
-//!   stay in the core's caches while the weights stream past.
+//! - Large batches run the whole network on chunks of rows ([`chunk_rows_for_l2`]), so a chunk's
+//!   activations stay in the core's caches while the weights stream past.
 //! - With a [`WorkerPool`] of several threads ([`Scratch::with_threads`]), a large batch is split
 //!   into pieces of rows at tile boundaries; a small one has each layer's panels split between
 //!   threads, which wait for a layer to be complete before the next. Threads claim their work
@@ -52,8 +52,13 @@ use super::weights::HostTensor;
 
 /// Output columns per packed weight panel: four AVX-512 vectors, eight AVX2 ones.
 pub const PANEL: usize = 64;
-/// Rows of a batch that go through the whole network together (a multiple of every tile height).
+/// Rows of a batch that go through the whole network together (a multiple of every tile height),
+/// on a core with less than [`LARGE_L2_BYTES`] of L2 cache.
 pub const CHUNK_ROWS: usize = 96;
+/// Chunk rows on a core with at least [`LARGE_L2_BYTES`] of L2.
+pub const LARGE_L2_CHUNK_ROWS: usize = 192;
+/// L2 per core from which chunks are [`LARGE_L2_CHUNK_ROWS`] high.
+pub const LARGE_L2_BYTES: usize = 2 << 20;
 /// Batches up to this many rows split each layer's columns between threads; larger ones split rows.
 pub const COLUMN_SPLIT_MAX_ROWS: usize = 48;
 /// Groups of panels each layer of a column split is cut into, per thread: more than one, so that a
@@ -216,6 +221,7 @@ fn run_layer(isa: Isa, layer: &PackedLinear, a: &[f32], lda: usize, rows: usize,
 pub struct FastMlp {
     layers: Vec<PackedLinear>,
     isa: Isa,
+    chunk_rows: usize,
 }
 
 /// One thread's activation buffers.
@@ -271,7 +277,20 @@ impl FastMlp {
         for pair in layers.windows(2) {
             assert_eq!(pair[0].outputs, pair[1].inputs, "consecutive layers do not chain");
         }
-        Self { layers, isa: Isa::best() }
+        Self { layers, isa: Isa::best(), chunk_rows: chunk_rows_for_l2(l2_bytes_per_core()) }
+    }
+
+    /// The same MLP run on chunks of `rows` rows (a multiple of every tile height), for
+    /// comparisons: a row's result does not depend on its chunk.
+    pub fn with_chunk_rows(mut self, rows: usize) -> Self {
+        assert!(rows > 0 && rows.is_multiple_of(self.isa.dense_tile_rows()), "chunks of {rows} rows cut dense tiles");
+        self.chunk_rows = rows;
+        self
+    }
+
+    /// Rows of a batch that go through the whole network together.
+    pub fn chunk_rows(&self) -> usize {
+        self.chunk_rows
     }
 
     /// The same MLP on another instruction set (for comparisons); panics if this CPU lacks it.
@@ -320,10 +339,11 @@ impl FastMlp {
     fn forward_rows(&self, input: &[f32], rows: usize, bufs: &mut Buffers, out: &mut [f32]) {
         let (inputs, outputs) = (self.input_dim(), self.output_dim());
         let widest = self.widest_padded();
-        bufs.a.ensure(CHUNK_ROWS.min(rows) * widest);
-        bufs.b.ensure(CHUNK_ROWS.min(rows) * widest);
-        for start in (0..rows).step_by(CHUNK_ROWS) {
-            let n = CHUNK_ROWS.min(rows - start);
+        let chunk = self.chunk_rows;
+        bufs.a.ensure(chunk.min(rows) * widest);
+        bufs.b.ensure(chunk.min(rows) * widest);
+        for start in (0..rows).step_by(chunk) {
+            let n = chunk.min(rows - start);
             let (mut cur, mut next) = (&mut bufs.a, &mut bufs.b);
             let chunk_input = &input[start * inputs..(start + n) * inputs];
             run_layer(self.isa, &self.layers[0], chunk_input, inputs, n, cur.as_mut_slice());
@@ -412,6 +432,36 @@ impl FastMlp {
         };
         pool.share(&job);
     }
+}
+
+/// The chunk height for a core with `l2_bytes` of L2 cache (None: unknown). Every chunk streams all
+/// the weights past its rows (3.3 MB for cvae_02_3, more than one core's L2 holds), so taller chunks
+/// stream them fewer times, as long as a chunk's activations stay in L2. With 2 MB of L2 (Golden
+/// Cove Xeons) 192 rows measured faster than 96, 144 and 240 (docs/benchmarks/); 96 is what the
+/// cores with less (Zen 3: 512 KB) were measured with.
+pub fn chunk_rows_for_l2(l2_bytes: Option<usize>) -> usize {
+    match l2_bytes {
+        Some(bytes) if bytes >= LARGE_L2_BYTES => LARGE_L2_CHUNK_ROWS,
+        _ => CHUNK_ROWS,
+    }
+}
+
+/// One core's L2 cache, as CPUID reports it (leaf 0x8000_0006, which AMD and Intel both fill).
+#[cfg(target_arch = "x86_64")]
+pub fn l2_bytes_per_core() -> Option<usize> {
+    use std::arch::x86_64::__cpuid;
+    // leaf 0x8000_0000 gives the highest extended leaf
+    if __cpuid(0x8000_0000).eax < 0x8000_0006 {
+        return None;
+    }
+    let kib = (__cpuid(0x8000_0006).ecx >> 16) as usize;
+    (kib > 0).then_some(kib << 10)
+}
+
+/// One core's L2 cache: not read on this architecture.
+#[cfg(not(target_arch = "x86_64"))]
+pub fn l2_bytes_per_core() -> Option<usize> {
+    None
 }
 
 /// Rows a piece of a shared decode has at least, where the batch allows. Every piece streams all

@@ -126,7 +126,7 @@ fn threads_agree_with_one_thread_bit_for_bit() {
             let mut scratch = Scratch::with_threads(threads);
             assert_eq!(scratch.threads(), threads);
             // every batch to past two chunks (row splits landing on every tile offset), then large
-            for batch in (1..=2 * CHUNK_ROWS + 7).chain([1024]) {
+            for batch in (1..=2 * mlp.chunk_rows() + 7).chain([1024]) {
                 let input = sparse_input(batch * 94, 94, 100 + batch as u64);
                 let (mut one, mut many) = (Vec::new(), Vec::new());
                 mlp.forward(&input, batch, &mut Scratch::default(), &mut one);
@@ -261,4 +261,32 @@ fn an_aligned_buffer_stays_aligned_when_cloned_and_grown() {
 fn one_decode_of_the_default_decoder_is_1_63_mflop() {
     let mlp = FastMlp::new(&random_mlp(SHAPES[0], 1));
     assert_eq!(2 * mlp.macs_per_row(), 1_633_792);
+}
+
+#[test]
+fn a_row_does_not_depend_on_the_chunk_it_is_decoded_in() {
+    let linears = random_mlp(SHAPES[0], 10);
+    for isa in supported_isas() {
+        let batch = 2 * LARGE_L2_CHUNK_ROWS + 13;
+        let input = sparse_input(batch * 94, 94, 7);
+        let decode = |chunk: usize| {
+            let mut out = Vec::new();
+            FastMlp::new(&linears).with_isa(isa).with_chunk_rows(chunk).forward(&input, batch, &mut Scratch::default(), &mut out);
+            out
+        };
+        let small = decode(CHUNK_ROWS);
+        assert_eq!(decode(LARGE_L2_CHUNK_ROWS), small, "{}", isa.name());
+        assert_eq!(decode(6), small, "{}", isa.name());
+    }
+}
+
+#[test]
+fn chunks_are_taller_on_cores_with_a_large_l2() {
+    assert_eq!(chunk_rows_for_l2(None), CHUNK_ROWS);
+    assert_eq!(chunk_rows_for_l2(Some(512 << 10)), CHUNK_ROWS);
+    assert_eq!(chunk_rows_for_l2(Some(LARGE_L2_BYTES)), LARGE_L2_CHUNK_ROWS);
+    // every chunk height is whole tiles of every kernel
+    for isa in Isa::ALL {
+        assert!(CHUNK_ROWS.is_multiple_of(isa.dense_tile_rows()) && LARGE_L2_CHUNK_ROWS.is_multiple_of(isa.dense_tile_rows()));
+    }
 }

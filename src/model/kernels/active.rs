@@ -1,4 +1,4 @@
-//! Which inputs of a layer a kernel sums over: those not zero in every row of a tile.
+//! Which inputs of a layer a kernel sums over for each row: those that are not zero in it.
 
 use super::packing::LayerIo;
 use super::Isa;
@@ -6,24 +6,23 @@ use super::Isa;
 /// Inputs per non-zero mask, and per block of the kernels that sum over a block at a time.
 pub(super) const BLOCK: usize = 64;
 
-/// For each tile of a layer's rows (consecutive groups of `tile_rows`, the last one possibly
-/// shorter), the inputs that are non-zero in at least one row of the tile, in increasing order.
+/// For each row of a layer's input, the inputs that are not zero in it, in increasing order.
 ///
-/// An input that is zero in every row of a tile adds nothing to any of its sums, so the kernels skip
-/// it and never load its weights: at small batch, loading weights is most of a decode's time. A
-/// tile sums the remaining inputs in the same order, so its results are the dense loop's bit for bit
-/// (weights are finite, checked at load, so 0 x w is 0). The x86 kernels take one row per tile.
+/// An input that is zero in a row adds nothing to any of its sums, so the kernels skip it and never
+/// load its weights: at small batch, loading weights is most of a decode's time. A row sums the
+/// remaining inputs in the same order, so its results are the dense loop's bit for bit (weights
+/// are finite, checked at load, so 0 x w is 0).
 #[derive(Default)]
 pub(super) struct ActiveInputs {
     inputs: usize,
     /// Blocks of [`BLOCK`] inputs in a row.
     blocks: usize,
-    /// Tile `t`'s inputs are `indices[ends[t - 1]..ends[t]]`, or all of them where `dense[t]`
+    /// Row `r`'s inputs are `indices[ends[r - 1]..ends[r]]`, or all of them where `dense[r]`
     /// (written only when `fill` is asked for lists).
     indices: Vec<u32>,
     ends: Vec<usize>,
     dense: Vec<bool>,
-    /// Tile `t`'s non-zero inputs among `64 b .. 64 (b + 1)`: bits of `masks[t * blocks + b]`.
+    /// Row `r`'s non-zero inputs among `64 b .. 64 (b + 1)`: bits of `masks[r * blocks + b]`.
     masks: Vec<u64>,
 }
 
@@ -49,13 +48,13 @@ impl<'a> Inputs<'a> {
 }
 
 impl ActiveInputs {
-    /// Finds each tile's non-zero inputs (masks, and lists where `lists`).
+    /// Finds each row's non-zero inputs (masks, and lists where `lists`).
     ///
     /// # Safety
     /// `io.a` must be readable for `io.rows` rows of `io.lda >= inputs` floats; `isa` must be
     /// supported by this CPU.
-    pub(super) unsafe fn fill(&mut self, isa: Isa, io: &LayerIo, inputs: usize, tile_rows: usize, lists: bool) {
-        let needed = io.rows.div_ceil(tile_rows) * inputs;
+    pub(super) unsafe fn fill(&mut self, isa: Isa, io: &LayerIo, inputs: usize, lists: bool) {
+        let needed = io.rows * inputs;
         if lists && self.indices.len() < needed {
             self.indices.resize(needed, 0);
         }
@@ -65,25 +64,20 @@ impl ActiveInputs {
         self.dense.clear();
         self.masks.clear();
         let mut n = 0;
-        for first in (0..io.rows).step_by(tile_rows) {
-            let tile = first..io.rows.min(first + tile_rows);
-            let tile_masks = self.masks.len();
+        for r in 0..io.rows {
+            let row_masks = self.masks.len();
             for base in (0..inputs).step_by(BLOCK) {
-                let width = BLOCK.min(inputs - base);
-                let rows = tile.clone().map(|r| nonzero_mask(isa, io.a.add(r * io.lda + base), width));
-                self.masks.push(rows.fold(0, |all, row| all | row));
+                self.masks.push(nonzero_mask(isa, io.a.add(r * io.lda + base), BLOCK.min(inputs - base)));
             }
-            let active: usize = self.masks[tile_masks..].iter().map(|m| m.count_ones() as usize).sum();
+            let active: usize = self.masks[row_masks..].iter().map(|m| m.count_ones() as usize).sum();
             // Most inputs active: the plain loop over all of them costs less than the indirection
-            // saves (a large tile of a network with random weights); no list is written.
+            // saves; no list is written.
             let dense = 4 * active >= 3 * inputs;
             if lists && !dense {
-                for (chunk, &mask) in self.masks[tile_masks..].iter().enumerate() {
-                    let mut rest = mask;
-                    while rest != 0 {
-                        self.indices[n] = (BLOCK * chunk + rest.trailing_zeros() as usize) as u32;
+                for (chunk, &mask) in self.masks[row_masks..].iter().enumerate() {
+                    for bit in MaskBits(mask) {
+                        self.indices[n] = (BLOCK * chunk + bit) as u32;
                         n += 1;
-                        rest &= rest - 1;
                     }
                 }
             }
@@ -92,25 +86,25 @@ impl ActiveInputs {
         }
     }
 
-    /// What tile `t` sums over: its active inputs, or all of them where at least three quarters are
+    /// What row `r` sums over: its active inputs, or all of them where at least three quarters are
     /// active.
-    pub(super) fn tile(&self, t: usize) -> Inputs<'_> {
-        if self.dense[t] {
+    pub(super) fn row(&self, r: usize) -> Inputs<'_> {
+        if self.dense[r] {
             return Inputs::All(self.inputs);
         }
-        let start = if t == 0 { 0 } else { self.ends[t - 1] };
-        Inputs::Listed(&self.indices[start..self.ends[t]])
+        let start = if r == 0 { 0 } else { self.ends[r - 1] };
+        Inputs::Listed(&self.indices[start..self.ends[r]])
     }
 
-    /// Tile `t`'s non-zero inputs among `64 b .. 64 (b + 1)` as the bits of a mask, or None where
+    /// Row `r`'s non-zero inputs among `64 b .. 64 (b + 1)` as the bits of a mask, or None where
     /// it sums over all of them.
-    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))] // read by the AVX2 kernel
-    pub(super) fn tile_block_mask(&self, t: usize, b: usize) -> Option<u64> {
-        (!self.dense[t]).then(|| self.masks[t * self.blocks + b])
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))] // read by the x86 kernels
+    pub(super) fn block_mask(&self, r: usize, b: usize) -> Option<u64> {
+        (!self.dense[r]).then(|| self.masks[r * self.blocks + b])
     }
 
-    /// Whether every tile sums over all inputs (no input is zero in a whole tile often enough).
-    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))] // read by the AVX2 kernel
+    /// Whether every row sums over all inputs (no row has enough zeros).
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))] // read by the x86 kernels
     pub(super) fn all_dense(&self) -> bool {
         self.dense.iter().all(|&d| d)
     }

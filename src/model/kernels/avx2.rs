@@ -27,7 +27,7 @@ const PANEL_VECTORS: usize = PANEL / 8;
 /// Computes panels `panels` of a layer; `active` holds each row's non-zero inputs.
 ///
 /// # Safety
-/// As `super::run_panels`; `active` was filled for `io` with one row per tile.
+/// As `super::run_panels`; `active` was filled for `io`.
 #[target_feature(enable = "avx2,fma")]
 pub unsafe fn panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>, active: &ActiveInputs) {
     if active.all_dense() {
@@ -122,7 +122,7 @@ unsafe fn sparse_panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Ran
             for r in 0..io.rows {
                 let (a, c) = (io.a.add(r * io.lda), io.c.add(r * io.ldc + p * PANEL));
                 let mut acc = load_panel_row(if first { bias } else { c });
-                match active.tile_block_mask(r, b) {
+                match active.block_mask(r, b) {
                     None => row_over(a, span.clone(), w, &mut acc),
                     Some(mask) => row_over(a, MaskBits(mask).map(|i| span.start + i), w, &mut acc),
                 }

@@ -25,7 +25,7 @@ const PANEL_VECTORS: usize = PANEL / 16;
 /// Computes panels `panels` of a layer; `active` holds each row's non-zero inputs.
 ///
 /// # Safety
-/// As `super::run_panels`; `active` was filled for `io` with one row per tile.
+/// As `super::run_panels`; `active` was filled for `io`.
 #[target_feature(enable = "avx512f")]
 pub unsafe fn panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>, active: &ActiveInputs) {
     if active.all_dense() {
@@ -126,7 +126,7 @@ unsafe fn sparse_panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Ran
             let span = b * BLOCK..k.min((b + 1) * BLOCK);
             for r in 0..io.rows {
                 let (a, c) = (io.a.add(r * io.lda), io.c.add(r * io.ldc + p * PANEL));
-                let mask = active.tile_block_mask(r, b);
+                let mask = active.block_mask(r, b);
                 let relu = layer.relu && last;
                 if pair {
                     let mut acc = [load_panel_row(if first { bias } else { c }), load_panel_row(if first { bias.add(PANEL) } else { c.add(PANEL) })];

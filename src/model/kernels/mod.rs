@@ -155,7 +155,7 @@ impl Isa {
         }
     }
 
-    /// Whether the kernel reads lists of each tile's active inputs, or only their masks.
+    /// Whether the kernel reads lists of each row's active inputs, or only their masks.
     fn lists_inputs(self) -> bool {
         self == Isa::Portable
     }
@@ -194,8 +194,7 @@ thread_local! {
 /// supported by this CPU.
 unsafe fn run_panels(isa: Isa, layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>) {
     ACTIVE_INPUTS.with_borrow_mut(|active| {
-        // one row per tile: every kernel skips each row's own zeros
-        active.fill(isa, &io, layer.inputs, 1, isa.lists_inputs());
+        active.fill(isa, &io, layer.inputs, isa.lists_inputs());
         match isa {
             #[cfg(target_arch = "x86_64")]
             Isa::Avx512 => avx512::panels(layer, io, panels, active),

@@ -21,8 +21,8 @@ fn madd(acc: f32, x: f32, w: f32) -> f32 {
     }
 }
 
-/// Plain Rust over the same panels, one row per tile; the compiler vectorises the 64-wide inner
-/// loop with whatever the build target guarantees (SSE2 on x86_64).
+/// Plain Rust over the same panels, a row at a time over its non-zero inputs; the compiler
+/// vectorises the 64-wide inner loop with whatever the build target guarantees (SSE2 on x86_64).
 ///
 /// # Safety
 /// As `super::run_panels`.
@@ -39,7 +39,7 @@ pub unsafe fn panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<
             let c = std::slice::from_raw_parts_mut(io.c.add(r * io.ldc + p * PANEL), PANEL);
             let mut acc = [0.0f32; PANEL];
             acc.copy_from_slice(bias);
-            for kk in active.tile(r).iter() {
+            for kk in active.row(r).iter() {
                 let (x, wk) = (a[kk], &w[kk * PANEL..(kk + 1) * PANEL]);
                 for (s, &wv) in acc.iter_mut().zip(wk) {
                     *s = madd(*s, x, wv);

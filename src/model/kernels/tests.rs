@@ -170,38 +170,36 @@ fn the_kernel_is_chosen_by_name_and_a_bad_name_is_refused_naming_the_variable() 
 }
 
 #[test]
-fn active_inputs_are_those_non_zero_in_some_row_of_each_tile() {
+fn a_rows_active_inputs_are_those_not_zero_in_it() {
     #[rustfmt::skip]
-    let a: [f32; 7 * 4] = [
-        0.0, 1.0, 0.0, 0.0,
-        0.0, 0.0, 0.0, -0.0,
-        0.0, 0.0, 2.0, 0.0,  // tile 0: inputs 1 and 2
-        0.0, 0.0, 0.0, 0.0,
-        0.0, 0.0, 0.0, 0.0,
-        0.0, 0.0, 0.0, 0.0,  // tile 1: none
-        f32::NAN, 0.0, 0.0, 3.0, // tile 2 (one row): a NaN is not zero and must reach the output
+    let a: [f32; 4 * 4] = [
+        0.0, 1.0, 2.0, 0.0,
+        0.0, 0.0, 0.0, -0.0, // none: minus zero is zero
+        0.0, 0.0, 0.0, 4.0,
+        f32::NAN, 0.0, 0.0, 3.0, // a NaN is not zero and must reach the output
     ];
-    let io = LayerIo { a: a.as_ptr(), lda: 4, rows: 7, c: std::ptr::null_mut(), ldc: 0 };
+    let io = LayerIo { a: a.as_ptr(), lda: 4, rows: 4, c: std::ptr::null_mut(), ldc: 0 };
     let mut active = ActiveInputs::default();
-    // SAFETY: `a` holds 7 rows of 4 floats.
-    unsafe { active.fill(Isa::Portable, &io, 4, 3, true) };
-    let listed = |t| match active.tile(t) {
+    // SAFETY: `a` holds 4 rows of 4 floats.
+    unsafe { active.fill(Isa::Portable, &io, 4, true) };
+    let listed = |r| match active.row(r) {
         Inputs::Listed(list) => list.to_vec(),
-        all => panic!("tile {t}: {all:?}, expected a list"),
+        all => panic!("row {r}: {all:?}, expected a list"),
     };
-    assert_eq!((listed(0), listed(1), listed(2)), (vec![1, 2], vec![], vec![0, 3]));
+    assert_eq!((0..4).map(listed).collect::<Vec<_>>(), vec![vec![1, 2], vec![], vec![3], vec![0, 3]]);
+    assert_eq!(active.block_mask(3, 0), Some(0b1001));
     // three of four active: the plain loop
     let dense = [1.0f32, 0.0, 2.0, 3.0];
     let io = LayerIo { a: dense.as_ptr(), lda: 4, rows: 1, c: std::ptr::null_mut(), ldc: 0 };
     // SAFETY: `dense` holds one row of 4 floats.
-    unsafe { active.fill(Isa::Portable, &io, 4, 3, true) };
-    assert_eq!(active.tile(0), Inputs::All(4));
-    assert_eq!(active.tile_block_mask(0, 0), None);
+    unsafe { active.fill(Isa::Portable, &io, 4, true) };
+    assert_eq!(active.row(0), Inputs::All(4));
+    assert_eq!(active.block_mask(0, 0), None);
 }
 
 #[test]
 fn a_rows_active_inputs_come_in_blocks_of_64() {
-    // one row per tile: row 0 has inputs 3, 70 and 130 of 140 (mostly zero), row 1 is dense
+    // row 0 has inputs 3, 70 and 130 of 140 (mostly zero), row 1 is dense
     let mut a = vec![0.0f32; 2 * 140];
     for k in [3, 70, 130] {
         a[k] = 1.0;
@@ -210,11 +208,11 @@ fn a_rows_active_inputs_come_in_blocks_of_64() {
     let io = LayerIo { a: a.as_ptr(), lda: 140, rows: 2, c: std::ptr::null_mut(), ldc: 0 };
     let mut active = ActiveInputs::default();
     // SAFETY: `a` holds 2 rows of 140 floats.
-    unsafe { active.fill(Isa::Portable, &io, 140, 1, false) };
-    let blocks: Vec<Option<u64>> = (0..3).map(|b| active.tile_block_mask(0, b)).collect();
+    unsafe { active.fill(Isa::Portable, &io, 140, false) };
+    let blocks: Vec<Option<u64>> = (0..3).map(|b| active.block_mask(0, b)).collect();
     assert_eq!(blocks, vec![Some(1 << 3), Some(1 << (70 - 64)), Some(1 << (130 - 128))]);
     assert!(!active.all_dense());
-    assert_eq!((0..3).map(|b| active.tile_block_mask(1, b)).collect::<Vec<_>>(), vec![None, None, None]);
+    assert_eq!((0..3).map(|b| active.block_mask(1, b)).collect::<Vec<_>>(), vec![None, None, None]);
 }
 
 #[test]

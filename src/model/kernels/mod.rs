@@ -435,9 +435,9 @@ impl FastMlp {
 
 /// The chunk height for a core with `l2_bytes` of L2 cache (None: unknown). Every chunk streams all
 /// the weights past its rows (3.3 MB for cvae_02_3, more than one core's L2 holds), so taller chunks
-/// stream them fewer times, as long as a chunk's activations stay in L2. With 2 MB of L2 (Golden
-/// Cove Xeons) 192 rows measured faster than 96, 144 and 240 (docs/benchmarks/); 96 is what the
-/// cores with less (Zen 3: 512 KB) were measured with.
+/// stream them fewer times, as long as a chunk's activations stay in L2. With 2 MB of L2 (the
+/// Emerald Rapids Xeons) 192 rows measured faster than 96 and no slower than 144, 240 or 288
+/// (docs/benchmarks/); 96 is what the cores with less (Zen 3: 512 KB) were measured with.
 pub fn chunk_rows_for_l2(l2_bytes: Option<usize>) -> usize {
     match l2_bytes {
         Some(bytes) if bytes >= LARGE_L2_BYTES => LARGE_L2_CHUNK_ROWS,

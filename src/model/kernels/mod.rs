@@ -282,7 +282,7 @@ impl FastMlp {
     /// The same MLP run on chunks of `rows` rows (a multiple of every tile height), for
     /// comparisons: a row's result does not depend on its chunk.
     pub fn with_chunk_rows(mut self, rows: usize) -> Self {
-        assert!(rows > 0 && rows.is_multiple_of(self.isa.dense_tile_rows()), "chunks of {rows} rows cut dense tiles");
+        assert!(rows > 0 && Isa::ALL.iter().all(|isa| rows.is_multiple_of(isa.dense_tile_rows())), "chunks of {rows} rows cut dense tiles");
         self.chunk_rows = rows;
         self
     }

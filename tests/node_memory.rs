@@ -1,8 +1,11 @@
 //! The node's memory when a reliable and a best-effort subscriber read the same outputs (a planner
-//! beside a monitoring tool): before output writers were capped (output_max_samples), RustDDS kept
-//! every sample for the best-effort reader's sake: the node grew by 71 MB in this test, 34 MB of
-//! them in the last 10 s (with the capped writers: 38 to 42 and 11 to 13 MB, flat from about
-//! 25 s on). The node also logs, once per output topic, that both kinds of reader read it. `bench-node` runs the node in its own process and reads its VmRSS, as a user measures it.
+//! beside a monitoring tool). Before output writers were capped (output_max_samples), RustDDS kept
+//! every sample for the best-effort reader's sake and the node grew for as long as a run lasted
+//! (with `output_max_samples:=8192`, RustDDS's own backstop: 201 MB in 40 s, 99 of them in the
+//! second half). With the capped writers it settles 20 to 30 s into a run, 50 to 62 MB above its
+//! start, later on a loaded machine; so the test runs 40 s and judges the second half. The node
+//! also logs, once per output topic, that both kinds of reader read it. `bench-node` runs the node
+//! in its own process and reads its VmRSS, as a user measures it.
 
 use std::process::Command;
 
@@ -19,19 +22,20 @@ fn mixed_reliable_and_best_effort_subscribers_do_not_grow_the_node() {
     let output = Command::new(env!("CARGO_BIN_EXE_grasp_pose_gen"))
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .args(["bench-node", "--model", "models/default", "--only", "memory", "--outputs", "mixed"])
-        .args(["--memory-rate", "200", "--memory-seconds", "20", "--domain", "205"])
+        .args(["--memory-rate", "200", "--memory-seconds", "40", "--domain", "205"])
         .output()
         .expect("bench-node runs");
     let text = String::from_utf8_lossy(&output.stdout).to_string() + &String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "bench-node failed:\n{text}");
     let growth = figure_after(&text, "growth start->end ");
-    let last_half = figure_after(&text, "10 s->end ");
+    let last_half = figure_after(&text, "20 s->end ");
     // A reliable writer of RustDDS frees acknowledged samples every 6 s only, so about 6 s of
     // answers (some 15 KB each at K = 16) and markers stay held, plus output_max_samples of each
     // for the best-effort reader; the heap settles over the first few clean-ups. Without the cap
-    // it grows by about 3.4 MB/s for as long as the run lasts.
-    assert!(growth <= 65.0, "the node grew by {growth} MB in 20 s with mixed subscribers:\n{text}");
-    assert!(last_half <= 22.0, "the node grew by {last_half} MB over the last 10 s:\n{text}");
+    // it grows for as long as the run lasts (above). Measured with the cap: the second half
+    // -0.1 to +1.5 MB on a quiet machine, +11 MB beside a busy loop.
+    assert!(growth <= 90.0, "the node grew by {growth} MB in 40 s with mixed subscribers:\n{text}");
+    assert!(last_half <= 22.0, "the node grew by {last_half} MB over the last 20 s:\n{text}");
     let (sent, answered) = (figure_after(&text, "  sent "), figure_after(&text, " answered "));
     // the reliable reader keeps up at this rate, so it receives every answer the node sends; a
     // pair the node itself never answered (a starved machine) is not the writers' loss

@@ -284,6 +284,15 @@ def test_several_rclpy_clients_call_the_service_at_once(start_node, planner_fact
             c.close()
 
 
+def test_the_service_round_trip_probe_times_every_call(ho3d_mini_frames):
+    """grasp-rclpy-compare's service probe (its own node and client): every timed call answered with
+    success, so its p50 and p99 are of real round trips."""
+    from grasp_harness.rclpy_compare import service_round_trip
+    figures = service_round_trip(ho3d_mini_frames[:5], calls=8, k=1, timeout_s=ANSWER_TIMEOUT_S)
+    assert figures["failed"] == 0 and figures["answered"] == 8, figures
+    assert 0.0 < figures["latency_ms_p50"] <= figures["latency_ms_p99"] < 1000.0 * ANSWER_TIMEOUT_S, figures
+
+
 @pytest.mark.xfail(strict=True, reason="RustDDS 0.15.1 writes a stray Option tag byte before the inline QoS of "
                    "DATA_FRAG submessages (src/messages/submessages/data_frag.rs, write_value(&self.inline_qos)); "
                    "that inline QoS names the request answered, and Fast DDS drops the response. Strict: once a "

@@ -146,6 +146,11 @@ def _add_rclpy_compare_arguments(c: argparse.ArgumentParser) -> None:
                    help="rounds; each measures our node, then the anchor (interleaved)")
     c.add_argument("--anchor-threads", type=int, default=0,
                    help="torch threads of the anchor node (0: torch's default)")
+    c.add_argument("--service-calls", type=int, default=200,
+                   help="timed generate_grasps calls of our node, one detection each (0: none)")
+    c.add_argument("--service-k", type=_positive_int, default=1,
+                   help="grasps per service call: 1 fits the one datagram a default Fast DDS client "
+                        "takes; 16 needs params/fastdds_same_host.xml (README)")
     c.add_argument("--deserialise-repeats", type=_positive_int, default=2000,
                    help="timed rclpy deserialisations of one answer")
     c.add_argument("--timeout", type=_positive_float, default=10.0,
@@ -293,6 +298,9 @@ def run_rclpy_compare(args) -> int:
                                   our_command=parse_node_cmd(args.node_cmd))
     figures = {"latency": rc.compare_latency(frames, settings),
                "deserialise": rc.deserialise_cost((1, args.k), args.deserialise_repeats)}
+    if args.service_calls > 0:
+        figures["service"] = rc.service_round_trip(frames, args.service_calls, args.service_k, args.timeout,
+                                                   parse_node_cmd(args.node_cmd))
     print(rc.format_comparison(figures))
     if args.json:
         write_json(figures, Path(args.json))

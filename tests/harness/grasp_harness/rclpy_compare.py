@@ -6,6 +6,11 @@ and probed from this process with one pair in flight at a time (replay.probe, th
 --latency-sweep), in interleaved rounds so that both meet the same machine load. Figures: p50/p99
 per round and pooled over the rounds, and the ratio of the pooled p99s (anchor over ours).
 
+service_round_trip: calls of our node's generate_grasps service from an rclpy client, one detection
+each and one call in flight, timed from call_async to the response. Responses must fit one
+datagram for a Fast DDS client (README, "Known limit"): K = 1 by default; K = 16 with the same-host
+profile params/fastdds_same_host.xml set in this process's environment.
+
 deserialise_cost: what rclpy spends turning one answer (a HandGraspArray of K grasps, 21 Points
 each) into Python objects: rclpy.serialization.deserialize_message timed in a loop, the conversion a
 subscription runs before its callback.
@@ -24,8 +29,9 @@ from geometry_msgs.msg import Point
 from grasp_pose_msgs.msg import HandGrasp, HandGraspArray
 from rclpy.serialization import deserialize_message, serialize_message
 
-from .env import OUT_DIR
+from .env import OUT_DIR, NodeProcess, lease_domain, node_command, ros_context
 from .ho3d import Frame
+from .planner import PlannerClient, detection_array, detection_from_frame
 from .replay import (WARM_UP_PAIRS, NodeSettings, ReplaySettings, connected_client, probe,
                      probe_settings, summarise_latency)
 
@@ -81,6 +87,48 @@ def compare_latency(frames: list[Frame], settings: CompareSettings) -> dict:
             "p99_ratio_anchor_over_ours": anchor / ours if ours and anchor else None,
             "anchor_threads": settings.anchor_threads or "torch default",
             "torch": _version("torch"), "rclpy": _version("ros-rclpy")}
+
+
+# rclpy finds the service once its request writer has matched the node's reader; the node's
+# response writer matches rclpy's reader a little later, and a response sent before that is lost
+SERVICE_MATCH_SETTLE_S = 2.0
+SERVICE_WARM_UP_CALLS = 10
+
+
+def service_round_trip(frames: list[Frame], calls: int, k: int, timeout_s: float,
+                       our_command: list[str] | None = None) -> dict:
+    """p50/p99 of `calls` generate_grasps calls of one detection and `k` grasps, after a warm-up;
+    each call asks for a new stamp, so none is answered from a cache."""
+    from grasp_pose_msgs.srv import GenerateGrasps
+    with lease_domain() as lease:
+        node = NodeProcess(node_command(our_command, {"num_samples": k}), lease.domain_id,
+                           OUT_DIR / "compare_service.log")
+        try:
+            with ros_context(lease.domain_id) as context:
+                planner = PlannerClient(context, node_name="service_probe")
+                try:
+                    if not planner.service.wait_for_service(timeout_sec=timeout_s):
+                        raise RuntimeError(f"the node's generate_grasps service never appeared:\n{node.log_text()}")
+                    time.sleep(SERVICE_MATCH_SETTLE_S)
+                    latencies, failed = [], 0
+                    for i in range(SERVICE_WARM_UP_CALLS + calls):
+                        frame = frames[i % len(frames)]
+                        detections = detection_array([detection_from_frame(frame, "det0", "opengl")],
+                                                     (i + 1) * 1_000_000_000, "camera")
+                        started = time.perf_counter_ns()
+                        response = planner.call(GenerateGrasps.Request(detections=detections), timeout_s)
+                        elapsed_ms = (time.perf_counter_ns() - started) / 1e6
+                        if i < SERVICE_WARM_UP_CALLS:
+                            continue
+                        if response is None or not response.success:
+                            failed += 1
+                        else:
+                            latencies.append(elapsed_ms)
+                finally:
+                    planner.close()
+        finally:
+            node.stop()
+    return {"k": k, "calls": calls, "failed": failed, **_percentiles_ms(latencies)}
 
 
 def _version(distribution: str) -> str | None:
@@ -140,6 +188,11 @@ def format_comparison(figures: dict) -> str:
                      f"{_ms(f['latency_ms_p99']):>8} {f['answered']:>9}")
     ratio = lat["p99_ratio_anchor_over_ours"]
     lines.append(f"p99 {ANCHOR} / {OURS}: " + ("-" if ratio is None else f"{ratio:.2f}x"))
+    service = figures.get("service")
+    if service:
+        lines.append(f"service round trip from rclpy, one detection, K = {service['k']}, one call in flight: "
+                     f"p50 {_ms(service['latency_ms_p50'])} ms, p99 {_ms(service['latency_ms_p99'])} ms "
+                     f"({service['answered']} of {service['calls']} answered)")
     lines.append("rclpy deserialising one HandGraspArray (rclpy.serialization.deserialize_message):")
     for f in figures["deserialise"].values():
         lines.append(f"  K = {f['k']:>3}: {f['bytes']:>6} bytes, p50 {f['p50_us']:.0f} us, "

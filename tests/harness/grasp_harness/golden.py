@@ -27,6 +27,12 @@ from .replay import NodeSettings, connected_client, in_stamp_order, video_stamps
 
 CUSTOM_PREFIX = "grasp_pose_gen."
 ANSWER_TIMEOUT_S = 10.0
+# The node draws markers only while it knows a reader of grasp/markers. Its writers were matched
+# long before these subscriptions were made, so rclpy counts them at once, while the node learns of
+# the new readers only when their announcement has reached it and been processed: a pair published
+# in between is answered without markers (seen in CI). The client's other endpoints were announced
+# together with its pose and box writers, which the node must know before it can answer at all.
+NEW_READER_SETTLE_S = 1.0
 
 
 def pick_frames(frames: list[Frame], per_sequence: int) -> list[Frame]:
@@ -66,6 +72,7 @@ def _collect_raw_outputs(client: GraspClient) -> _Collected:
                                                              raw=True))
     if not wait_until(lambda: all(s.get_publisher_count() > 0 for s in subscriptions), 10.0):
         raise TimeoutError("the node's grasp/hands and grasp/markers publishers did not match")
+    time.sleep(NEW_READER_SETTLE_S)
     return collected
 
 

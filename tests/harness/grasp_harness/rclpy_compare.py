@@ -34,6 +34,7 @@ from .ho3d import Frame
 from .planner import PlannerClient, detection_array, detection_from_frame
 from .replay import (WARM_UP_PAIRS, NodeSettings, ReplaySettings, connected_client, probe,
                      probe_settings, summarise_latency)
+from .service_call import MATCH_SETTLE_S
 
 OURS = "grasp_pose_gen"
 ANCHOR = "rclpy + PyTorch"
@@ -89,17 +90,13 @@ def compare_latency(frames: list[Frame], settings: CompareSettings) -> dict:
             "torch": _version("torch"), "rclpy": _version("ros-rclpy")}
 
 
-# rclpy finds the service once its request writer has matched the node's reader; the node's
-# response writer matches rclpy's reader a little later, and a response sent before that is lost
-SERVICE_MATCH_SETTLE_S = 2.0
 SERVICE_WARM_UP_CALLS = 10
 
 
 def service_round_trip(frames: list[Frame], calls: int, k: int, timeout_s: float,
                        our_command: list[str] | None = None) -> dict:
-    """p50/p99 of `calls` generate_grasps calls of one detection and `k` grasps, after a warm-up;
-    each call asks for a new stamp, so none is answered from a cache."""
-    from grasp_pose_msgs.srv import GenerateGrasps
+    """p50/p99 of `calls` generate_grasps calls of one detection and `k` grasps, after a warm-up,
+    from a client of a node started here."""
     with lease_domain() as lease:
         node = NodeProcess(node_command(our_command, {"num_samples": k}), lease.domain_id,
                            OUT_DIR / "compare_service.log")
@@ -109,26 +106,33 @@ def service_round_trip(frames: list[Frame], calls: int, k: int, timeout_s: float
                 try:
                     if not planner.service.wait_for_service(timeout_sec=timeout_s):
                         raise RuntimeError(f"the node's generate_grasps service never appeared:\n{node.log_text()}")
-                    time.sleep(SERVICE_MATCH_SETTLE_S)
-                    latencies, failed = [], 0
-                    for i in range(SERVICE_WARM_UP_CALLS + calls):
-                        frame = frames[i % len(frames)]
-                        detections = detection_array([detection_from_frame(frame, "det0", "opengl")],
-                                                     (i + 1) * 1_000_000_000, "camera")
-                        started = time.perf_counter_ns()
-                        response = planner.call(GenerateGrasps.Request(detections=detections), timeout_s)
-                        elapsed_ms = (time.perf_counter_ns() - started) / 1e6
-                        if i < SERVICE_WARM_UP_CALLS:
-                            continue
-                        if response is None or not response.success:
-                            failed += 1
-                        else:
-                            latencies.append(elapsed_ms)
+                    time.sleep(MATCH_SETTLE_S)
+                    _timed_calls(planner, frames, SERVICE_WARM_UP_CALLS, timeout_s, first_stamp=0)
+                    latencies, failed = _timed_calls(planner, frames, calls, timeout_s,
+                                                     first_stamp=SERVICE_WARM_UP_CALLS)
                 finally:
                     planner.close()
         finally:
             node.stop()
     return {"k": k, "calls": calls, "failed": failed, **_percentiles_ms(latencies)}
+
+
+def _timed_calls(planner: PlannerClient, frames: list[Frame], calls: int, timeout_s: float,
+                 first_stamp: int) -> tuple[list[float], int]:
+    """Milliseconds of each successful call, and the count of the others; call i asks for stamp
+    first_stamp + i + 1 s, so none is the repeat of an earlier request."""
+    from grasp_pose_msgs.srv import GenerateGrasps
+    latencies, failed = [], 0
+    for i in range(calls):
+        detection = detection_from_frame(frames[i % len(frames)], "det0", "opengl")
+        request = GenerateGrasps.Request(detections=detection_array([detection], (first_stamp + i + 1) * 10**9, "camera"))
+        started = time.perf_counter_ns()
+        response = planner.call(request, timeout_s)
+        if response is None or not response.success:
+            failed += 1
+        else:
+            latencies.append((time.perf_counter_ns() - started) / 1e6)
+    return latencies, failed
 
 
 def _version(distribution: str) -> str | None:

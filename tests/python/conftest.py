@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib
+import importlib.util
 import json
 import os
 import signal
@@ -24,6 +25,14 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 HARNESS_DIR = REPO / "tests" / "harness"
 HO3D_MINI = REPO / "tests" / "fixtures" / "ho3d_mini"
+
+
+def load_tool(path: Path):
+    """A tool script of the repository (tools/...) as a module, for its tests."""
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def installed_type_hashes(package: str, name: str, kind: str = "msg") -> dict[str, str]:

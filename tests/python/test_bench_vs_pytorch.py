@@ -2,25 +2,19 @@
 round: the pairing of the two reports, the ratios it prints, and a run against the release binary
 with a stand-in for the anchor (CI has no torch)."""
 
-import importlib.util
 import json
 import subprocess
 import sys
 from pathlib import Path
+
+from conftest import load_tool
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "tools" / "bench_vs_pytorch.py"
 BINARY = ROOT / "target" / "release" / "grasp_pose_gen"
 
 
-def _load_tool():
-    spec = importlib.util.spec_from_file_location("bench_vs_pytorch", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-bvp = _load_tool()
+bvp = load_tool(SCRIPT)
 
 ANCHOR = {"threads1": {"decode_b16_p50_us": 500.0, "decode_b1024_p50_us": 12000.0, "train_samples_per_s": 4000.0},
           "threads2": {"decode_b16_p50_us": 330.0}, "torch": "2.16.0"}

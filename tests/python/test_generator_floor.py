@@ -5,13 +5,14 @@ best-of-K selection and object-frame mapping are right: the tests check both aga
 fixture and against a pool that contains the held-out sequences themselves.
 """
 
-import importlib.util
 import pickle
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from conftest import load_tool
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "tools" / "synth" / "generator_floor.py"
@@ -20,14 +21,7 @@ FIXTURE = ROOT / "tests" / "fixtures" / "ho3d_mini"
 FIXTURE_SET = dict(n_sequences=10, n_frames=30, n_unannotated=3, seed=7)
 
 
-def _load_floor():
-    spec = importlib.util.spec_from_file_location("generator_floor", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-gf = _load_floor()
+gf = load_tool(SCRIPT)
 
 
 def _fixture_object_frame_hands(sequence):

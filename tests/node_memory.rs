@@ -3,9 +3,11 @@
 //! every sample for the best-effort reader's sake and the node grew for as long as a run lasted
 //! (with `output_max_samples:=8192`, RustDDS's own backstop: 201 MB in 40 s, 99 of them in the
 //! second half). With the capped writers it settles 20 to 30 s into a run, 50 to 62 MB above its
-//! start, later on a loaded machine; so the test runs 40 s and judges the second half. The node
-//! also logs, once per output topic, that both kinds of reader read it. `bench-node` runs the node
-//! in its own process and reads its VmRSS, as a user measures it.
+//! start, but on a loaded machine it can step up once more later (CI: +25 MB between 20 and 30 s,
+//! then flat, 75 MB in all). So the test runs 40 s and its bounds sit between the two: about twice
+//! the worst capped figures seen, about half the uncapped ones. The node also logs, once per
+//! output topic, that both kinds of reader read it. `bench-node` runs the node in its own process
+//! and reads its VmRSS, as a user measures it.
 
 use std::process::Command;
 
@@ -33,9 +35,9 @@ fn mixed_reliable_and_best_effort_subscribers_do_not_grow_the_node() {
     // answers (some 15 KB each at K = 16) and markers stay held, plus output_max_samples of each
     // for the best-effort reader; the heap settles over the first few clean-ups. Without the cap
     // it grows for as long as the run lasts (above). Measured with the cap: the second half
-    // -0.1 to +1.5 MB on a quiet machine, +11 MB beside a busy loop.
-    assert!(growth <= 90.0, "the node grew by {growth} MB in 40 s with mixed subscribers:\n{text}");
-    assert!(last_half <= 22.0, "the node grew by {last_half} MB over the last 20 s:\n{text}");
+    // -0.1 to +1.9 MB on a quiet machine, +11 MB beside a busy loop, +25 MB once in CI.
+    assert!(growth <= 120.0, "the node grew by {growth} MB in 40 s with mixed subscribers:\n{text}");
+    assert!(last_half <= 50.0, "the node grew by {last_half} MB over the last 20 s:\n{text}");
     let (sent, answered) = (figure_after(&text, "  sent "), figure_after(&text, " answered "));
     // the reliable reader keeps up at this rate, so it receives every answer the node sends; a
     // pair the node itself never answered (a starved machine) is not the writers' loss

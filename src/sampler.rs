@@ -187,11 +187,8 @@ impl GraspModel {
         let latent = self.latent_dim();
         assert_eq!(latents.len() % latent, 0, "latents are not a whole number of vectors");
         let n = latents.len() / latent;
-        let mut input = Vec::with_capacity(n * (latent + condition::DIM));
-        for z in latents.chunks_exact(latent) {
-            input.extend_from_slice(z);
-            input.extend_from_slice(cond_std);
-        }
+        let mut input = vec![0.0; n * (latent + cond_std.len())];
+        write_decoder_rows(&mut input, latents, latent, cond_std);
         let mut decoded = Vec::new();
         self.decoder.forward(&input, n, scratch, &mut decoded);
         decoded
@@ -239,13 +236,7 @@ impl GraspModel {
     /// One object's `count` decoder input rows: its latents, each followed by its standardised
     /// condition.
     fn fill_decoder_input(&self, cond_cam: &[f32], seed: u64, stamp: (i32, u32), count: usize, rows: &mut [f32]) {
-        let cond_std = self.standardised_condition(cond_cam);
-        let latents = self.latents(seed, stamp, count);
-        for (row, z) in rows.chunks_exact_mut(self.latent_dim() + cond_std.len()).zip(latents.chunks_exact(self.latent_dim())) {
-            let (row_z, row_cond) = row.split_at_mut(z.len());
-            row_z.copy_from_slice(z);
-            row_cond.copy_from_slice(&cond_std);
-        }
+        write_decoder_rows(rows, &self.latents(seed, stamp, count), self.latent_dim(), &self.standardised_condition(cond_cam));
     }
 
     /// `count` latents for one request, `[count, latent]`, a function of (seed, stamp, count)
@@ -277,6 +268,16 @@ impl GraspModel {
     pub fn standard_draw_standardised(&self, cond_cam: &[f32], seed: u64, stamp: (i32, u32), scratch: &mut Scratch) -> Vec<f32> {
         let z = latent_for(seed, stamp.0, stamp.1, 0, self.latent_dim());
         self.decode_standardised(&self.standardised_condition(cond_cam), &z, scratch)
+    }
+}
+
+/// The decoder's input rows: each latent vector of `latents` (`latent` floats each), followed by
+/// the standardised condition, one row per vector, written into `rows`.
+fn write_decoder_rows(rows: &mut [f32], latents: &[f32], latent: usize, cond_std: &[f32]) {
+    for (row, z) in rows.chunks_exact_mut(latent + cond_std.len()).zip(latents.chunks_exact(latent)) {
+        let (row_z, row_cond) = row.split_at_mut(latent);
+        row_z.copy_from_slice(z);
+        row_cond.copy_from_slice(cond_std);
     }
 }
 

@@ -78,6 +78,7 @@ def test_a_default_qos_subscriber_receives_hands_and_markers(start_node, client_
     import rclpy
     from grasp_pose_msgs.msg import HandGraspArray
     from visualization_msgs.msg import MarkerArray
+    from grasp_harness.client import NEW_READER_SETTLE_S
     from grasp_harness.env import wait_until
     node, client = _connect(start_node, client_factory, {"num_samples": 2})
     listener = rclpy.create_node("default_qos_listener", context=ros_context)
@@ -86,7 +87,7 @@ def test_a_default_qos_subscriber_receives_hands_and_markers(start_node, client_
     listener.create_subscription(MarkerArray, "/grasp/markers", got["markers"].append, 10)
     client.executor.add_node(listener)
     assert wait_until(lambda: listener.count_publishers("/grasp/markers") > 0, 10)
-    time.sleep(0.5)  # let the second subscriber's match settle before the pairs go out
+    time.sleep(NEW_READER_SETTLE_S)  # the node learns of the second subscriber
     results = _ask(client, ho3d_mini_frames[:3], k=2)
     assert all(r.answered for r in results)
     assert wait_until(lambda: len(got["hands"]) >= 3 and len(got["markers"]) >= 3, 10), \
@@ -129,13 +130,14 @@ def test_bag_record_of_a_live_node(start_node, client_factory, default_model, ho
                                    domain_id, tmp_path):
     """bag.sh record beside a running node and a replay: one message per pair on each topic."""
     from conftest import bag_recording
+    from grasp_harness.client import NEW_READER_SETTLE_S
     from grasp_harness.env import wait_until
     node, client = _connect(start_node, client_factory, {"num_samples": 2})
     with bag_recording(tmp_path / "bag", domain_id) as bag:
         # the recorder is up once it subscribes to the node's outputs and our inputs
         assert wait_until(lambda: client.pose_pub.get_subscription_count() >= 2
                           and client.node.count_subscribers("/grasp/markers") >= 1, 60)
-        time.sleep(0.5)  # its readers' matches with the node's writers, seen from the node's side
+        time.sleep(NEW_READER_SETTLE_S)  # the node learns of the recorder's readers
         results = _ask(client, ho3d_mini_frames[:5], k=2)
         assert all(r.answered for r in results)
         time.sleep(0.5)  # the last markers reach the recorder

@@ -20,6 +20,14 @@ from .messages import BOX_TOPIC, HANDS_TOPIC, POSE_TOPIC, stamp_to_ns
 
 RELIABILITIES = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
 
+# A reader made after the client connected: the node's writers were matched long before, so rclpy
+# counts them at once, while the node learns of the new reader only when its announcement has
+# reached it and been processed. A pair published in between is answered past that reader, and the
+# node draws no markers while it knows no reader of grasp/markers (a golden check in CI lost its
+# first MarkerArray so). The client's own readers are announced with its pose and box writers,
+# which the node must know before it can answer at all (wait_for_node's shorter settle).
+NEW_READER_SETTLE_S = 1.0
+
 
 def make_qos(reliability: str = "reliable", depth: int = 100) -> QoSProfile:
     if reliability not in RELIABILITIES:

@@ -18,7 +18,7 @@ from pathlib import Path
 from rclpy.serialization import deserialize_message, serialize_message
 
 from .bag import BagWriter, qos_to_rosbags, read_messages
-from .client import GraspClient
+from .client import NEW_READER_SETTLE_S, GraspClient
 from .env import DEFAULT_MODEL, OUT_DIR, wait_until
 from .ho3d import Frame
 from .messages import BOX_TOPIC, HANDS_TOPIC, MARKERS_TOPIC, POSE_TOPIC, TOPIC_TYPES, \
@@ -27,12 +27,6 @@ from .replay import NodeSettings, connected_client, in_stamp_order, video_stamps
 
 CUSTOM_PREFIX = "grasp_pose_gen."
 ANSWER_TIMEOUT_S = 10.0
-# The node draws markers only while it knows a reader of grasp/markers. Its writers were matched
-# long before these subscriptions were made, so rclpy counts them at once, while the node learns of
-# the new readers only when their announcement has reached it and been processed: a pair published
-# in between is answered without markers (seen in CI). The client's other endpoints were announced
-# together with its pose and box writers, which the node must know before it can answer at all.
-NEW_READER_SETTLE_S = 1.0
 
 
 def pick_frames(frames: list[Frame], per_sequence: int) -> list[Frame]:

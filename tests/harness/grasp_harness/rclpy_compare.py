@@ -8,7 +8,7 @@ per round and pooled over the rounds, and the ratio of the pooled p99s (anchor o
 
 service_round_trip: calls of our node's generate_grasps service from an rclpy client, one detection
 each and one call in flight, timed from call_async to the response. Responses must fit one
-datagram for a Fast DDS client (README, "Known limit"): K = 1 by default; K = 16 with the same-host
+datagram for a Fast DDS client (README, "Known limits"): K = 1 by default; K = 16 with the same-host
 profile params/fastdds_same_host.xml set in this process's environment.
 
 deserialise_cost: what rclpy spends turning one answer (a HandGraspArray of K grasps, 21 Points

@@ -3,7 +3,8 @@
 (`pytorch_cvae_bench.py`, from the project's shared anchors) and `grasp_pose_gen bench --json`
 run alternately, `--rounds` times, after one untimed anchor run (PyTorch's first run on a machine is
 slower), and the p50s and ratios are printed per round. Speed on shared machines moves with the
-host's load, so only figures of the same round compare.
+host's load, so only figures of the same round compare, and figures that moved by more than 15 %
+across the rounds are named.
 
     tools/bench_vs_pytorch.py --python /path/to/venv-with-torch/bin/python [--rounds 3] [--training]
 
@@ -70,6 +71,27 @@ def format_rounds(rounds: list[tuple[dict, dict]]) -> str:
     return "\n".join(lines)
 
 
+# How far one figure may move across the rounds of a sitting before the host is taken to have
+# moved under it: three quiet sittings of the same build agreed within about 15 %.
+STEADY_SPREAD = 0.15
+
+
+def unsteady_pairs(rounds: list[tuple[dict, dict]]) -> list[str]:
+    """A line for each decode whose PyTorch or our p50 spread by more than STEADY_SPREAD across the
+    rounds (largest over smallest): their ratios say more about the host's load than either side."""
+    decodes = [decode_pairs(a, o) for a, o in rounds]
+    lines = []
+    for key in sorted(decodes[0]):
+        sides = []
+        for name, side in (("PyTorch", 0), ("ours", 1)):
+            values = [d[key][side] for d in decodes if key in d]
+            if max(values) > (1 + STEADY_SPREAD) * min(values):
+                sides.append(f"{name} {min(values):,.0f}-{max(values):,.0f} µs (+{max(values) / min(values) - 1:.0%})")
+        if sides:
+            lines.append(f"unsteady: threads {key[0]} batch {key[1]}: " + ", ".join(sides))
+    return lines
+
+
 def cpu_name() -> str:
     """The CPU's model name with its family and model numbers (VMs often name just "Xeon")."""
     fields = {}
@@ -110,6 +132,11 @@ def main(argv: list[str] | None = None) -> int:
     first = rounds[0][1]
     print(f"{cpu_name()}, our kernel {first['kernel']}, PyTorch {rounds[0][0].get('torch', '?')}")
     print(format_rounds(rounds))
+    unsteady = unsteady_pairs(rounds)
+    if unsteady:
+        print("\n".join(unsteady))
+        print(f"(spread across rounds over {STEADY_SPREAD:.0%}: the host's load moved; "
+              "compare those only within a round, or run again when the host is quiet)")
     if args.json:
         args.json.write_text(json.dumps([{"pytorch": a, "ours": o} for a, o in rounds], indent=1))
     return 0

@@ -40,6 +40,15 @@ def test_each_round_prints_pytorch_over_ours():
     assert "4,000/6,000 1.50x" in training
 
 
+def test_figures_that_moved_across_rounds_are_named():
+    busier = {**ANCHOR, "threads1": {**ANCHOR["threads1"], "decode_b1024_p50_us": 20000.0}}
+    nudged = {**OURS, "decode": [dict(f, p50_us=1.1 * f["p50_us"]) for f in OURS["decode"]]}
+    lines = bvp.unsteady_pairs([(ANCHOR, OURS), (busier, nudged)])
+    # PyTorch's batch 1,024 moved by 67 %; our 10 % everywhere is within a quiet sitting's spread
+    assert lines == ["unsteady: threads 1 batch 1024: PyTorch 12,000-20,000 µs (+67%)"]
+    assert bvp.unsteady_pairs([(ANCHOR, OURS), (ANCHOR, OURS)]) == []
+
+
 def test_a_run_against_the_release_binary(tmp_path):
     """One round beside a stand-in anchor that prints the anchor's JSON shape: our bench runs as
     asked and both reports are kept."""

@@ -20,7 +20,7 @@
     sync_slop: 0.0
     # Seconds a message waits for its partner before it is dropped and counted. (> 0)
     sync_timeout: 1.0
-    # An input stamp more than this many seconds before the newest one is a jump back in time (a looped bag, a restarted simulation): the pairing queues are cleared. (> 0)
+    # An input stamp more than this many seconds before the newest one is a jump back in time (a looped bag, a restarted simulation): messages waiting from the old timeline are dropped. (> 0)
     time_jump_threshold: 1.0
     # Capacity of each pairing queue and of the decode queue; the oldest is dropped when full. (1 to 100000)
     queue_size: 64

@@ -245,6 +245,25 @@ fn a_jump_back_in_time_clears_the_waiting_messages() {
 }
 
 #[test]
+fn a_box_that_overtakes_its_pose_across_a_jump_still_pairs() {
+    // what a looped bag can deliver: the new pass's box before its pose, so that the pose is the
+    // message that shows the jump (CI once saw this order in the test above)
+    let node = start_node(173, &["-p", "sync_timeout:=30"]);
+    let client = test_client(173);
+    warm_up(&client);
+    let late = stamp(FIRST_STAMP + 100);
+    client.pose.publish(good_pose(late)).unwrap(); // waits for a box that never comes
+    std::thread::sleep(Duration::from_millis(200));
+    let restart = stamp(FIRST_STAMP);
+    client.boxes.publish(good_box(restart)).unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    client.pose.publish(good_pose(restart)).unwrap();
+    assert!(client.wait_for(restart, ANSWER_TIMEOUT).is_some(), "the box waited through the jump for its pose");
+    let c = node.stop();
+    assert_eq!((c.time_jumps, c.dropped_for(DropReason::TimeJump)), (1, 1), "{c:?}");
+}
+
+#[test]
 fn undecodable_samples_are_counted() {
     let node = start_node(160, &[]);
     let mut client = test_client(160);

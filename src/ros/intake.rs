@@ -344,18 +344,20 @@ impl Intake {
         self.retry_waiting(now);
     }
 
-    /// A jump back in time (a looped bag, a replay, a restarted simulation) clears the pairing
-    /// queues and the dynamic transforms, whose stamps belong to the old timeline.
+    /// A jump back in time (a looped bag, a replay, a restarted simulation) drops the waiting
+    /// messages of the old timeline and clears the dynamic transforms (as tf2_ros does when time
+    /// goes back).
     fn observe_time(&mut self, topic: Source, stamp: Time) {
-        let Some(TimeJump { from, to }) = self.timeline.observe(topic, stamp) else { return };
+        let Some(jump) = self.timeline.observe(topic, stamp) else { return };
+        let TimeJump { from, to } = jump;
         let mut cleared = Vec::new();
-        self.pairer.clear(&mut cleared);
+        self.pairer.drop_old_timeline(self.timeline.new_timeline_ends(jump), &mut cleared);
         self.tf.clear_dynamic();
         let mut s = lock(&self.stats);
         s.counters.time_jumps += 1;
         cleared.iter().for_each(|d| s.counters.count_dropped(d.reason));
         drop(s);
-        warn!("time jumped back from {from} to {to} (a looped or replayed bag, or a restarted clock): cleared {} unpaired messages and the /tf history", cleared.len());
+        warn!("time jumped back from {from} to {to} (a looped or replayed bag, or a restarted clock): dropped {} unpaired messages of the old timeline and cleared the /tf history", cleared.len());
     }
 
     /// After a pose or box went to the pairer: what it dropped, and the pair it completed.

@@ -64,7 +64,7 @@ pub struct Counters {
     pub dropped: BTreeMap<DropReason, u64>,
     /// Poses whose quaternion was normalised (answered, with a warning).
     pub normalised_quaternions: u64,
-    /// Jumps back in time beyond `time_jump_threshold` (each cleared the pairing queues).
+    /// Jumps back in time beyond `time_jump_threshold` (each dropped the old timeline's waiting messages).
     pub time_jumps: u64,
     pub publish_errors: u64,
 }

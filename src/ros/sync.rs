@@ -12,8 +12,9 @@
 //! - Each topic queues at most `capacity` unpaired messages; the oldest stamp is dropped to make room.
 //! - A message unpaired for longer than `timeout` is dropped.
 //! - [`Timeline`]: a stamp more than `time_jump_threshold` before the newest one seen is a jump back
-//!   in time (a looped bag, a second replay, a restarted simulation); the node then clears the
-//!   queues, whose stamps belong to the old timeline, as tf2 clears its buffer.
+//!   in time (a looped bag, a second replay, a restarted simulation); the node then drops the
+//!   waiting messages of the old timeline (stamped more than the threshold after the new stamp)
+//!   and keeps those of the new one, which may have arrived first.
 
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
@@ -105,6 +106,13 @@ impl<K: Copy + PartialEq> Timeline<K> {
         }
         jump
     }
+
+    /// The last stamp of the new timeline after `jump`: a later one lies more than the threshold
+    /// after the stamp jumped to, so, seen from there, that stamp was a jump back from it (the
+    /// jump's own criterion). Messages waiting with later stamps belong to the timeline left behind.
+    pub fn new_timeline_ends(&self, jump: TimeJump) -> Time {
+        Time::from_nanos(jump.to.as_nanos().saturating_add(self.threshold_ns))
+    }
 }
 
 struct Waiting<T> {
@@ -155,9 +163,11 @@ impl<T> Side<T> {
         });
     }
 
-    fn clear(&mut self, reason: DropReason, dropped: &mut Vec<Dropped>) {
+    /// Drops the waiting messages stamped after `last` (the queue is in stamp order).
+    fn drop_after(&mut self, last: i64, reason: DropReason, dropped: &mut Vec<Dropped>) {
         let topic = self.topic;
-        dropped.extend(self.queue.drain(..).map(|w| Dropped { topic, stamp: Time::from_nanos(w.stamp), reason }));
+        let keep = self.queue.partition_point(|w| w.stamp <= last);
+        dropped.extend(self.queue.drain(keep..).map(|w| Dropped { topic, stamp: Time::from_nanos(w.stamp), reason }));
     }
 }
 
@@ -212,10 +222,12 @@ impl<P, B> Pairer<P, B> {
         self.boxes.expire(now, self.timeout, dropped);
     }
 
-    /// Empties both queues (time jumped back: their stamps belong to the old timeline).
-    pub fn clear(&mut self, dropped: &mut Vec<Dropped>) {
-        self.poses.clear(DropReason::TimeJump, dropped);
-        self.boxes.clear(DropReason::TimeJump, dropped);
+    /// Drops the waiting messages of the timeline a jump back left (stamped after `last`, see
+    /// [`Timeline::new_timeline_ends`]). Those of the new timeline stay: a box can overtake its pose
+    /// on the way, and the pose is then the message that shows the jump.
+    pub fn drop_old_timeline(&mut self, last: Time, dropped: &mut Vec<Dropped>) {
+        self.poses.drop_after(last.as_nanos(), DropReason::TimeJump, dropped);
+        self.boxes.drop_after(last.as_nanos(), DropReason::TimeJump, dropped);
     }
 
     /// Messages waiting for a partner, (poses, boxes).
@@ -327,11 +339,11 @@ mod tests {
     }
 
     #[test]
-    fn clearing_drops_every_waiting_message_as_a_time_jump() {
+    fn a_jump_drops_the_old_timelines_messages_as_time_jumps() {
         let (mut s, now, mut ev) = (exact(), Instant::now(), Vec::new());
         s.push_pose(t(60_000), 1, now, &mut ev);
         s.push_box(t(60_033), 2, now, &mut ev);
-        s.clear(&mut ev);
+        s.drop_old_timeline(t(2_000), &mut ev);
         assert_eq!(
             ev,
             vec![
@@ -342,6 +354,26 @@ mod tests {
         assert_eq!(s.waiting(), (0, 0));
         s.push_pose(t(1_000), 3, now, &mut ev);
         assert_eq!(s.push_box(t(1_000), 3, now, &mut ev), Some((3, 3)));
+    }
+
+    #[test]
+    fn a_box_of_the_new_timeline_that_overtook_its_pose_survives_the_jump() {
+        let (mut s, now, mut ev) = (exact(), Instant::now(), Vec::new());
+        let mut line = Timeline::new(Duration::from_secs(1));
+        for (topic, stamp) in [(Topic::Pose, t(1_000)), (Topic::Box, t(1_000)), (Topic::Pose, t(101_000))] {
+            assert_eq!(line.observe(topic, stamp), None);
+        }
+        s.push_pose(t(1_000), 1, now, &mut ev);
+        s.push_box(t(1_000), 1, now, &mut ev);
+        s.push_pose(t(101_000), 2, now, &mut ev); // waits for a box that never comes
+        // the replay restarts at 1 s: its box arrives first, behind only the pose topic's newest
+        assert_eq!(line.observe(Topic::Box, t(1_000)), None);
+        assert_eq!(s.push_box(t(1_000), 3, now, &mut ev), None);
+        let jump = line.observe(Topic::Pose, t(1_000)).expect("the pose shows the jump");
+        assert_eq!(line.new_timeline_ends(jump), t(2_000));
+        s.drop_old_timeline(line.new_timeline_ends(jump), &mut ev);
+        assert_eq!(ev, vec![Dropped { topic: Topic::Pose, stamp: t(101_000), reason: DropReason::TimeJump }]);
+        assert_eq!(s.push_pose(t(1_000), 3, now, &mut ev), Some((3, 3)));
     }
 
     #[test]

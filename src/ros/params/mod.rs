@@ -152,7 +152,7 @@ node_parameters! {
     sync_slop: f64 = 0.0, NON_NEGATIVE;
     /// Seconds a message waits for its partner before it is dropped and counted.
     sync_timeout: f64 = 1.0, POSITIVE;
-    /// An input stamp more than this many seconds before the newest one is a jump back in time (a looped bag, a restarted simulation): the pairing queues are cleared.
+    /// An input stamp more than this many seconds before the newest one is a jump back in time (a looped bag, a restarted simulation): messages waiting from the old timeline are dropped.
     time_jump_threshold: f64 = 1.0, POSITIVE;
     /// Capacity of each pairing queue and of the decode queue; the oldest is dropped when full.
     queue_size: usize = 64, Rule::Integer { min: 1, max: MAX_QUEUE };

@@ -231,34 +231,31 @@ fn a_looped_replay_is_answered_on_every_pass() {
 
 #[test]
 fn a_jump_back_in_time_clears_the_waiting_messages() {
-    let node = start_node(168, &["-p", "sync_timeout:=30"]);
-    let client = test_client(168);
-    warm_up(&client);
-    let late = stamp(FIRST_STAMP + 100);
-    client.pose.publish(good_pose(late)).unwrap(); // waits for a box that never comes
-    std::thread::sleep(Duration::from_millis(200));
-    let restart = stamp(FIRST_STAMP);
-    client.send(&good_pose(restart), &good_box(restart)).unwrap();
-    assert!(client.wait_for(restart, ANSWER_TIMEOUT).is_some(), "pairing goes on from the new stamps");
-    let c = node.stop();
-    assert_eq!((c.time_jumps, c.dropped_for(DropReason::TimeJump)), (1, 1), "{c:?}");
+    restart_after_a_waiting_late_pose(168, |client, restart| client.send(&good_pose(restart), &good_box(restart)).unwrap());
 }
 
 #[test]
 fn a_box_that_overtakes_its_pose_across_a_jump_still_pairs() {
     // what a looped bag can deliver: the new pass's box before its pose, so that the pose is the
     // message that shows the jump (CI once saw this order in the test above)
-    let node = start_node(173, &["-p", "sync_timeout:=30"]);
-    let client = test_client(173);
+    restart_after_a_waiting_late_pose(173, |client, restart| {
+        client.boxes.publish(good_box(restart)).unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+        client.pose.publish(good_pose(restart)).unwrap();
+    });
+}
+
+/// A pose 100 s ahead waits for a box that never comes; then `send_restart` sends the pair of the
+/// first stamp again. That pair is answered, and the late pose alone is dropped for the jump.
+fn restart_after_a_waiting_late_pose(domain: u16, send_restart: impl Fn(&TestClient, Time)) {
+    let node = start_node(domain, &["-p", "sync_timeout:=30"]);
+    let client = test_client(domain);
     warm_up(&client);
-    let late = stamp(FIRST_STAMP + 100);
-    client.pose.publish(good_pose(late)).unwrap(); // waits for a box that never comes
+    client.pose.publish(good_pose(stamp(FIRST_STAMP + 100))).unwrap();
     std::thread::sleep(Duration::from_millis(200));
     let restart = stamp(FIRST_STAMP);
-    client.boxes.publish(good_box(restart)).unwrap();
-    std::thread::sleep(Duration::from_millis(200));
-    client.pose.publish(good_pose(restart)).unwrap();
-    assert!(client.wait_for(restart, ANSWER_TIMEOUT).is_some(), "the box waited through the jump for its pose");
+    send_restart(&client, restart);
+    assert!(client.wait_for(restart, ANSWER_TIMEOUT).is_some(), "pairing goes on from the new stamps");
     let c = node.stop();
     assert_eq!((c.time_jumps, c.dropped_for(DropReason::TimeJump)), (1, 1), "{c:?}");
 }

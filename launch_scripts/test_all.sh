@@ -30,6 +30,13 @@ cargo build --release --locked --bins
 if [ "$run_rust" = 1 ]; then
   step "Rust tests"
   cargo test --release --locked
+  # Lints, as errors: where this toolchain has clippy (rustup component add clippy).
+  if cargo clippy --version >/dev/null 2>&1; then
+    step "cargo clippy --all-targets"
+    cargo clippy --release --locked --all-targets -- -D warnings
+  else
+    echo "test_all.sh: no clippy in this toolchain: lints skipped (rustup component add clippy)" >&2
+  fi
   # Nothing x86-only may leak out of cfg: check the crate for an aarch64 robot where this machine
   # can (the target and a cross C++ compiler for plotters' font code). Elsewhere the portable
   # kernel, which aarch64 runs, is still exercised by its unit tests and the golden bag.

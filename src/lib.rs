@@ -16,6 +16,10 @@
 //!    to end over DDS;
 //! 7. [`cli`]: the subcommands of the `grasp_pose_gen` binary, which parse and print.
 
+// Errors here name the file, field or topic and what was wrong, so they carry paths and strings;
+// they are returned on cold paths (loading, start-up, bad input), where their size costs nothing.
+#![allow(clippy::result_large_err)]
+
 pub mod bench;
 pub mod cli;
 pub mod data;

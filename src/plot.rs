@@ -27,21 +27,24 @@ const FONT: &str = "monospace";
 
 /// Draws the loss curves (left), the validation errors by group (middle) and the validation
 /// generation error the kept epoch is chosen by (right), log-scaled.
+/// One curve of a panel: its legend, the figure it plots per epoch, its colour.
+type Series = (&'static str, fn(&EpochMetrics) -> f64, RGBColor);
+
 pub fn training_curves(history: &[EpochMetrics], best_epoch: usize, title: &str, path: &Path) -> Result<(), PlotError> {
     let root = BitMapBackend::new(path, (1650, 480)).into_drawing_area();
     root.fill(&WHITE).map_err(draw_error)?;
     let root = root.titled(title, (FONT, 20)).map_err(draw_error)?;
     let (left, rest) = root.split_horizontally(550);
     let (middle, right) = rest.split_horizontally(550);
-    let losses: [(&str, fn(&EpochMetrics) -> f64, RGBColor); 2] =
+    let losses: [Series; 2] =
         [("train loss", |m| m.train_loss, BLUE), ("validation loss", |m| m.val_loss, RED)];
-    let errors: [(&str, fn(&EpochMetrics) -> f64, RGBColor); 4] = [
+    let errors: [Series; 4] = [
         ("val reconstruction", |m| m.val_recon, BLACK),
         ("val pose", |m| m.val_pose, BLUE),
         ("val translation", |m| m.val_trans, GREEN),
         ("val joints", |m| m.val_joints, RED),
     ];
-    let generation: [(&str, fn(&EpochMetrics) -> f64, RGBColor); 2] = [
+    let generation: [Series; 2] = [
         ("val MPJPE, 1 sample", |m| m.val_mpjpe_mm_k1, BLUE),
         ("val MPJPE, best of 16", |m| m.val_mpjpe_mm_best_of_k, RED),
     ];
@@ -54,7 +57,7 @@ pub fn training_curves(history: &[EpochMetrics], best_epoch: usize, title: &str,
 fn panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     history: &[EpochMetrics],
-    series: &[(&str, fn(&EpochMetrics) -> f64, RGBColor)],
+    series: &[Series],
     y_label: &str,
     best_epoch: usize,
 ) -> Result<(), PlotError> {

@@ -439,7 +439,7 @@ mod tests {
     /// A random model whose bank has three entries, each nearly a point (std 1e-6).
     fn model_with_point_bank() -> (GraspModel, Vec<Vec<f32>>) {
         let means: Vec<Vec<f32>> = (0..3).map(|e| (0..64).map(|i| (e * 64 + i) as f32 * 0.01 - 1.0).collect()).collect();
-        let rows: Vec<f32> = means.iter().flat_map(|m| m.iter().copied().chain(std::iter::repeat((1e-6f32).ln() * 2.0).take(64))).collect();
+        let rows: Vec<f32> = means.iter().flat_map(|m| m.iter().copied().chain(std::iter::repeat_n((1e-6f32).ln() * 2.0, 64))).collect();
         let bank = LatentBank::from_encoder_output(&rows, 64);
         let bundle = crate::model_dir::synthetic::synthetic_bundle(3).with_latent_bank(bank, "three points".into());
         (GraspModel::from_bundle(bundle).unwrap(), means)

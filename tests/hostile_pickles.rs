@@ -5,6 +5,9 @@
 //! must give an error (naming the file, through the HO-3D frame reader) or a value, never a
 //! panic, and never hold more memory than a bound linear in the file's size.
 
+// FrameError is the library's own, large for the paths and strings it names (see src/lib.rs).
+#![allow(clippy::result_large_err)]
+
 mod hostile_support;
 
 use std::path::{Path, PathBuf};
@@ -91,7 +94,7 @@ fn every_truncation_of_the_fixture_pickles_is_an_error_naming_a_byte() {
         .collect();
     let mut cases = 0;
     for (file, bytes) in &corpus {
-        for (len, prefix) in truncations(&bytes) {
+        for (len, prefix) in truncations(bytes) {
             let case = Case { file, what: format!("first {len} bytes") };
             let e = decode(&case, prefix).error.unwrap_or_else(|| panic!("{case}: a strict prefix decoded"));
             let named = if len == 0 { e.contains("empty") } else { e.contains("truncated") && e.contains("byte") };

@@ -46,7 +46,7 @@ fn crate_paths(text: &str) -> Vec<(usize, String)> {
             if !name.is_empty() {
                 out.push((n + 1, name));
             }
-            rest = &tail[..];
+            rest = tail;
         }
     }
     out

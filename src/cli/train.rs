@@ -161,7 +161,7 @@ fn report_epoch(bar: &ProgressBar, m: &EpochMetrics, epochs: usize) {
         m.train_loss, m.val_loss, m.val_mpjpe_mm_k1, m.val_mpjpe_mm_best_of_k
     );
     if bar.is_hidden() {
-        if m.epoch == 1 || m.epoch == epochs || m.epoch % (epochs / 10).max(1) == 0 {
+        if m.epoch == 1 || m.epoch == epochs || m.epoch.is_multiple_of((epochs / 10).max(1)) {
             eprintln!("epoch {}/{}: {line} ({:.2} s)", m.epoch, epochs, m.seconds);
         }
     } else {

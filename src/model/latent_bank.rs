@@ -34,7 +34,7 @@ pub struct LatentBank {
 impl LatentBank {
     /// From encoder outputs, one `mean | log-variance` row of `2 * dim` values per frame.
     pub fn from_encoder_output(mean_log_var: &[f32], dim: usize) -> LatentBank {
-        assert!(dim > 0 && mean_log_var.len() % (2 * dim) == 0, "encoder rows are mean | log-variance");
+        assert!(dim > 0 && mean_log_var.len().is_multiple_of(2 * dim), "encoder rows are mean | log-variance");
         let (mut means, mut stds) = (Vec::with_capacity(mean_log_var.len() / 2), Vec::with_capacity(mean_log_var.len() / 2));
         for row in mean_log_var.chunks_exact(2 * dim) {
             means.extend_from_slice(&row[..dim]);
@@ -163,7 +163,7 @@ mod tests {
 
     #[test]
     fn stratified_entries_take_one_stratum_each() {
-        let bank = LatentBank::from_encoder_output(&vec![0.0; 2 * 2 * 10], 2);
+        let bank = LatentBank::from_encoder_output(&[0.0; 2 * 2 * 10], 2);
         let entries = |offset: f64, place: f64| -> Vec<usize> { (0..5).map(|d| bank.stratified_entry(d, 5, offset, place)).collect() };
         assert_eq!(entries(0.0, 0.0), vec![0, 2, 4, 6, 8]);
         assert_eq!(entries(0.0, 0.99), vec![1, 3, 5, 7, 9]);

@@ -96,6 +96,7 @@ fn matmul_columns(threads: Threads, m: usize, n: usize, k: usize, dst: &mut [f32
     pool.run(&|t| {
         let first = t * per;
         if first < n {
+            #[allow(clippy::redundant_locals)] // moves the whole SharedMut (Sync) into the closure, not its raw pointer field
             let d = d;
             // SAFETY: bounds checked above for the whole product; this part writes dst columns
             // first..first + per only, which no other part touches, and dst does not alias lhs or rhs.

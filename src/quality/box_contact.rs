@@ -350,7 +350,7 @@ mod tests {
         // the index 6 mm off: no longer touching, no longer opposed; pressed 4 mm in: touching
         place(&mut joints, 0.0, -1.0, 0.006);
         let off = HandInBox { joints, half_extents: h };
-        assert_eq!(off.fingertip_contact()[1], false);
+        assert!(!off.fingertip_contact()[1]);
         assert!(!off.thumb_opposed(&off.fingertip_contact()));
         place(&mut joints, -0.004, -1.0, 0.0);
         let pressed = HandInBox { joints, half_extents: h };

@@ -42,7 +42,7 @@ pub const KNUCKLES: [usize; 4] = [1, 4, 7, 10];
 /// Radius (m) of joint `j`'s sphere (HO-3D order).
 pub const fn joint_radius(j: usize) -> f64 {
     match j {
-        14 | 15 | 16 => THUMB_RADIUS,
+        14..=16 => THUMB_RADIUS,
         3 | 6 | 9 | 12 | 17..=20 => DISTAL_RADIUS,
         _ => PROXIMAL_RADIUS,
     }

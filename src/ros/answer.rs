@@ -186,10 +186,12 @@ struct Choice {
     cone_short: bool,
 }
 
+type ChoiceResult = Result<Choice, QualityError>;
+
 /// [`choose`] for every object. With a pool the objects are shared between its threads: each
 /// object's choice depends on its own draws alone, so the answer is the same on any number.
 fn choose_each(model: &GraspModel, settings: &AnswerSettings, draws: Vec<Vec<HandSample>>, conds: &[Vec<f32>], cone: Option<&ApproachCone>, pool: Option<&WorkerPool>) -> Result<Vec<Choice>, QualityError> {
-    let mut objects: Vec<(Vec<HandSample>, Option<Result<Choice, QualityError>>)> = draws.into_iter().map(|d| (d, None)).collect();
+    let mut objects: Vec<(Vec<HandSample>, Option<ChoiceResult>)> = draws.into_iter().map(|d| (d, None)).collect();
     for_each_item(pool, &mut objects, &|i, (draws, choice)| *choice = Some(choose(model, settings, std::mem::take(draws), &conds[i], cone)));
     objects.into_iter().map(|(_, choice)| choice.expect("every object is chosen")).collect()
 }

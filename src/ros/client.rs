@@ -193,8 +193,9 @@ pub struct Drain {
 }
 
 impl Drain {
-    pub fn start<M: 'static>(sub: Subscription<M>) -> Drain
+    pub fn start<M>(sub: Subscription<M>) -> Drain
     where
+        M: 'static,
         Subscription<M>: Send,
         M: serde::de::DeserializeOwned,
     {

@@ -129,7 +129,7 @@ pub fn coverage_candidates(engine: EngineKind, frame: FeatureFrame, asked: Optio
 impl TrainOptions {
     /// The coverage term these options ask for, if any.
     pub fn coverage(&self) -> Option<Coverage> {
-        (self.coverage_candidates > 0).then(|| Coverage { candidates: self.coverage_candidates, weight: self.coverage_weight as f32 })
+        (self.coverage_candidates > 0).then_some(Coverage { candidates: self.coverage_candidates, weight: self.coverage_weight as f32 })
     }
 }
 
@@ -467,7 +467,7 @@ fn train(features: &PreparedFeatures, opts: &TrainOptions, mut on_epoch: impl Fn
         (m.val_mpjpe_mm_k1, m.val_mpjpe_mm_best_of_k) = generation_error(&arch, &weights, features, val_rows, opts.seed)?;
         m.train_loss = total / order.len() as f64;
         m.seconds = t0.elapsed().as_secs_f64();
-        if best.as_ref().map_or(true, |(err, _, _)| m.val_mpjpe_mm_best_of_k < *err) {
+        if best.as_ref().is_none_or(|(err, _, _)| m.val_mpjpe_mm_best_of_k < *err) {
             best = Some((m.val_mpjpe_mm_best_of_k, epoch, weights));
         }
         on_epoch(&m);

@@ -65,7 +65,7 @@ fn supported_isas() -> Vec<Isa> {
 /// Rows alternately dense and half zero: a layer where some rows list their inputs and some not.
 fn mixed_input(len: usize, width: usize, seed: u64) -> Vec<f32> {
     let (dense, sparse) = (random_input(len, seed), sparse_input(len, width, seed));
-    (0..len).map(|i| if (i / width) % 2 == 0 { dense[i] } else { sparse[i] }).collect()
+    (0..len).map(|i| if (i / width).is_multiple_of(2) { dense[i] } else { sparse[i] }).collect()
 }
 
 /// Every output as the kernels' contract says: the bias, then one fused multiply-add per input in
@@ -143,7 +143,7 @@ fn pieces_are_whole_tiles_and_cover_the_batch() {
         for threads in 2..5 {
             for tile in [1, 3, 6] {
                 let piece = piece_rows(rows, threads, tile);
-                assert!(piece > 0 && piece % tile == 0, "{rows} rows, {threads} threads, tile {tile}");
+                assert!(piece > 0 && piece.is_multiple_of(tile), "{rows} rows, {threads} threads, tile {tile}");
                 assert!(rows.div_ceil(piece) <= 4 * threads);
                 assert!(piece >= MIN_PIECE_ROWS.min(rows.div_ceil(threads)), "{rows} rows, {threads} threads: pieces of {piece}");
             }

@@ -253,7 +253,7 @@ fn a_placement_moves_every_output_by_its_transform() {
     let req = request([0.0, 0.0, -0.5], Time::new(7, 8), InputConvention::OpenGl);
     let here = answer(&model, &s, &req);
     let t = RigidTransform { rotation: axis_angle_to_rotation([0.3, -1.2, 0.5]), translation: nalgebra::Vector3::new(0.4, -0.2, 1.1) };
-    let placement = Placement { frame_id: "base_link".into(), output_from_input: Some(t.clone()) };
+    let placement = Placement { frame_id: "base_link".into(), output_from_input: Some(t) };
     let there = answer_objects(&model, &s, &req, &placement, &mut Scratch::default()).unwrap();
     let (a, b) = (&here.objects[0], &there.objects[0]);
     assert_eq!(b.header, Header { stamp: req.header.stamp, frame_id: "base_link".into() });

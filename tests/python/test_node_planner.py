@@ -293,6 +293,25 @@ def test_the_service_round_trip_probe_times_every_call(ho3d_mini_frames):
     assert 0.0 < figures["latency_ms_p50"] <= figures["latency_ms_p99"] < 1000.0 * ANSWER_TIMEOUT_S, figures
 
 
+@pytest.mark.parametrize("answers", ["gripper_poses", "hands_raw"])
+def test_the_probe_of_poses_and_raw_hands_times_every_pair(ho3d_mini_frames, answers):
+    """grasp-rclpy-compare's clients that take grasp/gripper_poses alone, or the hands' bytes read
+    into numpy: every pair answered with K grasps of its own stamp and frame, so their latencies
+    are of real answers."""
+    from grasp_harness.rclpy_compare import probe_answers
+    from grasp_harness.replay import NodeSettings, connected_client
+    settings = NodeSettings(client_name=f"probe_{answers}", client_answers=answers)
+    with connected_client(settings, K, "opengl") as (client, node):
+        figures = probe_answers(client, ho3d_mini_frames[:5], 8, K, ANSWER_TIMEOUT_S)
+        # expecting K + 1 grasps, the same answers are malformed, not answered
+        wrong = probe_answers(client, ho3d_mini_frames[:5], 3, K + 1, ANSWER_TIMEOUT_S)
+        assert node.alive() and client.unreadable == 0
+    assert (figures["answered"], figures["missing"], figures["malformed"]) == (8, 0, 0), figures
+    assert len(figures["latencies_ms"]) == 8
+    assert 0.0 < figures["latency_ms_p50"] <= figures["latency_ms_p99"] < 1000.0 * ANSWER_TIMEOUT_S, figures
+    assert (wrong["answered"], wrong["missing"], wrong["malformed"]) == (0, 0, 3), wrong
+
+
 @pytest.mark.xfail(strict=True, reason="RustDDS 0.15.1 writes a stray Option tag byte before the inline QoS of "
                    "DATA_FRAG submessages (src/messages/submessages/data_frag.rs, write_value(&self.inline_qos)); "
                    "that inline QoS names the request answered, and Fast DDS drops the response. Strict: once a "

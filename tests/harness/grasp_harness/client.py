@@ -11,12 +11,21 @@ import time
 from dataclasses import dataclass
 
 import rclpy
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseArray, PoseStamped
 from grasp_pose_msgs.msg import HandGraspArray, ObjectBox
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from .messages import BOX_TOPIC, HANDS_TOPIC, POSE_TOPIC, stamp_to_ns
+from .messages import BOX_TOPIC, GRIPPER_POSES_TOPIC, HANDS_TOPIC, POSE_TOPIC, stamp_to_ns
+from .raw_answers import HandGrasps, read_hand_grasp_array
+
+# What a client takes as the answer to a pair: the hands as rclpy's message objects (what the
+# harness scores), the hands' bytes read into numpy (raw_answers), or only the gripper poses (what a
+# planner may need alone, far cheaper for rclpy to turn into Python objects): (type, topic, reader
+# of a raw subscription's bytes or None).
+ANSWER_TOPICS = {"hands": (HandGraspArray, HANDS_TOPIC, None),
+                 "hands_raw": (HandGraspArray, HANDS_TOPIC, read_hand_grasp_array),
+                 "gripper_poses": (PoseArray, GRIPPER_POSES_TOPIC, None)}
 
 RELIABILITIES = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
 
@@ -38,15 +47,18 @@ def make_qos(reliability: str = "reliable", depth: int = 100) -> QoSProfile:
 
 @dataclass
 class Answer:
-    received_ns: int  # perf_counter_ns when the callback ran
-    message: HandGraspArray
+    received_ns: int  # perf_counter_ns when the callback ran (a raw one: once it read the bytes)
+    message: HandGraspArray | PoseArray | HandGrasps
 
 
 class GraspClient:
-    """Publishes on object/pose + object/box, subscribes grasp/hands, under `namespace`."""
+    """Publishes on object/pose + object/box and takes the answers `answers` names
+    (ANSWER_TOPICS: grasp/hands by default), under `namespace`."""
 
     def __init__(self, context, namespace: str = "", qos: QoSProfile | None = None,
-                 node_name: str = "grasp_harness"):
+                 node_name: str = "grasp_harness", answers: str = "hands"):
+        if answers not in ANSWER_TOPICS:
+            raise ValueError(f"answers must be one of {sorted(ANSWER_TOPICS)}, got {answers!r}")
         self.qos = qos or make_qos()
         self.node = rclpy.create_node(node_name, namespace=namespace or "/", context=context,
                                       start_parameter_services=False)
@@ -55,8 +67,10 @@ class GraspClient:
         self._answers: dict[int, list[Answer]] = {}
         self._order: list[int] = []
         self._cond = threading.Condition()
-        self.hands_sub = self.node.create_subscription(HandGraspArray, HANDS_TOPIC, self._on_hands,
-                                                       self.qos)
+        self.unreadable = 0  # raw answers the reader refused
+        answer_type, answer_topic, self._read_raw = ANSWER_TOPICS[answers]
+        self.answer_sub = self.node.create_subscription(answer_type, answer_topic, self._on_answer, self.qos,
+                                                        raw=self._read_raw is not None)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, name="grasp_client_spin", daemon=True)
@@ -69,9 +83,16 @@ class GraspClient:
         except Exception:  # the context was shut down under the spinning executor
             pass
 
-    def _on_hands(self, msg: HandGraspArray) -> None:
-        received = time.perf_counter_ns()
-        stamp = stamp_to_ns(msg.header.stamp)
+    def _on_answer(self, msg: HandGraspArray | PoseArray | bytes) -> None:
+        if self._read_raw is not None:
+            try:
+                msg = self._read_raw(msg)
+            except ValueError:  # counted; raised here it would stop the spinning thread
+                self.unreadable += 1
+                return
+            received, stamp = time.perf_counter_ns(), msg.stamp_ns
+        else:
+            received, stamp = time.perf_counter_ns(), stamp_to_ns(msg.header.stamp)
         with self._cond:
             self._answers.setdefault(stamp, []).append(Answer(received, msg))
             self._order.append(stamp)
@@ -125,7 +146,7 @@ class GraspClient:
         """The grasp node subscribes both inputs and publishes the answers we subscribe."""
         return (self.pose_pub.get_subscription_count() > 0
                 and self.box_pub.get_subscription_count() > 0
-                and self.hands_sub.get_publisher_count() > 0)
+                and self.answer_sub.get_publisher_count() > 0)
 
     def wait_for_node(self, timeout_s: float, node_process=None) -> None:
         """Blocks until node_is_connected(); raises with the node's log if it exits or times out."""
@@ -138,7 +159,7 @@ class GraspClient:
                 log = f"; its log:\n{node_process.log_text()}" if node_process is not None else ""
                 raise TimeoutError(
                     f"no grasp node on {self.pose_pub.topic_name}, {self.box_pub.topic_name} and "
-                    f"{self.hands_sub.topic_name} after {timeout_s:.0f} s{log}")
+                    f"{self.answer_sub.topic_name} after {timeout_s:.0f} s{log}")
             time.sleep(0.05)
         # Discovery runs separately in each direction: our reader seeing the node's writer does not
         # mean the node's writer has seen our reader yet. A short settle keeps the first answers

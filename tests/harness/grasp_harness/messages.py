@@ -20,6 +20,7 @@ POSE_TOPIC = "object/pose"
 BOX_TOPIC = "object/box"
 HANDS_TOPIC = "grasp/hands"
 MARKERS_TOPIC = "grasp/markers"
+GRIPPER_POSES_TOPIC = "grasp/gripper_poses"
 TOPIC_TYPES = {
     POSE_TOPIC: "geometry_msgs/msg/PoseStamped",
     BOX_TOPIC: "grasp_pose_msgs/msg/ObjectBox",

@@ -4,7 +4,13 @@ compare_latency: our node (the release binary) and the anchor (anchor_node: the 
 decoder in PyTorch inside an rclpy node) are started side by side, each on a ROS domain of its own,
 and probed from this process with one pair in flight at a time (replay.probe, the probe of
 --latency-sweep), in interleaved rounds so that both meet the same machine load. Figures: p50/p99
-per round and pooled over the rounds, and the ratio of the pooled p99s (anchor over ours).
+per round and pooled over the rounds, and the ratio of the pooled p99s (anchor over ours). Each
+client takes its answers one way, from a node of its own (probe_answers for the last two):
+- as rclpy's message objects, from ours and from the anchor: the comparison as first asked;
+- as bytes read into numpy (raw_answers, a raw subscription), from ours and from the anchor: what a
+  planner that skips rclpy's per-message objects waits, and the same comparison for it;
+- only grasp/gripper_poses, from ours: what a planner that needs the gripper poses alone waits (the
+  anchor publishes none, so there is nothing to compare).
 
 service_round_trip: calls of our node's generate_grasps service from an rclpy client, one detection
 each and one call in flight, timed from call_async to the response. Responses must fit one
@@ -25,19 +31,25 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from geometry_msgs.msg import Point
+from geometry_msgs.msg import Point, Pose, PoseArray
 from grasp_pose_msgs.msg import HandGrasp, HandGraspArray
 from rclpy.serialization import deserialize_message, serialize_message
 
+from .client import GraspClient
+from .raw_answers import HandGrasps
 from .env import OUT_DIR, NodeProcess, lease_domain, node_command, ros_context
 from .ho3d import Frame
+from .messages import frame_to_messages, stamp_to_ns
 from .planner import PlannerClient, detection_array, detection_from_frame
-from .replay import (WARM_UP_PAIRS, NodeSettings, ReplaySettings, connected_client, probe,
-                     probe_settings, summarise_latency)
+from .replay import (FRAME_IDS, WARM_UP_PAIRS, ClockStamps, NodeSettings, ReplaySettings,
+                     connected_client, probe, probe_settings, summarise_latency)
 from .service_call import MATCH_SETTLE_S
 
 OURS = "grasp_pose_gen"
 ANCHOR = "rclpy + PyTorch"
+OURS_RAW = "grasp_pose_gen, raw"  # the hands read from the bytes (raw_answers)
+ANCHOR_RAW = "rclpy + PyTorch, raw"
+OURS_POSES = "grasp_pose_gen, poses"  # our node, its client taking grasp/gripper_poses alone
 
 
 @dataclass
@@ -52,10 +64,51 @@ class CompareSettings:
 
 def _targets(settings: CompareSettings) -> dict[str, NodeSettings]:
     anchor = [sys.executable, "-m", "grasp_harness.anchor_node"]
-    return {OURS: NodeSettings(command_base=settings.our_command, client_name="probe_ours",
-                               log_path=OUT_DIR / "compare_ours.log"),
-            ANCHOR: NodeSettings(command_base=anchor, params={"threads": settings.anchor_threads},
-                                 client_name="probe_anchor", log_path=OUT_DIR / "compare_anchor.log")}
+
+    def ours(client: str, answers: str, log: str) -> NodeSettings:
+        return NodeSettings(command_base=settings.our_command, client_name=client, client_answers=answers,
+                            log_path=OUT_DIR / log)
+
+    def theirs(client: str, answers: str, log: str) -> NodeSettings:
+        return NodeSettings(command_base=anchor, params={"threads": settings.anchor_threads},
+                            client_name=client, client_answers=answers, log_path=OUT_DIR / log)
+    return {OURS: ours("probe_ours", "hands", "compare_ours.log"),
+            ANCHOR: theirs("probe_anchor", "hands", "compare_anchor.log"),
+            OURS_RAW: ours("probe_ours_raw", "hands_raw", "compare_ours_raw.log"),
+            ANCHOR_RAW: theirs("probe_anchor_raw", "hands_raw", "compare_anchor_raw.log"),
+            OURS_POSES: ours("probe_ours_poses", "gripper_poses", "compare_ours_poses.log")}
+
+
+def _answer_facts(message: PoseArray | HandGrasps) -> tuple[int, int, str]:
+    """(grasps, stamp in ns, frame) of an answer taken as gripper poses or read raw."""
+    if isinstance(message, PoseArray):
+        return len(message.poses), stamp_to_ns(message.header.stamp), message.header.frame_id
+    return len(message.grasps), message.stamp_ns, message.frame_id
+
+
+def probe_answers(client: GraspClient, frames: list[Frame], n: int, k: int, timeout_s: float) -> dict:
+    """`n` pairs of `frames` (cycled), each sent once the answer before it came, timed to the
+    answer the client takes (its gripper poses, or the hands read raw); summarised as
+    summarise_latency does. An answer of other than `k` grasps, or of another stamp or frame, is
+    malformed, as is one the raw reader refused (it never arrives as an answer)."""
+    stamps, frame_id = ClockStamps(), FRAME_IDS["opengl"]
+    latencies, missing, malformed = [], 0, 0
+    for i in range(n):
+        stamp, refused = stamps.next(), client.unreadable
+        sent = client.publish_pair(*frame_to_messages(frames[i % len(frames)], stamp, frame_id, "opengl"))
+        answer = client.wait_for_answer(stamp, timeout_s)
+        if answer is None:
+            malformed += client.unreadable > refused
+            missing += client.unreadable == refused
+            continue
+        if _answer_facts(answer.message) != (k, stamp, frame_id):
+            malformed += 1
+            continue
+        latencies.append((answer.received_ns - sent) / 1e6)
+    figures = _percentiles_ms(latencies)
+    return {"latency_ms_p50": figures["latency_ms_p50"], "latency_ms_p99": figures["latency_ms_p99"],
+            "sent": n, "answered": figures["answered"], "missing": missing, "malformed": malformed,
+            "latencies_ms": latencies}
 
 
 def _percentiles_ms(latencies: list[float]) -> dict:
@@ -73,19 +126,29 @@ def compare_latency(frames: list[Frame], settings: CompareSettings) -> dict:
     with contextlib.ExitStack() as stack:
         connected = {name: stack.enter_context(connected_client(node, settings.k, "opengl"))
                      for name, node in targets.items()}
-        for client, node in connected.values():
-            probe(client, frames, WARM_UP_PAIRS, one_in_flight, node)
+
+        def probe_one(name: str, pairs: int) -> dict:
+            client, node = connected[name]
+            if targets[name].client_answers != "hands":
+                return probe_answers(client, frames, pairs, settings.k, settings.timeout_s)
+            results = probe(client, frames, pairs, one_in_flight, node)
+            return {**summarise_latency(results), "latencies_ms": [r.latency_ms for r in results if r.answered]}
+
+        for name in connected:
+            probe_one(name, WARM_UP_PAIRS)
         for _ in range(settings.rounds):
             row = {}
-            for name, (client, node) in connected.items():
-                results = probe(client, frames, settings.pairs, one_in_flight, node)
-                row[name] = summarise_latency(results)
-                latencies[name] += [r.latency_ms for r in results if r.answered]
+            for name in connected:
+                row[name] = probe_one(name, settings.pairs)
+                latencies[name] += row[name].pop("latencies_ms")
             rounds.append(row)
     pooled = {name: _percentiles_ms(values) for name, values in latencies.items()}
-    ours, anchor = pooled[OURS]["latency_ms_p99"], pooled[ANCHOR]["latency_ms_p99"]
+    def p99_ratio(anchor: str, ours: str) -> float | None:
+        theirs, mine = pooled[anchor]["latency_ms_p99"], pooled[ours]["latency_ms_p99"]
+        return theirs / mine if theirs and mine else None
     return {"k": settings.k, "pairs_per_round": settings.pairs, "rounds": rounds, "pooled": pooled,
-            "p99_ratio_anchor_over_ours": anchor / ours if ours and anchor else None,
+            "p99_ratio_anchor_over_ours": p99_ratio(ANCHOR, OURS),
+            "p99_ratio_anchor_over_ours_raw": p99_ratio(ANCHOR_RAW, OURS_RAW),
             "anchor_threads": settings.anchor_threads or "torch default",
             "torch": _version("torch"), "rclpy": _version("ros-rclpy")}
 
@@ -155,19 +218,33 @@ def sample_answer(k: int) -> HandGraspArray:
     return msg
 
 
+def sample_gripper_poses(k: int) -> PoseArray:
+    """grasp/gripper_poses of an answer of `k` grasps, with arbitrary finite values."""
+    rng = np.random.default_rng(0)
+    msg = PoseArray()
+    msg.header.frame_id = "ho3d_camera"
+    for position in rng.normal(size=(k, 3)):
+        pose = Pose()
+        pose.position.x, pose.position.y, pose.position.z = (float(v) for v in position)
+        msg.poses.append(pose)
+    return msg
+
+
 def deserialise_cost(ks: tuple[int, ...], repeats: int) -> dict:
-    """p50/p99 of rclpy deserialising one answer of K grasps, per K, in microseconds."""
+    """p50/p99 of rclpy deserialising one answer of K grasps, per K, in microseconds: the
+    HandGraspArray (grasp/hands) and its gripper poses alone (grasp/gripper_poses)."""
     figures = {}
     for k in ks:
-        data = serialize_message(sample_answer(k))
-        for _ in range(min(repeats, 100)):  # warm-up
-            deserialize_message(data, HandGraspArray)
-        times_us = []
-        for _ in range(repeats):
-            started = time.perf_counter_ns()
-            deserialize_message(data, HandGraspArray)
-            times_us.append((time.perf_counter_ns() - started) / 1e3)
-        figures[f"k{k}"] = {"k": k, "bytes": len(data), "repeats": repeats,
+        for key, msg in ((f"k{k}", sample_answer(k)), (f"poses_k{k}", sample_gripper_poses(k))):
+            data, msg_type = serialize_message(msg), type(msg)
+            for _ in range(min(repeats, 100)):  # warm-up
+                deserialize_message(data, msg_type)
+            times_us = []
+            for _ in range(repeats):
+                started = time.perf_counter_ns()
+                deserialize_message(data, msg_type)
+                times_us.append((time.perf_counter_ns() - started) / 1e3)
+            figures[key] = {"k": k, "message": msg_type.__name__, "bytes": len(data), "repeats": repeats,
                             "p50_us": float(np.percentile(times_us, 50)),
                             "p99_us": float(np.percentile(times_us, 99))}
     return figures
@@ -182,23 +259,26 @@ def format_comparison(figures: dict) -> str:
     lines = [f"answer latency from rclpy, K = {lat['k']}, one pair in flight, "
              f"{lat['pairs_per_round']} pairs per node and round (anchor: torch {lat['torch']}, "
              f"threads {lat['anchor_threads']})",
-             f"{'node':<18} {'round':>5} {'p50 ms':>8} {'p99 ms':>8} {'answered':>9}"]
+             f"{'node':<24} {'round':>5} {'p50 ms':>8} {'p99 ms':>8} {'answered':>9}"]
     for i, row in enumerate(lat["rounds"], 1):
         for name, f in row.items():
-            lines.append(f"{name:<18} {i:>5} {_ms(f['latency_ms_p50']):>8} "
+            lines.append(f"{name:<24} {i:>5} {_ms(f['latency_ms_p50']):>8} "
                          f"{_ms(f['latency_ms_p99']):>8} {f['answered']:>4}/{f['sent']:<4}")
     for name, f in lat["pooled"].items():
-        lines.append(f"{name:<18} {'all':>5} {_ms(f['latency_ms_p50']):>8} "
+        lines.append(f"{name:<24} {'all':>5} {_ms(f['latency_ms_p50']):>8} "
                      f"{_ms(f['latency_ms_p99']):>8} {f['answered']:>9}")
-    ratio = lat["p99_ratio_anchor_over_ours"]
-    lines.append(f"p99 {ANCHOR} / {OURS}: " + ("-" if ratio is None else f"{ratio:.2f}x"))
+    for anchor, ours, key in ((ANCHOR, OURS, "p99_ratio_anchor_over_ours"),
+                              (ANCHOR_RAW, OURS_RAW, "p99_ratio_anchor_over_ours_raw")):
+        lines.append(f"p99 {anchor} / {ours}: " + ("-" if lat[key] is None else f"{lat[key]:.2f}x"))
+    lines.append(f"(raw: the hands' bytes read into numpy by grasp_harness.raw_answers; {OURS_POSES}: "
+                 "a client of our grasp/gripper_poses alone, no ratio: the anchor publishes no gripper poses)")
     service = figures.get("service")
     if service:
         lines.append(f"service round trip from rclpy, one detection, K = {service['k']}, one call in flight: "
                      f"p50 {_ms(service['latency_ms_p50'])} ms, p99 {_ms(service['latency_ms_p99'])} ms "
                      f"({service['answered']} of {service['calls']} answered)")
-    lines.append("rclpy deserialising one HandGraspArray (rclpy.serialization.deserialize_message):")
+    lines.append("rclpy deserialising one answer (rclpy.serialization.deserialize_message):")
     for f in figures["deserialise"].values():
-        lines.append(f"  K = {f['k']:>3}: {f['bytes']:>6} bytes, p50 {f['p50_us']:.0f} us, "
+        lines.append(f"  {f['message']:<14} K = {f['k']:>3}: {f['bytes']:>6} bytes, p50 {f['p50_us']:.0f} us, "
                      f"p99 {f['p99_us']:.0f} us ({f['repeats']} runs)")
     return "\n".join(lines)

@@ -62,6 +62,7 @@ class NodeSettings:
     qos_reliability: str = "reliable"
     qos_depth: int = 100
     client_name: str = "grasp_harness"  # our rclpy node's name (one per node a process talks to)
+    client_answers: str = "hands"  # what the client subscribes as answers (client.ANSWER_TOPICS)
 
 
 def video_stamps(frames: list[Frame]) -> list[int]:
@@ -173,7 +174,7 @@ def connected_client(node_settings: NodeSettings, k: int, convention: str):
         with ros_context(domain_id) as context:
             client = GraspClient(context, namespace=node_settings.namespace,
                                  qos=make_qos(node_settings.qos_reliability, node_settings.qos_depth),
-                                 node_name=node_settings.client_name)
+                                 node_name=node_settings.client_name, answers=node_settings.client_answers)
             try:
                 client.wait_for_node(node_settings.connect_timeout_s, node)
                 yield client, node

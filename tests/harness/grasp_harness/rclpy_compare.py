@@ -18,8 +18,9 @@ datagram for a Fast DDS client (README, "Known limits"): K = 1 by default; K = 1
 profile params/fastdds_same_host.xml set in this process's environment.
 
 deserialise_cost: what rclpy spends turning one answer (a HandGraspArray of K grasps, 21 Points
-each) into Python objects: rclpy.serialization.deserialize_message timed in a loop, the conversion a
-subscription runs before its callback.
+each, and the PoseArray of its gripper poses) into Python objects, rclpy.serialization.
+deserialize_message timed in a loop (the conversion a subscription runs before its callback), and
+what raw_answers takes to read the same HandGraspArray's bytes.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from grasp_pose_msgs.msg import HandGrasp, HandGraspArray
 from rclpy.serialization import deserialize_message, serialize_message
 
 from .client import GraspClient
-from .raw_answers import HandGrasps
+from .raw_answers import HandGrasps, read_hand_grasp_array
 from .env import OUT_DIR, NodeProcess, lease_domain, node_command, ros_context
 from .ho3d import Frame
 from .messages import frame_to_messages, stamp_to_ns
@@ -231,20 +232,24 @@ def sample_gripper_poses(k: int) -> PoseArray:
 
 
 def deserialise_cost(ks: tuple[int, ...], repeats: int) -> dict:
-    """p50/p99 of rclpy deserialising one answer of K grasps, per K, in microseconds: the
-    HandGraspArray (grasp/hands) and its gripper poses alone (grasp/gripper_poses)."""
+    """p50/p99 of taking one answer of K grasps, per K, in microseconds: rclpy deserialising the
+    HandGraspArray (grasp/hands) and its gripper poses alone (grasp/gripper_poses), and raw_answers
+    reading the HandGraspArray's bytes."""
     figures = {}
     for k in ks:
-        for key, msg in ((f"k{k}", sample_answer(k)), (f"poses_k{k}", sample_gripper_poses(k))):
-            data, msg_type = serialize_message(msg), type(msg)
+        answer, poses = sample_answer(k), sample_gripper_poses(k)
+        ways = ((f"k{k}", "HandGraspArray", serialize_message(answer), lambda d: deserialize_message(d, HandGraspArray)),
+                (f"poses_k{k}", "PoseArray", serialize_message(poses), lambda d: deserialize_message(d, PoseArray)),
+                (f"raw_k{k}", "raw_answers", serialize_message(answer), read_hand_grasp_array))
+        for key, name, data, take in ways:
             for _ in range(min(repeats, 100)):  # warm-up
-                deserialize_message(data, msg_type)
+                take(data)
             times_us = []
             for _ in range(repeats):
                 started = time.perf_counter_ns()
-                deserialize_message(data, msg_type)
+                take(data)
                 times_us.append((time.perf_counter_ns() - started) / 1e3)
-            figures[key] = {"k": k, "message": msg_type.__name__, "bytes": len(data), "repeats": repeats,
+            figures[key] = {"k": k, "message": name, "bytes": len(data), "repeats": repeats,
                             "p50_us": float(np.percentile(times_us, 50)),
                             "p99_us": float(np.percentile(times_us, 99))}
     return figures
@@ -277,7 +282,7 @@ def format_comparison(figures: dict) -> str:
         lines.append(f"service round trip from rclpy, one detection, K = {service['k']}, one call in flight: "
                      f"p50 {_ms(service['latency_ms_p50'])} ms, p99 {_ms(service['latency_ms_p99'])} ms "
                      f"({service['answered']} of {service['calls']} answered)")
-    lines.append("rclpy deserialising one answer (rclpy.serialization.deserialize_message):")
+    lines.append("taking one answer: rclpy.serialization.deserialize_message, or raw_answers reading its bytes:")
     for f in figures["deserialise"].values():
         lines.append(f"  {f['message']:<14} K = {f['k']:>3}: {f['bytes']:>6} bytes, p50 {f['p50_us']:.0f} us, "
                      f"p99 {f['p99_us']:.0f} us ({f['repeats']} runs)")

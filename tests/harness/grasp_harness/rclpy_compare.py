@@ -37,11 +37,11 @@ from grasp_pose_msgs.msg import HandGrasp, HandGraspArray
 from rclpy.serialization import deserialize_message, serialize_message
 
 from .client import GraspClient
-from .raw_answers import HandGrasps, read_hand_grasp_array
 from .env import OUT_DIR, NodeProcess, lease_domain, node_command, ros_context
 from .ho3d import Frame
 from .messages import frame_to_messages, stamp_to_ns
 from .planner import PlannerClient, detection_array, detection_from_frame
+from .raw_answers import HandGrasps, read_hand_grasp_array
 from .replay import (FRAME_IDS, WARM_UP_PAIRS, ClockStamps, NodeSettings, ReplaySettings,
                      connected_client, probe, probe_settings, summarise_latency)
 from .service_call import MATCH_SETTLE_S
@@ -144,6 +144,7 @@ def compare_latency(frames: list[Frame], settings: CompareSettings) -> dict:
                 latencies[name] += row[name].pop("latencies_ms")
             rounds.append(row)
     pooled = {name: _percentiles_ms(values) for name, values in latencies.items()}
+
     def p99_ratio(anchor: str, ours: str) -> float | None:
         theirs, mine = pooled[anchor]["latency_ms_p99"], pooled[ours]["latency_ms_p99"]
         return theirs / mine if theirs and mine else None

@@ -1,9 +1,9 @@
 """The node's answers read straight from their serialised bytes into numpy arrays.
 
 rclpy turns a `HandGraspArray` into Python objects field by field: some 30 nested messages a grasp
-(21 joints, poses, vectors), about 3 ms for an answer of 16 grasps, more than the node takes to make
+(21 joints, poses, vectors), 1.5 to 3 ms for an answer of 16 grasps, more than the node takes to make
 it. A `HandGrasp` holds no strings and no sequences, so in the serialised message (CDR, as every
-ROS 2 middleware writes it) the grasps of an answer are records of one fixed layout one after the
+ROS 2 middleware writes it by default) the grasps of an answer are records of one fixed layout one after the
 other, 8-byte aligned: numpy reads them as one structured array without a copy. A subscription
 made with `raw=True` hands its callback those bytes:
 
@@ -24,8 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# The encapsulation of little-endian plain CDR, what ROS 2 middlewares write on the hosts it runs
-# on (two option bytes follow); big-endian CDR is refused, not read.
+# The encapsulation of little-endian plain CDR, what the ROS 2 middlewares write on little-endian
+# hosts such as x86_64 and aarch64 (two option bytes follow); any other encoding is refused.
 _CDR_LE = b"\x00\x01"
 _ENCAPSULATION_BYTES = 4
 

@@ -3,9 +3,9 @@
 rclpy turns a `HandGraspArray` into Python objects field by field: some 30 nested messages a grasp
 (21 joints, poses, vectors), 1.5 to 3 ms for an answer of 16 grasps, more than the node takes to make
 it. A `HandGrasp` holds no strings and no sequences, so in the serialised message (CDR, as every
-ROS 2 middleware writes it by default) the grasps of an answer are records of one fixed layout one after the
-other, 8-byte aligned: numpy reads them as one structured array without a copy. A subscription
-made with `raw=True` hands its callback those bytes:
+ROS 2 middleware writes it by default) the grasps of an answer are records of one fixed layout one
+after the other, 8-byte aligned: numpy reads them as one structured array without a copy. A
+subscription made with `raw=True` hands its callback those bytes:
 
     node.create_subscription(HandGraspArray, "/grasp/hands", lambda data: plan(read_hand_grasp_array(data)), 10, raw=True)
 

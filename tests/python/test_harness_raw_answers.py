@@ -118,3 +118,31 @@ def test_bytes_that_are_no_answer_are_refused_saying_where():
         read_hand_grasp_array(b"\x00\x00\x00\x00" + data[4:])
     with pytest.raises(ValueError, match=r"DetectionGrasps: .*objects\[0\]"):
         read_detection_grasps(data)  # a HandGraspArray is not a DetectionGrasps: its strings do not line up
+
+
+def test_every_truncation_and_random_corruption_gives_a_value_error_or_an_answer():
+    """What a planner's callback may meet: bytes cut anywhere (each a ValueError: every message
+    ends in a field that the cut leaves incomplete), and bytes overwritten at random (a ValueError
+    or a reading, never another exception)."""
+    from grasp_harness.raw_answers import read_detection_grasps, read_hand_grasp_array
+    from grasp_pose_msgs.msg import DetectionGrasps
+    from rclpy.serialization import serialize_message
+    hands = serialize_message(_answer(2, seed=3))
+    detections = DetectionGrasps(model_id="m", objects=[_answer(1, seed=4), _answer(2, seed=5, object_name="box")])
+    cases = [(read_hand_grasp_array, hands), (read_detection_grasps, serialize_message(detections))]
+    rng = np.random.default_rng(6)
+    for read, data in cases:
+        for n in range(len(data)):
+            with pytest.raises(ValueError):
+                read(data[:n])
+        variants = []
+        for _ in range(300):
+            corrupt = bytearray(data)
+            for at in rng.integers(0, len(data), size=rng.integers(1, 8)):
+                corrupt[at] = int(rng.integers(0, 256))
+            variants.append(bytes(corrupt))
+        for variant in variants:
+            try:
+                read(variant)
+            except ValueError:
+                pass

@@ -146,3 +146,33 @@ def test_every_truncation_and_random_corruption_gives_a_value_error_or_an_answer
                 read(variant)
             except ValueError:
                 pass
+
+
+def test_the_readme_snippet_plans_with_the_best_grasp():
+    """tests/harness/README.md's raw_answers snippet, run as written (with a stand-in node that
+    hands its callback the bytes of an answer): it subscribes raw to grasp/hands and plans with the
+    highest-scoring grasp's joints and gripper position."""
+    import textwrap
+    from pathlib import Path
+    from grasp_pose_msgs.msg import HandGraspArray
+    from rclpy.serialization import serialize_message
+    readme = (Path(__file__).resolve().parents[1] / "harness" / "README.md").read_text().splitlines()
+    start = next(i for i, line in enumerate(readme) if "test_the_readme_snippet_plans_with_the_best_grasp" in line) + 2
+    end = next(i for i in range(start, len(readme)) if "raw=True)" in readme[i]) + 1
+    snippet = textwrap.dedent("\n".join(readme[start:end]))
+
+    class StandInNode:
+        def create_subscription(self, msg_type, topic, callback, depth, raw=False):
+            self.subscribed = (msg_type, topic, depth, raw)
+            self.callback = callback
+
+    node, planned = StandInNode(), []
+    exec(snippet, {"node": node, "plan": lambda joints, position: planned.append((joints, position))})
+    assert node.subscribed == (HandGraspArray, "/grasp/hands", 10, True)
+    msg = _answer(16, seed=8)
+    node.callback(serialize_message(msg))
+    best = max(msg.grasps, key=lambda g: g.score)
+    [(joints, position)] = planned
+    np.testing.assert_array_equal(joints, [[p.x, p.y, p.z] for p in best.joints])
+    pose = best.gripper.pose.position
+    np.testing.assert_array_equal(position, [pose.x, pose.y, pose.z])

@@ -25,11 +25,11 @@ fn draw_error(e: impl std::fmt::Display) -> PlotError {
 /// strokes ("MPJPE" came out as "MP_PE"); the monospaced face keeps every glyph inside its box.
 const FONT: &str = "monospace";
 
-/// Draws the loss curves (left), the validation errors by group (middle) and the validation
-/// generation error the kept epoch is chosen by (right), log-scaled.
 /// One curve of a panel: its legend, the figure it plots per epoch, its colour.
 type Series = (&'static str, fn(&EpochMetrics) -> f64, RGBColor);
 
+/// Draws the loss curves (left), the validation errors by group (middle) and the validation
+/// generation error the kept epoch is chosen by (right), log-scaled.
 pub fn training_curves(history: &[EpochMetrics], best_epoch: usize, title: &str, path: &Path) -> Result<(), PlotError> {
     let root = BitMapBackend::new(path, (1650, 480)).into_drawing_area();
     root.fill(&WHITE).map_err(draw_error)?;

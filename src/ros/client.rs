@@ -195,9 +195,8 @@ pub struct Drain {
 impl Drain {
     pub fn start<M>(sub: Subscription<M>) -> Drain
     where
-        M: 'static,
+        M: serde::de::DeserializeOwned + 'static,
         Subscription<M>: Send,
-        M: serde::de::DeserializeOwned,
     {
         let (seen, stop) = (Arc::new(AtomicU64::new(0)), Arc::new(AtomicBool::new(false)));
         let thread = {

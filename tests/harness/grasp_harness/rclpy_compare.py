@@ -106,9 +106,7 @@ def probe_answers(client: GraspClient, frames: list[Frame], n: int, k: int, time
             malformed += 1
             continue
         latencies.append((answer.received_ns - sent) / 1e6)
-    figures = _percentiles_ms(latencies)
-    return {"latency_ms_p50": figures["latency_ms_p50"], "latency_ms_p99": figures["latency_ms_p99"],
-            "sent": n, "answered": figures["answered"], "missing": missing, "malformed": malformed,
+    return {**_percentiles_ms(latencies), "sent": n, "missing": missing, "malformed": malformed,
             "latencies_ms": latencies}
 
 
@@ -238,10 +236,10 @@ def deserialise_cost(ks: tuple[int, ...], repeats: int) -> dict:
     reading the HandGraspArray's bytes."""
     figures = {}
     for k in ks:
-        answer, poses = sample_answer(k), sample_gripper_poses(k)
-        ways = ((f"k{k}", "HandGraspArray", serialize_message(answer), lambda d: deserialize_message(d, HandGraspArray)),
-                (f"poses_k{k}", "PoseArray", serialize_message(poses), lambda d: deserialize_message(d, PoseArray)),
-                (f"raw_k{k}", "raw_answers", serialize_message(answer), read_hand_grasp_array))
+        answer, poses = serialize_message(sample_answer(k)), serialize_message(sample_gripper_poses(k))
+        ways = ((f"k{k}", "HandGraspArray", answer, lambda d: deserialize_message(d, HandGraspArray)),
+                (f"poses_k{k}", "PoseArray", poses, lambda d: deserialize_message(d, PoseArray)),
+                (f"raw_k{k}", "raw_answers", answer, read_hand_grasp_array))
         for key, name, data, take in ways:
             for _ in range(min(repeats, 100)):  # warm-up
                 take(data)

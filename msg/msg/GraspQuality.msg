@@ -1,5 +1,5 @@
 # What the node measured of one generated hand against the object's oriented bounding box. The hand is
-# modelled as 21 joint spheres and 20 bone capsules (radii in the README, "Plausibility"). A box is
+# modelled as 21 joint spheres and 20 bone capsules (radii in docs/grasp_quality.md). A box is
 # not the object's surface: real grasps of curved objects also reach inside it, so these figures are
 # judged against what the training grasps of boxes of that size do (see HandGrasp.score).
 

@@ -1,5 +1,5 @@
 # A parallel-jaw gripper grasp derived from one generated hand, in the frame of the message that
-# carries it. How it is derived (contact points, centre, axes) is in the README, "Gripper grasps".
+# carries it. How it is derived (contact points, centre, axes) is in docs/grasp_quality.md.
 #
 # Axis convention of `pose` and `pregrasp_pose` (MoveIt's grasp-pose habit): the pose is that of the
 # gripper's parent link (the frame a planner moves), with

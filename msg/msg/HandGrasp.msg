@@ -26,12 +26,12 @@ float32[10] mano_betas
 uint32 sample_index
 
 # Plausibility in [0, 1]: how typical this grasp's fingertip contact, thumb opposition and
-# penetration are among the training grasps of boxes of this size (README, "Plausibility"); higher
+# penetration are among the training grasps of boxes of this size (docs/grasp_quality.md); higher
 # is better. -1 when the model has no quality calibration.
 float32 score
 
 # What was measured of the hand against the object's box.
 GraspQuality quality
 
-# The parallel-jaw gripper grasp derived from this hand (README, "Gripper grasps").
+# The parallel-jaw gripper grasp derived from this hand (docs/grasp_quality.md).
 GripperGrasp gripper

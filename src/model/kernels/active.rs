@@ -3,8 +3,11 @@
 use super::packing::LayerIo;
 use super::Isa;
 
-/// Inputs per non-zero mask, and per block of the kernels that sum over a block at a time.
-pub(super) const BLOCK: usize = 64;
+/// Inputs per non-zero mask, and per block of the kernels that sum over a block at a time: one
+/// panel of the layer before, so a block's inputs are contiguous in every [`Strides`] layout.
+///
+/// [`Strides`]: super::packing::Strides
+pub(super) const BLOCK: usize = super::PANEL;
 
 /// For each row of a layer's input, the inputs that are not zero in it, in increasing order.
 ///
@@ -51,7 +54,7 @@ impl ActiveInputs {
     /// Finds each row's non-zero inputs (masks, and lists where `lists`).
     ///
     /// # Safety
-    /// `io.a` must be readable for `io.rows` rows of `io.lda >= inputs` floats; `isa` must be
+    /// `io.a` must be readable for `io.rows` rows of `inputs` values; `isa` must be
     /// supported by this CPU.
     pub(super) unsafe fn fill(&mut self, isa: Isa, io: &LayerIo, inputs: usize, lists: bool) {
         let needed = io.rows * inputs;
@@ -67,7 +70,7 @@ impl ActiveInputs {
         for r in 0..io.rows {
             let row_masks = self.masks.len();
             for base in (0..inputs).step_by(BLOCK) {
-                self.masks.push(nonzero_mask(isa, io.a.add(r * io.lda + base), BLOCK.min(inputs - base)));
+                self.masks.push(nonzero_mask(isa, io.input(r, base), BLOCK.min(inputs - base)));
             }
             let active: usize = self.masks[row_masks..].iter().map(|m| m.count_ones() as usize).sum();
             // Most inputs active: the plain loop over all of them costs less than the indirection

@@ -61,17 +61,15 @@ unsafe fn dense_panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Rang
         for half in 0..2 {
             let w = layer.weights.as_slice().as_ptr().add(p * k * PANEL + half * HALF);
             let bias = layer.bias.as_slice().as_ptr().add(p * PANEL + half * HALF);
-            let (a, c) = (io.a, io.c.add(p * PANEL + half * HALF));
+            let columns = (p, half * HALF);
             for t in 0..full_tiles {
-                let r = t * MR;
-                tile::<MR>(a.add(r * io.lda), io.lda, k, w, bias, layer.relu, c.add(r * io.ldc), io.ldc);
+                tile::<MR>(&io, t * MR, columns, k, w, bias, layer.relu);
             }
             let r = full_tiles * MR;
-            let (a, c) = (a.add(r * io.lda), c.add(r * io.ldc));
             match io.rows - r {
                 0 => {}
-                1 => tile::<1>(a, io.lda, k, w, bias, layer.relu, c, io.ldc),
-                _ => tile::<2>(a, io.lda, k, w, bias, layer.relu, c, io.ldc),
+                1 => tile::<1>(&io, r, columns, k, w, bias, layer.relu),
+                _ => tile::<2>(&io, r, columns, k, w, bias, layer.relu),
             }
         }
     }
@@ -83,25 +81,28 @@ unsafe fn load_half_row(w: *const f32) -> [__m256; 4] {
     [_mm256_load_ps(w), _mm256_load_ps(w.add(8)), _mm256_load_ps(w.add(16)), _mm256_load_ps(w.add(24))]
 }
 
-/// `R` rows x half a panel over inputs `0..k`, accumulators seeded with the bias.
+/// Rows `r0 .. r0 + R` x half a panel (panel `columns.0`, from its column `columns.1`) over inputs
+/// `0..k`, accumulators seeded with the bias.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn tile<const R: usize>(a: *const f32, lda: usize, k: usize, w: *const f32, bias: *const f32, relu: bool, c: *mut f32, ldc: usize) {
+unsafe fn tile<const R: usize>(io: &LayerIo, r0: usize, columns: (usize, usize), k: usize, w: *const f32, bias: *const f32, relu: bool) {
+    let rows: [*const f32; R] = std::array::from_fn(|r| io.input(r0 + r, 0));
     let mut acc = [load_half_row(bias); R];
     for kk in 0..k {
         let wk = load_half_row(w.add(kk * PANEL));
-        for (r, acc_r) in acc.iter_mut().enumerate() {
-            let x = _mm256_set1_ps(*a.add(r * lda + kk));
+        let column = io.a_strides.offset(0, kk);
+        for (row, acc_r) in rows.iter().zip(acc.iter_mut()) {
+            let x = _mm256_set1_ps(*row.add(column));
             for v in 0..4 {
                 acc_r[v] = _mm256_fmadd_ps(x, wk[v], acc_r[v]);
             }
         }
     }
     for (r, acc_r) in acc.into_iter().enumerate() {
+        let c = io.output(r0 + r, columns.0).add(columns.1);
         for (v, &x) in acc_r.iter().enumerate() {
             let y = if relu { _mm256_max_ps(x, _mm256_setzero_ps()) } else { x };
-            _mm256_store_ps(c.add(r * ldc + 8 * v), y);
+            _mm256_store_ps(c.add(8 * v), y);
         }
     }
 }
@@ -118,13 +119,15 @@ unsafe fn sparse_panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Ran
         let bias = layer.bias.as_slice().as_ptr().add(p * PANEL);
         for b in 0..blocks {
             let (first, last) = (b == 0, b + 1 == blocks);
-            let span = b * BLOCK..k.min((b + 1) * BLOCK);
+            let (start, len) = (b * BLOCK, BLOCK.min(k - b * BLOCK));
+            let w_block = w.add(start * PANEL);
             for r in 0..io.rows {
-                let (a, c) = (io.a.add(r * io.lda), io.c.add(r * io.ldc + p * PANEL));
+                // the block's inputs are contiguous: one panel of the layer before
+                let (a, c) = (io.input(r, start), io.output(r, p));
                 let mut acc = load_panel_row(if first { bias } else { c });
                 match active.block_mask(r, b) {
-                    None => row_over(a, span.clone(), w, &mut acc),
-                    Some(mask) => row_over(a, MaskBits(mask).map(|i| span.start + i), w, &mut acc),
+                    None => row_over(a, 0..len, w_block, &mut acc),
+                    Some(mask) => row_over(a, MaskBits(mask), w_block, &mut acc),
                 }
                 store_panel_row(acc, layer.relu && last, c);
             }

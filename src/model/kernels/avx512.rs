@@ -51,25 +51,21 @@ pub unsafe fn nonzero_mask(x: *const f32, width: usize) -> u64 {
 
 #[target_feature(enable = "avx512f")]
 unsafe fn dense_panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>) {
-    let k = layer.inputs;
     let full_tiles = io.rows / MR;
     for p in panels {
-        let w = layer.weights.as_slice().as_ptr().add(p * k * PANEL);
+        let w = layer.weights.as_slice().as_ptr().add(p * layer.inputs * PANEL);
         let bias = layer.bias.as_slice().as_ptr().add(p * PANEL);
-        let (a, c) = (io.a, io.c.add(p * PANEL));
         for t in 0..full_tiles {
-            let r = t * MR;
-            tile::<MR>(a.add(r * io.lda), io.lda, k, w, bias, layer.relu, c.add(r * io.ldc), io.ldc);
+            tile::<MR>(&io, t * MR, p, layer.inputs, w, bias, layer.relu);
         }
         let r = full_tiles * MR;
-        let (a, c) = (a.add(r * io.lda), c.add(r * io.ldc));
         match io.rows - r {
             0 => {}
-            1 => tile::<1>(a, io.lda, k, w, bias, layer.relu, c, io.ldc),
-            2 => tile::<2>(a, io.lda, k, w, bias, layer.relu, c, io.ldc),
-            3 => tile::<3>(a, io.lda, k, w, bias, layer.relu, c, io.ldc),
-            4 => tile::<4>(a, io.lda, k, w, bias, layer.relu, c, io.ldc),
-            _ => tile::<5>(a, io.lda, k, w, bias, layer.relu, c, io.ldc),
+            1 => tile::<1>(&io, r, p, layer.inputs, w, bias, layer.relu),
+            2 => tile::<2>(&io, r, p, layer.inputs, w, bias, layer.relu),
+            3 => tile::<3>(&io, r, p, layer.inputs, w, bias, layer.relu),
+            4 => tile::<4>(&io, r, p, layer.inputs, w, bias, layer.relu),
+            _ => tile::<5>(&io, r, p, layer.inputs, w, bias, layer.relu),
         }
     }
 }
@@ -89,23 +85,25 @@ unsafe fn store_panel_row(acc: [__m512; PANEL_VECTORS], relu: bool, c: *mut f32)
     }
 }
 
-/// `R` rows x one panel over inputs `0..k`, accumulators seeded with the bias.
+/// Rows `r0 .. r0 + R` x panel `p` (weights `w`, bias `bias`) over inputs `0..k`, accumulators
+/// seeded with the bias.
 #[inline]
 #[target_feature(enable = "avx512f")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn tile<const R: usize>(a: *const f32, lda: usize, k: usize, w: *const f32, bias: *const f32, relu: bool, c: *mut f32, ldc: usize) {
+unsafe fn tile<const R: usize>(io: &LayerIo, r0: usize, p: usize, k: usize, w: *const f32, bias: *const f32, relu: bool) {
+    let rows: [*const f32; R] = std::array::from_fn(|r| io.input(r0 + r, 0));
     let mut acc = [load_panel_row(bias); R];
     for kk in 0..k {
         let wk = load_panel_row(w.add(kk * PANEL));
-        for (r, acc_r) in acc.iter_mut().enumerate() {
-            let x = _mm512_set1_ps(*a.add(r * lda + kk));
+        let column = io.a_strides.offset(0, kk);
+        for (row, acc_r) in rows.iter().zip(acc.iter_mut()) {
+            let x = _mm512_set1_ps(*row.add(column));
             for v in 0..PANEL_VECTORS {
                 acc_r[v] = _mm512_fmadd_ps(x, wk[v], acc_r[v]);
             }
         }
     }
     for (r, acc_r) in acc.into_iter().enumerate() {
-        store_panel_row(acc_r, relu, c.add(r * ldc));
+        store_panel_row(acc_r, relu, io.output(r0 + r, p));
     }
 }
 
@@ -123,24 +121,28 @@ unsafe fn sparse_panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Ran
         let bias = layer.bias.as_slice().as_ptr().add(p * PANEL);
         for b in 0..blocks {
             let (first, last) = (b == 0, b + 1 == blocks);
-            let span = b * BLOCK..k.min((b + 1) * BLOCK);
+            let (start, len) = (b * BLOCK, BLOCK.min(k - b * BLOCK));
+            let w_block = w.add(start * PANEL);
+            let relu = layer.relu && last;
             for r in 0..io.rows {
-                let (a, c) = (io.a.add(r * io.lda), io.c.add(r * io.ldc + p * PANEL));
+                // the block's inputs are contiguous: one panel of the layer before
+                let a = io.input(r, start);
                 let mask = active.block_mask(r, b);
-                let relu = layer.relu && last;
+                let c = io.output(r, p);
                 if pair {
-                    let mut acc = [load_panel_row(if first { bias } else { c }), load_panel_row(if first { bias.add(PANEL) } else { c.add(PANEL) })];
+                    let c_next = io.output(r, p + 1);
+                    let mut acc = [load_panel_row(if first { bias } else { c }), load_panel_row(if first { bias.add(PANEL) } else { c_next })];
                     match mask {
-                        None => two_panels_over(a, span.clone(), w, k * PANEL, &mut acc),
-                        Some(mask) => two_panels_over(a, MaskBits(mask).map(|i| span.start + i), w, k * PANEL, &mut acc),
+                        None => two_panels_over(a, 0..len, w_block, k * PANEL, &mut acc),
+                        Some(mask) => two_panels_over(a, MaskBits(mask), w_block, k * PANEL, &mut acc),
                     }
                     store_panel_row(acc[0], relu, c);
-                    store_panel_row(acc[1], relu, c.add(PANEL));
+                    store_panel_row(acc[1], relu, c_next);
                 } else {
                     let mut acc = load_panel_row(if first { bias } else { c });
                     match mask {
-                        None => one_panel_over(a, span.clone(), w, &mut acc),
-                        Some(mask) => one_panel_over(a, MaskBits(mask).map(|i| span.start + i), w, &mut acc),
+                        None => one_panel_over(a, 0..len, w_block, &mut acc),
+                        Some(mask) => one_panel_over(a, MaskBits(mask), w_block, &mut acc),
                     }
                     store_panel_row(acc, relu, c);
                 }

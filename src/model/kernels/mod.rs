@@ -14,7 +14,9 @@
 //!   first), so at batch 1 a decode reads a fraction of the weights. Each kernel skips each row's
 //!   own zeros, and keeps a block of weights in L1 while the rows pass over it (see each file).
 //! - Large batches run the whole network on chunks of rows ([`chunk_rows_for_l2`]), so a chunk's
-//!   activations stay in the core's caches while the weights stream past.
+//!   activations stay in the core's caches while the weights stream past. Between layers they lie
+//!   panel by panel ([`packing::Strides`]), so each pass of a kernel over the rows reads and writes
+//!   memory in order.
 //! - With a [`WorkerPool`] of several threads ([`Scratch::with_threads`]), a large batch is split
 //!   into pieces of rows at tile boundaries; a small one has each layer's panels split between
 //!   threads, which wait for a layer to be complete before the next. Threads claim their work
@@ -45,7 +47,7 @@ mod portable;
 mod tests;
 
 use active::ActiveInputs;
-use packing::{AlignedBuf, LayerIo, PackedLinear};
+use packing::{AlignedBuf, LayerIo, PackedLinear, Strides};
 
 use super::pool::WorkerPool;
 use super::weights::HostTensor;
@@ -56,7 +58,7 @@ pub const PANEL: usize = 64;
 /// on a core with less than [`LARGE_L2_BYTES`] of L2 cache.
 pub const CHUNK_ROWS: usize = 96;
 /// Chunk rows on a core with at least [`LARGE_L2_BYTES`] of L2.
-pub const LARGE_L2_CHUNK_ROWS: usize = 192;
+pub const LARGE_L2_CHUNK_ROWS: usize = 384;
 /// L2 per core from which chunks are [`LARGE_L2_CHUNK_ROWS`] high.
 pub const LARGE_L2_BYTES: usize = 2 << 20;
 /// Batches up to this many rows split each layer's columns between threads; larger ones split rows.
@@ -188,9 +190,9 @@ thread_local! {
 /// Computes panels `panels` of a layer.
 ///
 /// # Safety
-/// `io.a` must be readable for `rows` rows of `lda` floats with `lda >= layer.inputs`; `io.c` must be
-/// writable for `rows` rows of `ldc >= layer.padded_outputs()` floats, 64-byte aligned with `ldc` a
-/// multiple of 16; no one else may access the columns of these panels meanwhile; the ISA must be
+/// `io.a` must be readable for `rows` rows of `layer.inputs` values; `io.c` must be writable for
+/// `rows` rows of `layer.padded_outputs()` values, 64-byte aligned, with strides that keep the
+/// alignment; no one else may access the columns of these panels meanwhile; the ISA must be
 /// supported by this CPU.
 unsafe fn run_panels(isa: Isa, layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>) {
     ACTIVE_INPUTS.with_borrow_mut(|active| {
@@ -206,11 +208,11 @@ unsafe fn run_panels(isa: Isa, layer: &PackedLinear, io: LayerIo, panels: std::o
 }
 
 /// Runs a whole layer on slices, checking every bound the kernels rely on.
-fn run_layer(isa: Isa, layer: &PackedLinear, a: &[f32], lda: usize, rows: usize, c: &mut [f32]) {
-    let ldc = layer.padded_outputs();
-    assert!(lda >= layer.inputs && a.len() >= (rows - 1) * lda + layer.inputs, "layer input too short");
-    assert!(c.len() >= rows * ldc && (c.as_ptr() as usize).is_multiple_of(64), "layer output too short or unaligned");
-    let io = LayerIo { a: a.as_ptr(), lda, rows, c: c.as_mut_ptr(), ldc };
+fn run_layer(isa: Isa, layer: &PackedLinear, a: &[f32], a_strides: Strides, rows: usize, c: &mut [f32], c_strides: Strides) {
+    assert!(a.len() >= a_strides.span(rows, layer.inputs), "layer input too short");
+    assert!(c.len() >= c_strides.span(rows, layer.padded_outputs()), "layer output too short");
+    assert!((c.as_ptr() as usize).is_multiple_of(64) && c_strides.keeps_alignment(), "layer output unaligned");
+    let io = LayerIo { a: a.as_ptr(), a_strides, rows, c: c.as_mut_ptr(), c_strides };
     // SAFETY: bounds and alignment checked above; `c` is borrowed mutably, so no one else writes it.
     unsafe { run_panels(isa, layer, io, 0..layer.panels) }
 }
@@ -343,15 +345,28 @@ impl FastMlp {
         bufs.b.ensure(chunk.min(rows) * widest);
         for start in (0..rows).step_by(chunk) {
             let n = chunk.min(rows - start);
-            let (mut cur, mut next) = (&mut bufs.a, &mut bufs.b);
             let chunk_input = &input[start * inputs..(start + n) * inputs];
-            run_layer(self.isa, &self.layers[0], chunk_input, inputs, n, cur.as_mut_slice());
-            for pair in self.layers.windows(2) {
-                run_layer(self.isa, &pair[1], cur.as_slice(), pair[0].padded_outputs(), n, next.as_mut_slice());
-                std::mem::swap(&mut cur, &mut next);
+            // layer l writes buffer l % 2 and reads the other (the chunk's input for layer 0)
+            for (l, layer) in self.layers.iter().enumerate() {
+                let (read, write) = if l % 2 == 0 { (&bufs.b, &mut bufs.a) } else { (&bufs.a, &mut bufs.b) };
+                let (a, a_strides) = match l {
+                    0 => (chunk_input, Strides::row_major(inputs)),
+                    _ => (read.as_slice(), self.output_strides(l - 1, n)),
+                };
+                run_layer(self.isa, layer, a, a_strides, n, write.as_mut_slice(), self.output_strides(l, n));
             }
+            let result = if self.layers.len() % 2 == 1 { &bufs.a } else { &bufs.b };
             let stride = self.layers.last().unwrap().padded_outputs();
-            copy_rows(cur.as_slice(), stride, &mut out[start * outputs..(start + n) * outputs], outputs);
+            copy_rows(result.as_slice(), stride, &mut out[start * outputs..(start + n) * outputs], outputs);
+        }
+    }
+
+    /// Where layer `l` of a chunk of `rows` rows writes: panel-major for the next layer, row-major
+    /// for the caller after the last.
+    fn output_strides(&self, l: usize, rows: usize) -> Strides {
+        match l + 1 == self.layers.len() {
+            true => Strides::row_major(self.layers[l].padded_outputs()),
+            false => Strides::panel_major(rows),
         }
     }
 
@@ -371,18 +386,19 @@ impl FastMlp {
         let claimed: Vec<AtomicUsize> = self.layers.iter().map(|_| AtomicUsize::new(0)).collect();
         let done: Vec<AtomicUsize> = self.layers.iter().map(|_| AtomicUsize::new(0)).collect();
         let job = |_: usize| {
-            let mut lda = self.input_dim();
+            let mut a_strides = Strides::row_major(self.input_dim());
             let mut src = input_ptr;
             for (l, layer) in self.layers.iter().enumerate() {
                 let dst = buffers[l % 2];
-                let io = LayerIo { a: src.get(), lda, rows, c: dst.get(), ldc: layer.padded_outputs() };
+                let c_strides = self.output_strides(l, rows);
+                let io = LayerIo { a: src.get(), a_strides, rows, c: dst.get(), c_strides };
                 loop {
                     let g = claimed[l].fetch_add(1, Ordering::Relaxed);
                     if g >= groups[l] {
                         break;
                     }
-                    // SAFETY: both buffers hold rows x widest floats (aligned, row strides multiples
-                    // of 64); each group of panels of `dst` is claimed by one thread, and `src` is
+                    // SAFETY: both buffers hold rows x widest floats (aligned, strides multiples of
+                    // 16 floats); each group of panels of `dst` is claimed by one thread, and `src` is
                     // complete (its layer's groups are all done) and written by no one meanwhile:
                     // the layer after this one writes it only once this one is complete.
                     let steps = share(layer.panels.div_ceil(step), groups[l], g);
@@ -393,7 +409,7 @@ impl FastMlp {
                 while done[l].load(Ordering::Acquire) < groups[l] {
                     std::hint::spin_loop();
                 }
-                (src, lda) = (dst, layer.padded_outputs());
+                (src, a_strides) = (dst, c_strides);
             }
         };
         pool.share(&job);
@@ -435,9 +451,10 @@ impl FastMlp {
 
 /// The chunk height for a core with `l2_bytes` of L2 cache (None: unknown). Every chunk streams all
 /// the weights past its rows (3.3 MB for cvae_02_3, more than one core's L2 holds), so taller chunks
-/// stream them fewer times, as long as a chunk's activations stay in L2. With 2 MB of L2 (the
-/// Emerald Rapids Xeons) 192 rows measured faster than 96 and no slower than 144, 240 or 288
-/// (docs/benchmarks/); 96 is what the cores with less (Zen 3: 512 KB) were measured with.
+/// stream them fewer times, as long as a chunk's activations come back from the caches in time.
+/// With 2 MB of L2 (the Emerald Rapids Xeons) and panel-major activations, 384 rows measured faster
+/// than 192 and no slower than 288 or 512 (docs/benchmarks/2026-12-21.md); 96 is what the cores with
+/// less (Zen 3: 512 KB) were measured with, before activations were panel-major.
 pub fn chunk_rows_for_l2(l2_bytes: Option<usize>) -> usize {
     match l2_bytes {
         Some(bytes) if bytes >= LARGE_L2_BYTES => LARGE_L2_CHUNK_ROWS,

@@ -95,13 +95,68 @@ impl PackedLinear {
     }
 }
 
-/// Where one layer reads and writes: `rows` rows of `a` (stride `lda`, the first `inputs` values of
-/// each used) into `rows` rows of `c` (stride `ldc`, full panels written).
+/// Where the values of an activation matrix lie: row `r`, column `j` at
+/// `panel * (j / PANEL) + row * r + j % PANEL` floats from its start.
+///
+/// A caller's input and the last layer's output are row-major. Between layers the rows of each
+/// panel lie one after the other ([`Strides::panel_major`]): a kernel passes over every row of a
+/// panel (or of a block of inputs, which is one panel of the layer before) in turn, and so reads and
+/// writes memory in order, within a few pages, where row-major rows 4 KB apart (1,024 columns) each
+/// took another page and defeated the prefetchers (docs/benchmarks/2026-12-21.md).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) struct Strides {
+    pub(super) panel: usize,
+    pub(super) row: usize,
+}
+
+impl Strides {
+    /// Rows of `width` floats, one after the other.
+    pub(super) fn row_major(width: usize) -> Self {
+        Strides { panel: PANEL, row: width }
+    }
+
+    /// Each panel's `rows` rows of [`PANEL`] floats, one after the other, panel after panel.
+    pub(super) fn panel_major(rows: usize) -> Self {
+        Strides { panel: rows * PANEL, row: PANEL }
+    }
+
+    #[inline(always)]
+    pub(super) fn offset(self, r: usize, j: usize) -> usize {
+        self.panel * (j / PANEL) + self.row * r + j % PANEL
+    }
+
+    /// Floats a matrix of `rows` rows and `columns` columns spans.
+    pub(super) fn span(self, rows: usize, columns: usize) -> usize {
+        self.offset(rows - 1, columns - 1) + 1
+    }
+
+    /// Whether every panel row starts 64-byte aligned where the matrix does.
+    pub(super) fn keeps_alignment(self) -> bool {
+        self.panel.is_multiple_of(16) && self.row.is_multiple_of(16)
+    }
+}
+
+/// Where one layer reads and writes: `rows` rows of `a` (the first `inputs` values of each used)
+/// into `rows` rows of `c` (full panels written).
 #[derive(Clone, Copy)]
 pub(super) struct LayerIo {
     pub(super) a: *const f32,
-    pub(super) lda: usize,
+    pub(super) a_strides: Strides,
     pub(super) rows: usize,
     pub(super) c: *mut f32,
-    pub(super) ldc: usize,
+    pub(super) c_strides: Strides,
+}
+
+impl LayerIo {
+    /// Row `r`'s inputs from `j` on (to the end of `j`'s panel).
+    #[inline(always)]
+    pub(super) unsafe fn input(&self, r: usize, j: usize) -> *const f32 {
+        self.a.add(self.a_strides.offset(r, j))
+    }
+
+    /// Row `r`'s outputs of panel `p`.
+    #[inline(always)]
+    pub(super) unsafe fn output(&self, r: usize, p: usize) -> *mut f32 {
+        self.c.add(self.c_strides.offset(r, p * PANEL))
+    }
 }

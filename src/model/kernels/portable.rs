@@ -34,13 +34,13 @@ pub unsafe fn panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<
         let w = &w_all[p * k * PANEL..(p + 1) * k * PANEL];
         let bias = &bias_all[p * PANEL..(p + 1) * PANEL];
         for r in 0..io.rows {
-            // SAFETY: the caller guarantees row r of a holds `inputs` values and row r of c holds this panel.
-            let a = std::slice::from_raw_parts(io.a.add(r * io.lda), k);
-            let c = std::slice::from_raw_parts_mut(io.c.add(r * io.ldc + p * PANEL), PANEL);
+            // SAFETY: the caller guarantees row r of c holds this panel.
+            let c = std::slice::from_raw_parts_mut(io.output(r, p), PANEL);
             let mut acc = [0.0f32; PANEL];
             acc.copy_from_slice(bias);
             for kk in active.row(r).iter() {
-                let (x, wk) = (a[kk], &w[kk * PANEL..(kk + 1) * PANEL]);
+                // SAFETY: the caller guarantees row r of a holds `inputs` values.
+                let (x, wk) = (*io.input(r, kk), &w[kk * PANEL..(kk + 1) * PANEL]);
                 for (s, &wv) in acc.iter_mut().zip(wk) {
                     *s = madd(*s, x, wv);
                 }

@@ -178,7 +178,7 @@ fn a_rows_active_inputs_are_those_not_zero_in_it() {
         0.0, 0.0, 0.0, 4.0,
         f32::NAN, 0.0, 0.0, 3.0, // a NaN is not zero and must reach the output
     ];
-    let io = LayerIo { a: a.as_ptr(), lda: 4, rows: 4, c: std::ptr::null_mut(), ldc: 0 };
+    let io = reading(&a, 4, 4);
     let mut active = ActiveInputs::default();
     // SAFETY: `a` holds 4 rows of 4 floats.
     unsafe { active.fill(Isa::Portable, &io, 4, true) };
@@ -190,11 +190,17 @@ fn a_rows_active_inputs_are_those_not_zero_in_it() {
     assert_eq!(active.block_mask(3, 0), Some(0b1001));
     // three of four active: the plain loop
     let dense = [1.0f32, 0.0, 2.0, 3.0];
-    let io = LayerIo { a: dense.as_ptr(), lda: 4, rows: 1, c: std::ptr::null_mut(), ldc: 0 };
+    let io = reading(&dense, 4, 1);
     // SAFETY: `dense` holds one row of 4 floats.
     unsafe { active.fill(Isa::Portable, &io, 4, true) };
     assert_eq!(active.row(0), Inputs::All(4));
     assert_eq!(active.block_mask(0, 0), None);
+}
+
+/// What `ActiveInputs::fill` reads: `rows` row-major rows of `width` values (nothing is written).
+fn reading(a: &[f32], width: usize, rows: usize) -> LayerIo {
+    assert_eq!(a.len(), width * rows);
+    LayerIo { a: a.as_ptr(), a_strides: Strides::row_major(width), rows, c: std::ptr::null_mut(), c_strides: Strides::row_major(0) }
 }
 
 #[test]
@@ -205,7 +211,7 @@ fn a_rows_active_inputs_come_in_blocks_of_64() {
         a[k] = 1.0;
     }
     a[140..].iter_mut().for_each(|v| *v = 2.0);
-    let io = LayerIo { a: a.as_ptr(), lda: 140, rows: 2, c: std::ptr::null_mut(), ldc: 0 };
+    let io = reading(&a, 140, 2);
     let mut active = ActiveInputs::default();
     // SAFETY: `a` holds 2 rows of 140 floats.
     unsafe { active.fill(Isa::Portable, &io, 140, false) };
@@ -286,5 +292,43 @@ fn chunks_are_taller_on_cores_with_a_large_l2() {
     // every chunk height is whole tiles of every kernel
     for isa in Isa::ALL {
         assert!(CHUNK_ROWS.is_multiple_of(isa.dense_tile_rows()) && LARGE_L2_CHUNK_ROWS.is_multiple_of(isa.dense_tile_rows()));
+    }
+}
+
+/// `rows` row-major rows of `width` values laid out as `strides` says, in a buffer of `len` values
+/// (NaN where no value lies, so that a kernel reading there shows).
+fn laid_out(rows_major: &[f32], width: usize, rows: usize, strides: Strides, len: usize) -> AlignedBuf {
+    let mut buf = AlignedBuf::zeroed(len);
+    buf.as_mut_slice().fill(f32::NAN);
+    for r in 0..rows {
+        for j in 0..width {
+            buf.as_mut_slice()[strides.offset(r, j)] = rows_major[r * width + j];
+        }
+    }
+    buf
+}
+
+#[test]
+fn a_layer_reads_and_writes_panel_major_rows_as_it_does_row_major_ones() {
+    // what layers hand each other: the rows of each panel one after the other
+    for isa in supported_isas() {
+        for (inputs, outputs, rows) in [(130, 200, 13), (64, 128, 7), (200, 65, 1), (1024, 114, 20)] {
+            let linear = &random_mlp(&[inputs, outputs], 11)[0];
+            let layer = PackedLinear::pack(&linear.0, &linear.1, true);
+            let x = mixed_input(rows * inputs, inputs, 12);
+            let padded = layer.padded_outputs();
+            let mut by_rows = AlignedBuf::zeroed(rows * padded);
+            run_layer(isa, &layer, &x, Strides::row_major(inputs), rows, by_rows.as_mut_slice(), Strides::row_major(padded));
+            let (a_strides, c_strides) = (Strides::panel_major(rows), Strides::panel_major(rows));
+            let a = laid_out(&x, inputs, rows, a_strides, rows * inputs.div_ceil(PANEL) * PANEL);
+            let mut by_panels = AlignedBuf::zeroed(rows * padded);
+            run_layer(isa, &layer, a.as_slice(), a_strides, rows, by_panels.as_mut_slice(), c_strides);
+            for r in 0..rows {
+                for j in 0..outputs {
+                    let (want, got) = (by_rows.as_slice()[r * padded + j], by_panels.as_slice()[c_strides.offset(r, j)]);
+                    assert_eq!(got.to_bits(), want.to_bits(), "{isa:?} {inputs}x{outputs}, {rows} rows: row {r} column {j}");
+                }
+            }
+        }
     }
 }

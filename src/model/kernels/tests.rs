@@ -295,10 +295,10 @@ fn chunks_are_taller_on_cores_with_a_large_l2() {
     }
 }
 
-/// `rows` row-major rows of `width` values laid out as `strides` says, in a buffer of `len` values
+/// `rows` row-major rows of `width` values laid out as `strides` says, in a buffer just long enough
 /// (NaN where no value lies, so that a kernel reading there shows).
-fn laid_out(rows_major: &[f32], width: usize, rows: usize, strides: Strides, len: usize) -> AlignedBuf {
-    let mut buf = AlignedBuf::zeroed(len);
+fn laid_out(rows_major: &[f32], width: usize, rows: usize, strides: Strides) -> AlignedBuf {
+    let mut buf = AlignedBuf::zeroed(strides.span(rows, width));
     buf.as_mut_slice().fill(f32::NAN);
     for r in 0..rows {
         for j in 0..width {
@@ -319,13 +319,13 @@ fn a_layer_reads_and_writes_panel_major_rows_as_it_does_row_major_ones() {
             let padded = layer.padded_outputs();
             let mut by_rows = AlignedBuf::zeroed(rows * padded);
             run_layer(isa, &layer, &x, Strides::row_major(inputs), rows, by_rows.as_mut_slice(), Strides::row_major(padded));
-            let (a_strides, c_strides) = (Strides::panel_major(rows), Strides::panel_major(rows));
-            let a = laid_out(&x, inputs, rows, a_strides, rows * inputs.div_ceil(PANEL) * PANEL);
+            let panel_major = Strides::panel_major(rows);
+            let a = laid_out(&x, inputs, rows, panel_major);
             let mut by_panels = AlignedBuf::zeroed(rows * padded);
-            run_layer(isa, &layer, a.as_slice(), a_strides, rows, by_panels.as_mut_slice(), c_strides);
+            run_layer(isa, &layer, a.as_slice(), panel_major, rows, by_panels.as_mut_slice(), panel_major);
             for r in 0..rows {
                 for j in 0..outputs {
-                    let (want, got) = (by_rows.as_slice()[r * padded + j], by_panels.as_slice()[c_strides.offset(r, j)]);
+                    let (want, got) = (by_rows.as_slice()[r * padded + j], by_panels.as_slice()[panel_major.offset(r, j)]);
                     assert_eq!(got.to_bits(), want.to_bits(), "{isa:?} {inputs}x{outputs}, {rows} rows: row {r} column {j}");
                 }
             }

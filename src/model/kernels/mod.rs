@@ -425,7 +425,7 @@ impl FastMlp {
     /// the first layer runs whole tiles.
     fn forward_pieces(&self, input: &[f32], rows: usize, pool: &WorkerPool, buffers: &mut Vec<Buffers>, out: &mut [f32]) {
         let (inputs, outputs) = (self.input_dim(), self.output_dim());
-        let piece = piece_rows(rows, pool.threads(), self.isa.dense_tile_rows());
+        let piece = piece_rows(rows, pool.threads(), self.isa.dense_tile_rows(), self.chunk_rows);
         let pieces = rows.div_ceil(piece);
         let next = AtomicUsize::new(0);
         let bufs_ptr = SharedPtr(buffers_for(buffers, pool.threads()).as_mut_ptr());
@@ -486,10 +486,13 @@ pub fn l2_bytes_per_core() -> Option<usize> {
 const MIN_PIECE_ROWS: usize = 48;
 
 /// Rows of each piece of a shared decode: as many pieces as threads, up to four a thread for large
-/// batches (a thread that falls behind is made up for), of at least [`MIN_PIECE_ROWS`], rounded up
-/// to whole tiles.
-fn piece_rows(rows: usize, threads: usize, tile: usize) -> usize {
-    let pieces = threads * (rows / (threads * MIN_PIECE_ROWS)).clamp(1, 4);
+/// batches (a thread that falls behind is made up for), rounded up to whole tiles. A piece has at
+/// least [`MIN_PIECE_ROWS`] and at least half a chunk's rows where the batch allows: a piece runs as
+/// chunks of its own, each streaming all the weights, so pieces far shorter than a chunk throw away
+/// what tall chunks gain (docs/benchmarks/2026-12-21.md).
+fn piece_rows(rows: usize, threads: usize, tile: usize, chunk_rows: usize) -> usize {
+    let least = MIN_PIECE_ROWS.max(chunk_rows / 2);
+    let pieces = threads * (rows / (threads * least)).clamp(1, 4);
     rows.div_ceil(pieces).div_ceil(tile) * tile
 }
 

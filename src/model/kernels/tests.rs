@@ -138,14 +138,17 @@ fn threads_agree_with_one_thread_bit_for_bit() {
 }
 
 #[test]
-fn pieces_are_whole_tiles_and_cover_the_batch() {
-    for rows in 1..400 {
-        for threads in 2..5 {
-            for tile in [1, 3, 6] {
-                let piece = piece_rows(rows, threads, tile);
-                assert!(piece > 0 && piece.is_multiple_of(tile), "{rows} rows, {threads} threads, tile {tile}");
-                assert!(rows.div_ceil(piece) <= 4 * threads);
-                assert!(piece >= MIN_PIECE_ROWS.min(rows.div_ceil(threads)), "{rows} rows, {threads} threads: pieces of {piece}");
+fn pieces_are_whole_tiles_cover_the_batch_and_are_not_much_shorter_than_a_chunk() {
+    for chunk in [96, 384] {
+        for rows in 1..1200 {
+            for threads in 2..5 {
+                for tile in [1, 3, 6] {
+                    let piece = piece_rows(rows, threads, tile, chunk);
+                    let case = format!("{rows} rows, {threads} threads, tile {tile}, chunks of {chunk}: pieces of {piece}");
+                    assert!(piece > 0 && piece.is_multiple_of(tile), "{case}");
+                    assert!(rows.div_ceil(piece) <= 4 * threads, "{case}");
+                    assert!(piece >= MIN_PIECE_ROWS.max(chunk / 2).min(rows.div_ceil(threads)), "{case}");
+                }
             }
         }
     }

@@ -85,7 +85,7 @@ def test_a_default_qos_subscriber_receives_hands_and_markers(start_node, client_
     got = {"hands": [], "markers": []}
     listener.create_subscription(HandGraspArray, "/grasp/hands", got["hands"].append, 10)
     listener.create_subscription(MarkerArray, "/grasp/markers", got["markers"].append, 10)
-    client.executor.add_node(listener)
+    client.spinner.executor.add_node(listener)
     assert wait_until(lambda: listener.count_publishers("/grasp/markers") > 0, 10)
     time.sleep(NEW_READER_SETTLE_S)  # the node learns of the second subscriber
     results = _ask(client, ho3d_mini_frames[:3], k=2)
@@ -95,7 +95,7 @@ def test_a_default_qos_subscriber_receives_hands_and_markers(start_node, client_
     assert {h.header.stamp.sec for h in got["hands"]} == {r.stamp_ns // 10**9 for r in results}
     markers = got["markers"][0].markers
     assert markers and all(m.header.frame_id == "ho3d_camera" for m in markers)
-    client.executor.remove_node(listener)
+    client.spinner.executor.remove_node(listener)
     listener.destroy_node()
 
 

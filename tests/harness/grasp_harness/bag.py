@@ -26,6 +26,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from .env import REPO
 from .messages import BOX_TOPIC, HANDS_TOPIC, MARKERS_TOPIC, POSE_TOPIC, TOPIC_TYPES, \
     import_message_type, stamp_to_ns
+from .spinning import BackgroundSpin
 
 MSG_DIR = REPO / "msg" / "msg"
 CUSTOM_PACKAGE = "grasp_pose_msgs"
@@ -290,16 +291,7 @@ class _AnswerCounter:
         self.stamps: set[int] = set()
         self._cond = threading.Condition()
         self.sub = node.create_subscription(HandGraspArray, topic, self._on_answer, 1000)
-        self.executor = SingleThreadedExecutor(context=node.context)
-        self.executor.add_node(node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except Exception:  # the context was shut down under the spinning executor
-            pass
+        self._spin = BackgroundSpin(node, "bag_answer_counter_spin")
 
     def _on_answer(self, msg) -> None:
         with self._cond:
@@ -316,7 +308,4 @@ class _AnswerCounter:
         return answered
 
     def close(self) -> None:
-        """Stops the spinning thread before the node goes (a thread left inside rclpy aborts the
-        process at exit)."""
-        self.executor.shutdown(timeout_sec=1.0)
-        self._thread.join(timeout=5.0)
+        self._spin.close()

@@ -13,11 +13,11 @@ from dataclasses import dataclass
 import rclpy
 from geometry_msgs.msg import PoseArray, PoseStamped
 from grasp_pose_msgs.msg import HandGraspArray, ObjectBox
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from .messages import BOX_TOPIC, GRIPPER_POSES_TOPIC, HANDS_TOPIC, POSE_TOPIC, stamp_to_ns
 from .raw_answers import HandGrasps, read_hand_grasp_array
+from .spinning import BackgroundSpin
 
 # What a client takes as the answer to a pair: the hands as rclpy's message objects (what the
 # harness scores), the hands' bytes read into numpy (raw_answers), or only the gripper poses (what a
@@ -71,18 +71,9 @@ class GraspClient:
         answer_type, answer_topic, self._read_raw = ANSWER_TOPICS[answers]
         self.answer_sub = self.node.create_subscription(answer_type, answer_topic, self._on_answer, self.qos,
                                                         raw=self._read_raw is not None)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, name="grasp_client_spin", daemon=True)
-        self._thread.start()
+        self.spinner = BackgroundSpin(self.node, "grasp_client_spin")
 
     # --- receiving -------------------------------------------------------------------------
-    def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except Exception:  # the context was shut down under the spinning executor
-            pass
-
     def _on_answer(self, msg: HandGraspArray | PoseArray | bytes) -> None:
         if self._read_raw is not None:
             try:
@@ -169,6 +160,5 @@ class GraspClient:
     def close(self) -> None:
         """Stops the spinning thread, then the node (a thread left inside rclpy aborts the process
         at exit)."""
-        self.executor.shutdown(timeout_sec=1.0)
-        self._thread.join(timeout=5.0)
+        self.spinner.close()
         self.node.destroy_node()

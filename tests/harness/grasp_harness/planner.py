@@ -10,7 +10,6 @@ import rclpy
 from geometry_msgs.msg import PoseArray, TransformStamped
 from grasp_pose_msgs.msg import DetectionGrasps
 from grasp_pose_msgs.srv import GenerateGrasps
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from tf2_msgs.msg import TFMessage
 from vision_msgs.msg import Detection3D, Detection3DArray, ObjectHypothesisWithPose
@@ -19,6 +18,7 @@ from .geometry import axis_angle_to_matrix, axis_angle_to_quaternion, points_to_
     quaternion_to_convention
 from .ho3d import Frame
 from .messages import ns_to_stamp, stamp_to_ns
+from .spinning import BackgroundSpin
 
 DETECTIONS_TOPIC = "object/detections"
 DETECTION_GRASPS_TOPIC = "grasp/detection_grasps"
@@ -98,10 +98,7 @@ class PlannerClient:
         self.node.create_subscription(DetectionGrasps, DETECTION_GRASPS_TOPIC, self._on_answer, qos)
         self.node.create_subscription(PoseArray, GRIPPER_POSES_TOPIC, self._on_poses, qos)
         self.service = self.node.create_client(GenerateGrasps, SERVICE)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self.executor.spin, name="planner_client_spin", daemon=True)
-        self._thread.start()
+        self._spin = BackgroundSpin(self.node, "planner_client_spin")
 
     def _on_answer(self, msg: DetectionGrasps) -> None:
         with self._cond:
@@ -129,9 +126,8 @@ class PlannerClient:
         return future.result() if done.wait(timeout_s) else None
 
     def close(self) -> None:
-        self.executor.shutdown()
+        self._spin.close()
         self.node.destroy_node()
-        self._thread.join(timeout=5)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

@@ -19,11 +19,11 @@ from pathlib import Path
 
 import rclpy
 from grasp_pose_msgs.srv import GenerateGrasps
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.serialization import deserialize_message, serialize_message
 
 from .env import ros_context
 from .planner import SERVICE
+from .spinning import BackgroundSpin
 
 NO_SERVICE = 3
 NO_RESPONSE = 4
@@ -36,10 +36,7 @@ def call_once(request: GenerateGrasps.Request, service: str, timeout_s: float) -
     with ros_context(None) as context:
         node = rclpy.create_node("service_call", context=context, start_parameter_services=False)
         client = node.create_client(GenerateGrasps, service)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        spinner = threading.Thread(target=executor.spin, daemon=True)
-        spinner.start()
+        spin = BackgroundSpin(node, "service_call_spin")
         try:
             if not client.wait_for_service(timeout_sec=timeout_s):
                 return NO_SERVICE
@@ -52,8 +49,7 @@ def call_once(request: GenerateGrasps.Request, service: str, timeout_s: float) -
             client.remove_pending_request(future)
             return NO_RESPONSE
         finally:
-            executor.shutdown()
-            spinner.join(timeout=5)
+            spin.close()
             node.destroy_client(client)
             node.destroy_node()
 

@@ -18,6 +18,7 @@ use crate::gripper::{gripper_grasp, GripperParams};
 use crate::layout::{MANO_BETAS_DIM, NUM_CORNERS, NUM_JOINTS};
 use crate::model::kernels::Scratch;
 use crate::model::pool::{for_each_item, WorkerPool};
+use crate::model_dir::quality_calibration::QualityCalibration;
 use crate::quality::ranking::{select, select_in_cone, ApproachCone};
 use crate::quality::{judge, scores, GraspQuality, JudgedGrasp, QualityError};
 use crate::sampler::{effective_oversample, keep_representatives, GraspModel, HandSample, ObjectCondition};
@@ -188,29 +189,54 @@ struct Choice {
 
 type ChoiceResult = Result<Choice, QualityError>;
 
-/// [`choose`] for every object. With a pool the objects are shared between its threads: each
-/// object's choice depends on its own draws alone, so the answer is the same on any number.
+/// [`choose`] for every object. With a pool the objects are shared between its threads, or, for
+/// one object alone, the judging of its grasps is: each object's choice depends on its own draws
+/// alone, and each grasp's judgement on that grasp alone, so the answer is the same on any number.
 fn choose_each(model: &GraspModel, settings: &AnswerSettings, draws: Vec<Vec<HandSample>>, conds: &[Vec<f32>], cone: Option<&ApproachCone>, pool: Option<&WorkerPool>) -> Result<Vec<Choice>, QualityError> {
+    if draws.len() == 1 {
+        let object = draws.into_iter().next().expect("one object");
+        return Ok(vec![choose(model, settings, object, &conds[0], cone, pool)?]);
+    }
     let mut objects: Vec<(Vec<HandSample>, Option<ChoiceResult>)> = draws.into_iter().map(|d| (d, None)).collect();
-    for_each_item(pool, &mut objects, &|i, (draws, choice)| *choice = Some(choose(model, settings, std::mem::take(draws), &conds[i], cone)));
+    for_each_item(pool, &mut objects, &|i, (draws, choice)| *choice = Some(choose(model, settings, std::mem::take(draws), &conds[i], cone, None)));
     objects.into_iter().map(|(_, choice)| choice.expect("every object is chosen")).collect()
 }
 
-/// Judges an object's draws and picks those to publish: without a cone, `k` representatives
-/// ranked and floored by `min_score`; with one, the best `k` of the draws inside it.
-fn choose(model: &GraspModel, settings: &AnswerSettings, draws: Vec<HandSample>, cond: &[f32], cone: Option<&ApproachCone>) -> Result<Choice, QualityError> {
+/// [`judge`] of `hands`, cut into one contiguous part per thread of `pool` (where there is one):
+/// refinement and judging take most of an answer's time after the decode, and a single object's
+/// grasps are independent of each other.
+fn judge_shared(pool: Option<&WorkerPool>, hands: Vec<HandSample>, cond: &[f32], calibration: Option<&QualityCalibration>, refine_steps: usize) -> Vec<JudgedGrasp> {
+    let parts = pool.map_or(1, WorkerPool::threads).min(hands.len());
+    if parts < 2 {
+        return judge(hands, cond, calibration, refine_steps);
+    }
+    let mut rest = hands;
+    let mut pieces: Vec<(Vec<HandSample>, Vec<JudgedGrasp>)> = Vec::with_capacity(parts);
+    for p in (0..parts).rev() {
+        let first = rest.len() * p / parts;
+        pieces.push((rest.split_off(first), Vec::new()));
+    }
+    pieces.reverse();
+    for_each_item(pool, &mut pieces, &|_, (hands, judged)| *judged = judge(std::mem::take(hands), cond, calibration, refine_steps));
+    pieces.into_iter().flat_map(|(_, judged)| judged).collect()
+}
+
+/// Judges an object's draws (on the threads of `pool`, where there is one) and picks those to
+/// publish: without a cone, `k` representatives ranked and floored by `min_score`; with one, the
+/// best `k` of the draws inside it.
+fn choose(model: &GraspModel, settings: &AnswerSettings, draws: Vec<HandSample>, cond: &[f32], cone: Option<&ApproachCone>, pool: Option<&WorkerPool>) -> Result<Choice, QualityError> {
     let k = settings.num_samples;
     let calibration = model.quality_calibration();
     let mut notes = Vec::new();
     let (judged, order, cone_short) = match cone {
         None => {
-            let judged = judge(keep_representatives(draws, k), cond, calibration, settings.refine_steps);
+            let judged = judge_shared(pool, keep_representatives(draws, k), cond, calibration, settings.refine_steps);
             let order = select(scores(&judged).as_deref(), settings.rank, settings.min_score, judged.len())?;
             (judged, order, false)
         }
         Some(cone) => {
             let drawn = draws.len();
-            let judged = judge(draws, cond, calibration, settings.refine_steps);
+            let judged = judge_shared(pool, draws, cond, calibration, settings.refine_steps);
             let all_scores = scores(&judged);
             // the floor first (it checks min_score against the calibration), then the cone
             let floor = select(all_scores.as_deref(), false, settings.min_score, judged.len())?;

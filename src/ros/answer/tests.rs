@@ -233,10 +233,13 @@ fn a_detection_batch_equals_its_objects_answered_alone() {
 #[test]
 fn an_answer_is_the_same_on_any_number_of_threads() {
     let model = calibrated();
-    // 7 objects x 5 grasps x 4 draws: 140 rows, split by rows; one object: 20 rows, by columns
+    // 7 objects x 5 grasps x 4 draws: 140 rows, split by rows, objects judged by thread; one
+    // object: 20 rows, by columns, its grasps judged (and refined) in one part per thread
     let dets: Vec<Detection3D> = (0..7).map(|i| detection(&format!("d{i}"), [0.05 * i as f64 - 0.15, 0.02, -0.5], [0.05, 0.08 + 0.01 * i as f64, 0.06])).collect();
     for req in [detection_request(dets.clone()), detection_request(dets[..1].to_vec())] {
-        for s in [settings(InputConvention::OpenGl), AnswerSettings { cone: ApproachCone::new([0.0, 0.0, -1.0], 70.0).unwrap(), ..settings(InputConvention::OpenGl) }] {
+        let cone = AnswerSettings { cone: ApproachCone::new([0.0, 0.0, -1.0], 70.0).unwrap(), ..settings(InputConvention::OpenGl) };
+        let refined = AnswerSettings { refine_steps: 3, ..settings(InputConvention::OpenGl) };
+        for s in [settings(InputConvention::OpenGl), cone, refined] {
             let one = answer(&model, &s, &req);
             for threads in [2, 3] {
                 let many = answer_objects(&model, &s, &req, &Placement::input_frame(&req.header), &mut Scratch::with_threads(threads)).unwrap();

@@ -176,3 +176,13 @@ def test_the_readme_snippet_plans_with_the_best_grasp():
     np.testing.assert_array_equal(joints, [[p.x, p.y, p.z] for p in best.joints])
     pose = best.gripper.pose.position
     np.testing.assert_array_equal(position, [pose.x, pose.y, pose.z])
+
+
+def test_the_comparison_prints_how_much_later_rclpy_objects_came_than_raw_reads():
+    """grasp-rclpy-compare's figure of rclpy's conversion as a client meets it: a node's p50 taking
+    objects less its p50 reading raw, only for nodes measured both ways."""
+    from grasp_harness.rclpy_compare import ANCHOR, ANCHOR_RAW, OURS, OURS_RAW, objects_over_raw
+    p50 = lambda ms: {"latency_ms_p50": ms}  # noqa: E731
+    pooled = {OURS: p50(4.25), OURS_RAW: p50(1.0), ANCHOR: p50(9.0), ANCHOR_RAW: p50(3.5)}
+    assert objects_over_raw(pooled) == {OURS: 3.25, ANCHOR: 5.5}
+    assert objects_over_raw({OURS: p50(4.0), ANCHOR: p50(9.0), ANCHOR_RAW: p50(None)}) == {}

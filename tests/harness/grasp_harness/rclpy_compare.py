@@ -147,10 +147,23 @@ def compare_latency(frames: list[Frame], settings: CompareSettings) -> dict:
         theirs, mine = pooled[anchor]["latency_ms_p99"], pooled[ours]["latency_ms_p99"]
         return theirs / mine if theirs and mine else None
     return {"k": settings.k, "pairs_per_round": settings.pairs, "rounds": rounds, "pooled": pooled,
+            "objects_over_raw_ms_p50": objects_over_raw(pooled),
             "p99_ratio_anchor_over_ours": p99_ratio(ANCHOR, OURS),
             "p99_ratio_anchor_over_ours_raw": p99_ratio(ANCHOR_RAW, OURS_RAW),
             "anchor_threads": settings.anchor_threads or "torch default",
             "torch": _version("torch"), "rclpy": _version("ros-rclpy")}
+
+
+def objects_over_raw(pooled: dict) -> dict[str, float]:
+    """Per node, how much later (p50, ms) a client had the answer as rclpy's message objects than
+    read raw: what rclpy's conversion costs one answer at a time, as a planner takes them (colder
+    than deserialize_message in a loop)."""
+    gaps = {}
+    for objects, raw in ((OURS, OURS_RAW), (ANCHOR, ANCHOR_RAW)):
+        taken, read = (pooled.get(name, {}).get("latency_ms_p50") for name in (objects, raw))
+        if taken is not None and read is not None:
+            gaps[objects] = taken - read
+    return gaps
 
 
 SERVICE_WARM_UP_CALLS = 10
@@ -276,12 +289,14 @@ def format_comparison(figures: dict) -> str:
         lines.append(f"p99 {anchor} / {ours}: " + ("-" if lat[key] is None else f"{lat[key]:.2f}x"))
     lines.append(f"(raw: the hands' bytes read into numpy by grasp_harness.raw_answers; {OURS_POSES}: "
                  "a client of our grasp/gripper_poses alone, no ratio: the anchor publishes no gripper poses)")
+    for name, gap in lat["objects_over_raw_ms_p50"].items():
+        lines.append(f"the answers as rclpy objects, not read raw, came {gap:.2f} ms later (p50) from {name}")
     service = figures.get("service")
     if service:
         lines.append(f"service round trip from rclpy, one detection, K = {service['k']}, one call in flight: "
                      f"p50 {_ms(service['latency_ms_p50'])} ms, p99 {_ms(service['latency_ms_p99'])} ms "
                      f"({service['answered']} of {service['calls']} answered)")
-    lines.append("taking one answer: rclpy.serialization.deserialize_message, or raw_answers reading its bytes:")
+    lines.append("taking one answer, in a loop: rclpy.serialization.deserialize_message, or raw_answers reading its bytes:")
     for f in figures["deserialise"].values():
         lines.append(f"  {f['message']:<14} K = {f['k']:>3}: {f['bytes']:>6} bytes, p50 {f['p50_us']:.0f} us, "
                      f"p99 {f['p99_us']:.0f} us ({f['repeats']} runs)")

@@ -210,13 +210,9 @@ fn judge_shared(pool: Option<&WorkerPool>, hands: Vec<HandSample>, cond: &[f32],
     if parts < 2 {
         return judge(hands, cond, calibration, refine_steps);
     }
-    let mut rest = hands;
-    let mut pieces: Vec<(Vec<HandSample>, Vec<JudgedGrasp>)> = Vec::with_capacity(parts);
-    for p in (0..parts).rev() {
-        let first = rest.len() * p / parts;
-        pieces.push((rest.split_off(first), Vec::new()));
-    }
-    pieces.reverse();
+    let size = hands.len().div_ceil(parts);
+    let mut rest = hands.into_iter();
+    let mut pieces: Vec<(Vec<HandSample>, Vec<JudgedGrasp>)> = (0..parts).map(|_| (rest.by_ref().take(size).collect(), Vec::new())).collect();
     for_each_item(pool, &mut pieces, &|_, (hands, judged)| *judged = judge(std::mem::take(hands), cond, calibration, refine_steps));
     pieces.into_iter().flat_map(|(_, judged)| judged).collect()
 }

@@ -299,13 +299,10 @@ class _AnswerCounter:
             self._cond.notify_all()
 
     def wait(self, stamps: set[int], timeout_s: float) -> int:
-        deadline = time.monotonic() + timeout_s
+        """How many of `stamps` were answered once all were, or after `timeout_s`."""
         with self._cond:
-            while not stamps <= self.stamps and time.monotonic() < deadline:
-                self._cond.wait(max(0.0, deadline - time.monotonic()))
-            answered = len(stamps & self.stamps)
-        self.close()
-        return answered
+            self._cond.wait_for(lambda: stamps <= self.stamps, timeout_s)
+            return len(stamps & self.stamps)
 
     def close(self) -> None:
         self._spin.close()

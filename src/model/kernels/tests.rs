@@ -300,12 +300,12 @@ fn chunks_are_taller_on_cores_with_a_large_l2() {
 
 /// `rows` row-major rows of `width` values laid out as `strides` says, in a buffer just long enough
 /// (NaN where no value lies, so that a kernel reading there shows).
-fn laid_out(rows_major: &[f32], width: usize, rows: usize, strides: Strides) -> AlignedBuf {
+fn laid_out(row_major: &[f32], width: usize, rows: usize, strides: Strides) -> AlignedBuf {
     let mut buf = AlignedBuf::zeroed(strides.span(rows, width));
     buf.as_mut_slice().fill(f32::NAN);
     for r in 0..rows {
         for j in 0..width {
-            buf.as_mut_slice()[strides.offset(r, j)] = rows_major[r * width + j];
+            buf.as_mut_slice()[strides.offset(r, j)] = row_major[r * width + j];
         }
     }
     buf

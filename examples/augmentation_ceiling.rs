@@ -21,12 +21,12 @@ use std::path::Path;
 
 use anyhow::{anyhow, bail, Context};
 use grasp_pose_gen::data::features::to_model_frame;
+use grasp_pose_gen::data::features::FeatureFrame;
 use grasp_pose_gen::data::grasp_transfer::{move_to_box, FacePlacement};
-use grasp_pose_gen::geometry::half_extents;
 use grasp_pose_gen::data::prepared::PreparedSet;
 use grasp_pose_gen::data::split::rebuild;
 use grasp_pose_gen::eval::mpjpe_mm;
-use grasp_pose_gen::data::features::FeatureFrame;
+use grasp_pose_gen::geometry::half_extents;
 use grasp_pose_gen::sampler::{representatives, GraspModel, HandSample};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -54,7 +54,12 @@ impl Sums {
 
     fn line(&self) -> String {
         let n = self.frames as f64;
-        format!("nearest {:6.1}  strat16 {:6.1}  medoids16 {:6.1} mm", self.nearest / n, self.stratified / n, self.medoids / n)
+        format!(
+            "nearest {:6.1}  strat16 {:6.1}  medoids16 {:6.1} mm",
+            self.nearest / n,
+            self.stratified / n,
+            self.medoids / n
+        )
     }
 }
 
@@ -78,37 +83,78 @@ fn run() -> anyhow::Result<()> {
     let (Some(data), Some(model_dir)) = (args.first(), args.get(1)) else {
         bail!("usage: augmentation_ceiling DATA.safetensors MODEL_DIR [EVERY]");
     };
-    let every: usize = args.get(2).map(|v| v.parse()).transpose().context("EVERY must be a whole number")?.unwrap_or(3).max(1);
+    let every: usize = args
+        .get(2)
+        .map(|v| v.parse())
+        .transpose()
+        .context("EVERY must be a whole number")?
+        .unwrap_or(3)
+        .max(1);
     let set = PreparedSet::load(Path::new(data))?;
     let model = GraspModel::load(Path::new(model_dir))?;
     if model.config().features.frame != FeatureFrame::Object {
         bail!("{model_dir}: the grasp move works in the object frame; this model is in the camera frame");
     }
-    let record = model.config().provenance.split.as_ref().ok_or_else(|| anyhow!("{model_dir}: config.json records no split"))?;
+    let record = model
+        .config()
+        .provenance
+        .split
+        .as_ref()
+        .ok_or_else(|| anyhow!("{model_dir}: config.json records no split"))?;
     let sequences: Vec<&str> = set.frames.iter().map(|f| f.sequence.as_str()).collect();
     let split = rebuild(record, &sequences).map_err(|e| anyhow!("{data}: {e}"))?;
 
-    let rows: Vec<(Vec<f32>, Vec<f32>)> = (0..set.len()).map(|i| to_model_frame(FeatureFrame::Object, &set.hand_vector(i), &set.condition_vector(i))).collect();
-    let placement = FacePlacement::fit(split.train.iter().map(|&r| (&rows[r].0[..], half_extents(&rows[r].1))));
+    let rows: Vec<(Vec<f32>, Vec<f32>)> = (0..set.len())
+        .map(|i| {
+            to_model_frame(FeatureFrame::Object, &set.hand_vector(i), &set.condition_vector(i))
+        })
+        .collect();
+    let placement =
+        FacePlacement::fit(split.train.iter().map(|&r| (&rows[r].0[..], half_extents(&rows[r].1))));
     let sources: Vec<usize> = split.train.iter().copied().step_by(every).collect();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mut total = Sums::default();
-    println!("{} training hands moved onto each test box; {} test sequences", sources.len(), record.test_sequences.len());
+    println!(
+        "{} training hands moved onto each test box; {} test sequences",
+        sources.len(),
+        record.test_sequences.len()
+    );
     for sequence in &record.test_sequences {
-        let frames: Vec<usize> = split.test.iter().copied().filter(|&r| &set.frames[r].sequence == sequence).step_by(TEST_FRAME_STEP).collect();
+        let frames: Vec<usize> = split
+            .test
+            .iter()
+            .copied()
+            .filter(|&r| &set.frames[r].sequence == sequence)
+            .step_by(TEST_FRAME_STEP)
+            .collect();
         let Some(&first) = frames.first() else { continue };
         let to = half_extents(&rows[first].1);
-        let moved: Vec<HandSample> = sources.iter().map(|&r| HandSample::from_vector(&move_to_box(&rows[r].0, half_extents(&rows[r].1), to, &placement))).collect();
+        let moved: Vec<HandSample> = sources
+            .iter()
+            .map(|&r| {
+                HandSample::from_vector(&move_to_box(
+                    &rows[r].0,
+                    half_extents(&rows[r].1),
+                    to,
+                    &placement,
+                ))
+            })
+            .collect();
         let medoids = representatives(&moved, SAMPLES);
         let stratum = moved.len() / SAMPLES;
-        let draws: Vec<Vec<usize>> = (0..STRATIFIED_DRAWS).map(|_| (0..SAMPLES).map(|k| k * stratum + rng.gen_range(0..stratum.max(1))).collect()).collect();
+        let draws: Vec<Vec<usize>> = (0..STRATIFIED_DRAWS)
+            .map(|_| (0..SAMPLES).map(|k| k * stratum + rng.gen_range(0..stratum.max(1))).collect())
+            .collect();
         let mut sums = Sums { frames: frames.len(), ..Sums::default() };
         for &f in &frames {
             // each moved hand's distance to this frame once; the three figures pick among them
-            let distances: Vec<f64> = moved.iter().map(|m| mpjpe_mm(&m.joints, &rows[f].0, false)).collect();
+            let distances: Vec<f64> =
+                moved.iter().map(|m| mpjpe_mm(&m.joints, &rows[f].0, false)).collect();
             sums.nearest += best_of(&distances, 0..moved.len());
             sums.medoids += best_of(&distances, medoids.iter().copied());
-            sums.stratified += draws.iter().map(|d| best_of(&distances, d.iter().copied())).sum::<f64>() / STRATIFIED_DRAWS as f64;
+            sums.stratified +=
+                draws.iter().map(|d| best_of(&distances, d.iter().copied())).sum::<f64>()
+                    / STRATIFIED_DRAWS as f64;
         }
         println!("{sequence:<8} {:<22} {}", set.frames[first].object, sums.line());
         total.add(&sums);

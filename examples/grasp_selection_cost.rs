@@ -43,7 +43,12 @@ fn main() -> std::process::ExitCode {
 fn summary(mut seconds: Vec<f64>) -> String {
     seconds.sort_by(f64::total_cmp);
     let at = |q: f64| 1e6 * seconds[((seconds.len() - 1) as f64 * q).round() as usize];
-    format!("{:>9.0} {:>9.0} {:>9.0}", 1e6 * seconds.iter().sum::<f64>() / seconds.len() as f64, at(0.5), at(0.99))
+    format!(
+        "{:>9.0} {:>9.0} {:>9.0}",
+        1e6 * seconds.iter().sum::<f64>() / seconds.len() as f64,
+        at(0.5),
+        at(0.99)
+    )
 }
 
 fn run() -> anyhow::Result<()> {
@@ -51,11 +56,22 @@ fn run() -> anyhow::Result<()> {
     let (Some(model_dir), Some(data)) = (args.first(), args.get(1)) else {
         bail!("usage: grasp_selection_cost MODEL_DIR DATA.safetensors [K]");
     };
-    let k: usize = args.get(2).map(|v| v.parse()).transpose().context("K must be a whole number")?.unwrap_or(16).max(1);
+    let k: usize = args
+        .get(2)
+        .map(|v| v.parse())
+        .transpose()
+        .context("K must be a whole number")?
+        .unwrap_or(16)
+        .max(1);
     let model = GraspModel::load(Path::new(model_dir))?;
     let calibration = read_quality_calibration(Path::new(model_dir))?;
     let set = PreparedSet::load(Path::new(data))?;
-    let record = model.config().provenance.split.as_ref().ok_or_else(|| anyhow!("{model_dir}: config.json records no split"))?;
+    let record = model
+        .config()
+        .provenance
+        .split
+        .as_ref()
+        .ok_or_else(|| anyhow!("{model_dir}: config.json records no split"))?;
     let sequences: Vec<&str> = set.frames.iter().map(|f| f.sequence.as_str()).collect();
     let split = rebuild(record, &sequences).map_err(|e| anyhow!("{data}: {e}"))?;
     let conds = set.condition_matrix();
@@ -80,14 +96,24 @@ fn run() -> anyhow::Result<()> {
         for (m, times) in CONE_OVERSAMPLES.iter().zip(&mut coned) {
             let t = Instant::now();
             let latents = model.latents(0, stamp, k * m);
-            let decoded = model.decode_standardised(&model.standardised_condition(cond), &latents, &mut scratch);
-            let draws = judge(model.hands_in_camera_frame(cond, decoded), cond, calibration.as_ref(), 0);
+            let decoded = model.decode_standardised(
+                &model.standardised_condition(cond),
+                &latents,
+                &mut scratch,
+            );
+            let draws =
+                judge(model.hands_in_camera_frame(cond, decoded), cond, calibration.as_ref(), 0);
             let joints: Vec<[[f32; 3]; NUM_JOINTS]> = draws.iter().map(|g| g.hand.joints).collect();
             std::hint::black_box(select_in_cone(&joints, scores(&draws).as_deref(), &cone, k));
             times.push(t.elapsed().as_secs_f64());
         }
     }
-    println!("{} requests of K = {k} ({}; calibration: {})", decode.len(), model.model_id(), if calibration.is_some() { "yes" } else { "no" });
+    println!(
+        "{} requests of K = {k} ({}; calibration: {})",
+        decode.len(),
+        model.model_id(),
+        if calibration.is_some() { "yes" } else { "no" }
+    );
     println!("{:<22} {:>9} {:>9} {:>9}", "microseconds", "mean", "median", "p99");
     println!("{:<22} {}", format!("decode ({} draws)", k * DEFAULT_OVERSAMPLE), summary(decode));
     println!("{:<22} {}", "judge + rank", summary(judged));

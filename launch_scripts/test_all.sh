@@ -28,6 +28,13 @@ step "cargo build --release"
 cargo build --release --locked --bins
 
 if [ "$run_rust" = 1 ]; then
+  # Formatting as rustfmt.toml sets it, checked before anything is built.
+  if cargo fmt --version >/dev/null 2>&1; then
+    step "cargo fmt --check"
+    cargo fmt --all --check
+  else
+    echo "test_all.sh: no rustfmt in this toolchain: formatting unchecked (rustup component add rustfmt)" >&2
+  fi
   step "Rust tests"
   cargo test --release --locked
   # Lints, as errors: where this toolchain has clippy (rustup component add clippy).

@@ -47,7 +47,14 @@ pub struct EvalOptions {
 
 impl EvalOptions {
     pub fn new(k: usize, oversample: usize, seed: u64) -> EvalOptions {
-        EvalOptions { k, oversample, seed, refine_steps: 0, approach: None, approach_oversample: DEFAULT_APPROACH_OVERSAMPLE }
+        EvalOptions {
+            k,
+            oversample,
+            seed,
+            refine_steps: 0,
+            approach: None,
+            approach_oversample: DEFAULT_APPROACH_OVERSAMPLE,
+        }
     }
 }
 
@@ -209,10 +216,22 @@ impl Sums {
     }
 
     /// The dissertation's metric: one z ~ N(0, I) against the truth, standardised, in the model's frame.
-    fn add_dissertation_metric(&mut self, model: &GraspModel, f: &EvalFrame, seed: u64, stamp: (i32, u32), scratch: &mut Scratch) {
-        let (mut truth_std, _) = to_model_frame(model.config().features.frame, f.hand_cam, f.cond_cam);
+    fn add_dissertation_metric(
+        &mut self,
+        model: &GraspModel,
+        f: &EvalFrame,
+        seed: u64,
+        stamp: (i32, u32),
+        scratch: &mut Scratch,
+    ) {
+        let (mut truth_std, _) =
+            to_model_frame(model.config().features.frame, f.hand_cam, f.cond_cam);
         model.scalers().hand.standardise(&mut truth_std);
-        for (p, t) in model.standard_draw_standardised(f.cond_cam, seed, stamp, scratch).iter().zip(&truth_std) {
+        for (p, t) in model
+            .standard_draw_standardised(f.cond_cam, seed, stamp, scratch)
+            .iter()
+            .zip(&truth_std)
+        {
             self.sq += ((p - t) as f64).powi(2);
             self.abs += (p - t).abs() as f64;
         }
@@ -221,8 +240,15 @@ impl Sums {
 
     /// A frame's K grasps (sample 0 a plain prior draw) against its truth and its box, and the
     /// truth against the same box.
-    fn add_grasps(&mut self, f: &EvalFrame, grasps: &[JudgedGrasp], calibration: Option<&QualityCalibration>, baseline: &[[f32; 3]; NUM_JOINTS]) {
-        let errors: Vec<f64> = grasps.iter().map(|g| mpjpe_mm(&g.hand.joints, f.hand_cam, false)).collect();
+    fn add_grasps(
+        &mut self,
+        f: &EvalFrame,
+        grasps: &[JudgedGrasp],
+        calibration: Option<&QualityCalibration>,
+        baseline: &[[f32; 3]; NUM_JOINTS],
+    ) {
+        let errors: Vec<f64> =
+            grasps.iter().map(|g| mpjpe_mm(&g.hand.joints, f.hand_cam, false)).collect();
         self.k1 += errors[0];
         self.best += errors.iter().copied().fold(f64::INFINITY, f64::min);
         self.root_rel += mpjpe_mm(&grasps[0].hand.joints, f.hand_cam, true);
@@ -230,14 +256,20 @@ impl Sums {
         self.mean_pose += mpjpe_mm(baseline, f.hand_cam, false);
         self.frames += 1;
         let truth = HandSample::from_vector(f.hand_cam);
-        self.truth.add_grasp(&assess(&truth.joints, &OrientedBox::from_condition(f.cond_cam), calibration));
+        self.truth.add_grasp(&assess(
+            &truth.joints,
+            &OrientedBox::from_condition(f.cond_cam),
+            calibration,
+        ));
         self.truth_rows.push(box_frame_row(&truth.joints, f.cond_cam));
         for g in grasps {
             self.generated.add_grasp(&g.quality);
             self.generated_rows.push(box_frame_row(&g.hand.joints, f.cond_cam));
         }
         if let Some(scores) = quality_scores(grasps) {
-            self.ranking.get_or_insert_with(RankingSums::default).add_frame(&errors, grasps, &scores);
+            self.ranking
+                .get_or_insert_with(RankingSums::default)
+                .add_frame(&errors, grasps, &scores);
         }
     }
 
@@ -318,7 +350,8 @@ impl QualitySums {
             contact_fingertips_mean: self.contacts as f64 / n,
             contact_share_two_with_thumb: self.two_with_thumb as f64 / n,
             thumb_opposed_share: self.opposed as f64 / n,
-            anatomical_share: (self.judged > 0).then(|| self.anatomical as f64 / self.judged as f64),
+            anatomical_share: (self.judged > 0)
+                .then(|| self.anatomical as f64 / self.judged as f64),
             diversity_entropy: d.entropy,
             diversity_cluster_size_mm: 1000.0 * d.cluster_size,
         }
@@ -338,7 +371,13 @@ impl RankingSums {
     /// Figures of one grasp: MPJPE, contacts, two-finger contact, deep penetration, score.
     fn of(error: f64, g: &JudgedGrasp) -> [f64; 5] {
         let q = &g.quality;
-        [error, q.contacts() as f64, q.two_finger_contact() as u8 as f64, (1000.0 * q.penetration_depth_m > DEEP_MM) as u8 as f64, g.score.unwrap_or(0.0)]
+        [
+            error,
+            q.contacts() as f64,
+            q.two_finger_contact() as u8 as f64,
+            (1000.0 * q.penetration_depth_m > DEEP_MM) as u8 as f64,
+            g.score.unwrap_or(0.0),
+        ]
     }
 
     fn add_frame(&mut self, errors: &[f64], grasps: &[JudgedGrasp], scores: &[f64]) {
@@ -423,7 +462,11 @@ pub fn mpjpe_mm(pred: &[[f32; 3]; NUM_JOINTS], truth: &[f32], root_relative: boo
     for (j, p) in pred.iter().enumerate() {
         let d: f64 = (0..3)
             .map(|k| {
-                let (pr, tr) = if root_relative { (p[k] as f64 - pred[0][k] as f64, t(j, k) - t(0, k)) } else { (p[k] as f64, t(j, k)) };
+                let (pr, tr) = if root_relative {
+                    (p[k] as f64 - pred[0][k] as f64, t(j, k) - t(0, k))
+                } else {
+                    (p[k] as f64, t(j, k))
+                };
                 (pr - tr).powi(2)
             })
             .sum();
@@ -464,10 +507,13 @@ pub fn mean_joints(train_hands_cam: &[f32]) -> [[f32; 3]; NUM_JOINTS] {
 /// The joints of a hand in the box frame of its condition, as one row (for the diversity).
 fn box_frame_row(joints: &[[f32; 3]; NUM_JOINTS], cond_cam: &[f32]) -> Vec<f64> {
     let b = OrientedBox::from_condition(cond_cam);
-    joints.iter().flat_map(|p| {
-        let l = b.to_local(&to_vec3(*p));
-        [l.x, l.y, l.z]
-    }).collect()
+    joints
+        .iter()
+        .flat_map(|p| {
+            let l = b.to_local(&to_vec3(*p));
+            [l.x, l.y, l.z]
+        })
+        .collect()
 }
 
 /// Scores the `k` samples per frame the node publishes for it: representatives of `k * oversample`
@@ -476,7 +522,13 @@ fn box_frame_row(joints: &[[f32; 3]; NUM_JOINTS], cond_cam: &[f32]) -> Vec<f64> 
 /// refined and judged as [`crate::quality::judge`] does. The one-sample figures are those of
 /// sample 0, a plain prior draw. Every grasp figure is also given for the frames' ground-truth
 /// hands; the ranking figures need a calibration.
-pub fn evaluate(model: &GraspModel, calibration: Option<&QualityCalibration>, frames: &[EvalFrame], opts: &EvalOptions, baseline: &[[f32; 3]; NUM_JOINTS]) -> EvalReport {
+pub fn evaluate(
+    model: &GraspModel,
+    calibration: Option<&QualityCalibration>,
+    frames: &[EvalFrame],
+    opts: &EvalOptions,
+    baseline: &[[f32; 3]; NUM_JOINTS],
+) -> EvalReport {
     let k = opts.k.max(1);
     let ordinals: BTreeMap<&str, usize> = {
         let mut names: Vec<&str> = frames.iter().map(|f| f.sequence).collect();
@@ -534,23 +586,41 @@ fn measure_cone(
     let k = published.len();
     let draws = k * opts.approach_oversample.max(1);
     let latents = model.latents(opts.seed, stamp, draws);
-    let decoded = model.decode_standardised(&model.standardised_condition(f.cond_cam), &latents, scratch);
-    let judged = judge(model.hands_in_camera_frame(f.cond_cam, decoded), f.cond_cam, calibration, opts.refine_steps);
+    let decoded =
+        model.decode_standardised(&model.standardised_condition(f.cond_cam), &latents, scratch);
+    let judged = judge(
+        model.hands_in_camera_frame(f.cond_cam, decoded),
+        f.cond_cam,
+        calibration,
+        opts.refine_steps,
+    );
     let joints: Vec<[[f32; 3]; NUM_JOINTS]> = judged.iter().map(|g| g.hand.joints).collect();
     let selection = select_in_cone(&joints, quality_scores(&judged).as_deref(), cone, k);
     a.frames += 1;
     a.draws = draws;
-    a.unconstrained += published.iter().filter(|g| cone.contains(&g.hand.joints)).count() as f64 / k as f64;
+    a.unconstrained +=
+        published.iter().filter(|g| cone.contains(&g.hand.joints)).count() as f64 / k as f64;
     a.constrained += selection.chosen.len() as f64 / k as f64;
     a.short += (selection.chosen.len() < k) as usize;
-    if let Some(best) = selection.chosen.iter().map(|&i| mpjpe_mm(&joints[i], f.hand_cam, false)).min_by(f64::total_cmp) {
+    if let Some(best) = selection
+        .chosen
+        .iter()
+        .map(|&i| mpjpe_mm(&joints[i], f.hand_cam, false))
+        .min_by(f64::total_cmp)
+    {
         a.best += best;
         a.best_frames += 1;
     }
 }
 
 /// Evaluates a model on one part of the split recorded in it, rebuilt on a prepared set.
-pub fn evaluate_part(model: &GraspModel, calibration: Option<&QualityCalibration>, set: &PreparedSet, part: SplitPart, opts: &EvalOptions) -> Result<EvalReport, EvalError> {
+pub fn evaluate_part(
+    model: &GraspModel,
+    calibration: Option<&QualityCalibration>,
+    set: &PreparedSet,
+    part: SplitPart,
+    opts: &EvalOptions,
+) -> Result<EvalReport, EvalError> {
     let sequences: Vec<&str> = set.frames.iter().map(|f| f.sequence.as_str()).collect();
     let recorded = model.config().provenance.split.as_ref().map(|r| rebuild(r, &sequences));
     let split = match (recorded, part) {
@@ -566,13 +636,26 @@ pub fn evaluate_part(model: &GraspModel, calibration: Option<&QualityCalibration
     }
     let hands = set.hand_matrix();
     let conds = set.condition_matrix();
-    let (baseline_rows, mean_pose_from) = if split.train.is_empty() { (&rows, "evaluated frames") } else { (&split.train, "train part") };
-    let baseline = mean_joints(&baseline_rows.iter().flat_map(|&r| &hands[r * hand::DIM..(r + 1) * hand::DIM]).copied().collect::<Vec<f32>>());
+    let (baseline_rows, mean_pose_from) = if split.train.is_empty() {
+        (&rows, "evaluated frames")
+    } else {
+        (&split.train, "train part")
+    };
+    let baseline = mean_joints(
+        &baseline_rows
+            .iter()
+            .flat_map(|&r| &hands[r * hand::DIM..(r + 1) * hand::DIM])
+            .copied()
+            .collect::<Vec<f32>>(),
+    );
     let frames = rows
         .iter()
         .map(|&r| {
             let f = &set.frames[r];
-            let frame_number = f.frame.parse::<u32>().map_err(|_| EvalError::FrameId { frame: f.frame.clone(), sequence: f.sequence.clone() })?;
+            let frame_number = f.frame.parse::<u32>().map_err(|_| EvalError::FrameId {
+                frame: f.frame.clone(),
+                sequence: f.sequence.clone(),
+            })?;
             Ok(EvalFrame {
                 hand_cam: &hands[r * hand::DIM..(r + 1) * hand::DIM],
                 cond_cam: &conds[r * condition::DIM..(r + 1) * condition::DIM],
@@ -598,7 +681,10 @@ mod tests {
     /// Frames of one box with a hand resting on its +y face (a random model's hands mean nothing,
     /// but every figure is defined for them).
     fn frames_on_a_box() -> (Vec<Vec<f32>>, Vec<f32>) {
-        let b = OrientedBox { frame: RigidTransform::from_axis_angle([0.1, 0.4, -0.3], [0.0, 0.02, -0.5]), half_extents: [0.09, 0.05, 0.07] };
+        let b = OrientedBox {
+            frame: RigidTransform::from_axis_angle([0.1, 0.4, -0.3], [0.0, 0.02, -0.5]),
+            half_extents: [0.09, 0.05, 0.07],
+        };
         let mut cond = from_vec3(b.frame.translation).to_vec();
         cond.extend(rotation_to_axis_angle(&b.frame.rotation));
         b.corners().iter().for_each(|k| cond.extend(k));
@@ -606,8 +692,14 @@ mod tests {
             .map(|i| {
                 let mut h = vec![0.0f32; hand::DIM];
                 for j in 0..NUM_JOINTS {
-                    let local = nalgebra::Vector3::new(0.06 - 0.006 * j as f64, 0.06 + 0.0005 * i as f64, 0.003 * (j % 5) as f64);
-                    h[hand::JOINTS.start + 3 * j..][..3].copy_from_slice(&from_vec3(b.frame.rotation * local + b.frame.translation));
+                    let local = nalgebra::Vector3::new(
+                        0.06 - 0.006 * j as f64,
+                        0.06 + 0.0005 * i as f64,
+                        0.003 * (j % 5) as f64,
+                    );
+                    h[hand::JOINTS.start + 3 * j..][..3].copy_from_slice(&from_vec3(
+                        b.frame.rotation * local + b.frame.translation,
+                    ));
                 }
                 h
             })
@@ -619,13 +711,33 @@ mod tests {
     fn eval_reports_the_grasp_figures_for_samples_and_truth_and_ranks_only_with_a_calibration() {
         let model = GraspModel::synthetic(2).unwrap();
         let (hands, cond) = frames_on_a_box();
-        let frames: Vec<EvalFrame> = hands.iter().enumerate().map(|(i, h)| EvalFrame { hand_cam: h, cond_cam: &cond, sequence: "S1", object: "box", frame_number: i as u32 }).collect();
+        let frames: Vec<EvalFrame> = hands
+            .iter()
+            .enumerate()
+            .map(|(i, h)| EvalFrame {
+                hand_cam: h,
+                cond_cam: &cond,
+                sequence: "S1",
+                object: "box",
+                frame_number: i as u32,
+            })
+            .collect();
         let baseline = mean_joints(&hands.concat());
-        let training = hands.iter().map(|h| TrainingGrasp { joints: HandSample::from_vector(h).joints, cond_cam: &cond, object: "box" });
-        let fitted_on = FittedOn { data_file: "hand-made".into(), data_sha256: String::new(), train_frames: hands.len(), validation_frames: 0 };
+        let training = hands.iter().map(|h| TrainingGrasp {
+            joints: HandSample::from_vector(h).joints,
+            cond_cam: &cond,
+            object: "box",
+        });
+        let fitted_on = FittedOn {
+            data_file: "hand-made".into(),
+            data_sha256: String::new(),
+            train_frames: hands.len(),
+            validation_frames: 0,
+        };
         let calibration = fit(training, std::iter::empty(), fitted_on).unwrap();
         let cone = ApproachCone::new([0.0, 0.0, -1.0], 90.0).unwrap();
-        let opts = EvalOptions { approach: cone, approach_oversample: 2, ..EvalOptions::new(4, 2, 0) };
+        let opts =
+            EvalOptions { approach: cone, approach_oversample: 2, ..EvalOptions::new(4, 2, 0) };
         let with = evaluate(&model, Some(&calibration), &frames, &opts, &baseline);
         assert!(with.calibrated);
         assert_eq!((with.all.generated.grasps, with.all.ground_truth.grasps), (24, 6));
@@ -635,14 +747,25 @@ mod tests {
         assert!(ranking.top_score_mean >= ranking.random_score_mean);
         let approach = with.all.approach.as_ref().expect("a cone was given");
         assert_eq!(approach.draws, 8);
-        assert!((0.0..=1.0).contains(&approach.share_inside_unconstrained) && approach.share_inside_constrained >= 0.0);
-        assert_eq!(with.per_object["box"].generated, with.all.generated, "one object: its figures are all the figures");
+        assert!(
+            (0.0..=1.0).contains(&approach.share_inside_unconstrained)
+                && approach.share_inside_constrained >= 0.0
+        );
+        assert_eq!(
+            with.per_object["box"].generated, with.all.generated,
+            "one object: its figures are all the figures"
+        );
         // the same again, exactly; without a calibration, no ranking and no anatomical judgement
         assert_eq!(evaluate(&model, Some(&calibration), &frames, &opts, &baseline).all, with.all);
         let without = evaluate(&model, None, &frames, &EvalOptions::new(4, 2, 0), &baseline);
-        assert!(!without.calibrated && without.all.ranking.is_none() && without.all.approach.is_none());
+        assert!(
+            !without.calibrated && without.all.ranking.is_none() && without.all.approach.is_none()
+        );
         assert_eq!(without.all.generated.anatomical_share, None);
-        assert_eq!(without.all.generated.penetration_mm_mean, with.all.generated.penetration_mm_mean, "the geometry needs no calibration");
+        assert_eq!(
+            without.all.generated.penetration_mm_mean, with.all.generated.penetration_mm_mean,
+            "the geometry needs no calibration"
+        );
         assert_eq!(without.all.mpjpe_mm_best_of_k, with.all.mpjpe_mm_best_of_k);
     }
 

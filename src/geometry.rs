@@ -55,7 +55,9 @@ impl RigidTransform {
 /// which is its own inverse.
 pub fn opengl_from_optical() -> RigidTransform {
     RigidTransform {
-        rotation: Rotation3::from_matrix_unchecked(Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0))),
+        rotation: Rotation3::from_matrix_unchecked(Matrix3::from_diagonal(&Vector3::new(
+            1.0, -1.0, -1.0,
+        ))),
         translation: Vector3::zeros(),
     }
 }
@@ -81,7 +83,9 @@ pub fn rotation_to_axis_angle(rotation: &Rotation3<f64>) -> [f32; 3] {
 /// Quaternion (x, y, z, w) to axis-angle. The caller is responsible for rejecting a zero quaternion;
 /// any other is normalised here.
 pub fn quaternion_to_axis_angle(xyzw: [f64; 4]) -> [f32; 3] {
-    let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(xyzw[3], xyzw[0], xyzw[1], xyzw[2]));
+    let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        xyzw[3], xyzw[0], xyzw[1], xyzw[2],
+    ));
     from_vec3(q.scaled_axis())
 }
 
@@ -131,7 +135,10 @@ pub fn transform_hand(t: &RigidTransform, hand_vec: &[f32]) -> Vec<f32> {
 pub fn transform_condition(t: &RigidTransform, cond: &[f32]) -> Vec<f32> {
     assert_eq!(cond.len(), condition::DIM, "a condition has {} values", condition::DIM);
     let mut out = cond.to_vec();
-    let object = RigidTransform::from_axis_angle(read3(cond, condition::ROT.start), read3(cond, condition::TRANS.start));
+    let object = RigidTransform::from_axis_angle(
+        read3(cond, condition::ROT.start),
+        read3(cond, condition::TRANS.start),
+    );
     let moved = t.compose(&object);
     write3(&mut out, condition::TRANS.start, from_vec3(moved.translation));
     write3(&mut out, condition::ROT.start, rotation_to_axis_angle(&moved.rotation));
@@ -144,7 +151,10 @@ pub fn transform_condition(t: &RigidTransform, cond: &[f32]) -> Vec<f32> {
 
 /// The object-to-camera transform described by a raw condition.
 pub fn object_pose(cond: &[f32]) -> RigidTransform {
-    RigidTransform::from_axis_angle(read3(cond, condition::ROT.start), read3(cond, condition::TRANS.start))
+    RigidTransform::from_axis_angle(
+        read3(cond, condition::ROT.start),
+        read3(cond, condition::TRANS.start),
+    )
 }
 
 /// The object's frame moved to the centre of its box: the object's rotation, with the mean of the
@@ -155,7 +165,10 @@ pub fn box_frame(cond: &[f32]) -> RigidTransform {
     for c in 0..NUM_CORNERS {
         centre += to_vec3(read3(cond, condition::CORNERS.start + 3 * c));
     }
-    RigidTransform { rotation: axis_angle_to_rotation(read3(cond, condition::ROT.start)), translation: centre / NUM_CORNERS as f64 }
+    RigidTransform {
+        rotation: axis_angle_to_rotation(read3(cond, condition::ROT.start)),
+        translation: centre / NUM_CORNERS as f64,
+    }
 }
 
 /// Half extents (m) of an axis-aligned box centred at the origin.
@@ -182,7 +195,11 @@ pub fn signed_distance(p: &Vector3<f64>, h: HalfExtents) -> f64 {
 /// The sign (-1 or +1) of box axis `axis` at corner `k` in HO-3D's `objCorners3D` order: x slowest,
 /// z fastest, minus before plus (corner 0 is (-x, -y, -z), corner 1 (-x, -y, +z), corner 7 (+x, +y, +z)).
 pub fn corner_sign(k: usize, axis: usize) -> f64 {
-    if k >> (2 - axis) & 1 == 1 { 1.0 } else { -1.0 }
+    if k >> (2 - axis) & 1 == 1 {
+        1.0
+    } else {
+        -1.0
+    }
 }
 
 /// An oriented box: its frame (box axes as the rotation's columns, its centre as the origin) and
@@ -199,7 +216,10 @@ impl OrientedBox {
     /// aligned with the object's axes).
     pub fn from_condition(cond: &[f32]) -> OrientedBox {
         let frame = box_frame(cond);
-        OrientedBox { frame, half_extents: half_extents(&transform_condition(&frame.inverse(), cond)) }
+        OrientedBox {
+            frame,
+            half_extents: half_extents(&transform_condition(&frame.inverse(), cond)),
+        }
     }
 
     /// The eight corners in HO-3D `objCorners3D` order ([`corner_sign`]).
@@ -255,9 +275,16 @@ mod tests {
         let mut cond = vec![0f32; condition::DIM];
         write3(&mut cond, condition::TRANS.start, [0.05, -0.02, -0.5]);
         write3(&mut cond, condition::ROT.start, [0.3, -0.7, 1.1]);
-        corners.iter().enumerate().for_each(|(k, c)| write3(&mut cond, condition::CORNERS.start + 3 * k, *c));
+        corners
+            .iter()
+            .enumerate()
+            .for_each(|(k, c)| write3(&mut cond, condition::CORNERS.start + 3 * k, *c));
         let back = OrientedBox::from_condition(&cond);
-        assert!(back.half_extents.iter().zip([0.05, 0.03, 0.02]).all(|(a, b)| (a - b).abs() < 1e-6), "{:?}", back.half_extents);
+        assert!(
+            back.half_extents.iter().zip([0.05, 0.03, 0.02]).all(|(a, b)| (a - b).abs() < 1e-6),
+            "{:?}",
+            back.half_extents
+        );
         // inside: minus the distance to the nearest face; outside along a face normal and past a corner
         let at = |l: Vector3<f64>| frame.rotation * l + frame.translation;
         assert!((b.signed_distance(&at(Vector3::new(0.0, 0.0, 0.015))) + 0.005).abs() < 1e-9);
@@ -315,7 +342,11 @@ mod tests {
         let (mut c, pose) = posed_condition();
         // a box whose centre is off the model's origin
         for k in 0..NUM_CORNERS {
-            let corner = [if k & 1 == 0 { 0.01 } else { 0.09 }, if k & 2 == 0 { -0.1 } else { 0.1 }, if k & 4 == 0 { 0.0 } else { 0.04 }];
+            let corner = [
+                if k & 1 == 0 { 0.01 } else { 0.09 },
+                if k & 2 == 0 { -0.1 } else { 0.1 },
+                if k & 4 == 0 { 0.0 } else { 0.04 },
+            ];
             write3(&mut c, condition::CORNERS.start + 3 * k, pose.apply(corner));
         }
         let own = transform_condition(&box_frame(&c).inverse(), &c);
@@ -323,7 +354,12 @@ mod tests {
         for k in 0..NUM_CORNERS {
             let p = read3(&own, condition::CORNERS.start + 3 * k);
             (0..3).for_each(|i| sum[i] += p[i]);
-            assert!((p[0].abs() - 0.04).abs() < 1e-6 && (p[1].abs() - 0.1).abs() < 1e-6 && (p[2].abs() - 0.02).abs() < 1e-6, "{p:?}");
+            assert!(
+                (p[0].abs() - 0.04).abs() < 1e-6
+                    && (p[1].abs() - 0.1).abs() < 1e-6
+                    && (p[2].abs() - 0.02).abs() < 1e-6,
+                "{p:?}"
+            );
         }
         assert!(sum.iter().all(|v| v.abs() < 1e-5));
         // the rotation part is the identity in the box frame
@@ -344,7 +380,9 @@ mod tests {
 
     #[test]
     fn half_turns_keep_their_axis_angle() {
-        for aa in [[std::f32::consts::PI, 0.0, 0.0], [0.0, 0.0, std::f32::consts::PI], [0.0, 0.0, 0.0]] {
+        for aa in
+            [[std::f32::consts::PI, 0.0, 0.0], [0.0, 0.0, std::f32::consts::PI], [0.0, 0.0, 0.0]]
+        {
             let back = rotation_to_axis_angle(&axis_angle_to_rotation(aa));
             assert!(rotation_angle_between(aa, back) < 1e-6, "{aa:?} came back as {back:?}");
         }

@@ -54,7 +54,11 @@ pub struct GripperParams {
 
 impl Default for GripperParams {
     fn default() -> Self {
-        GripperParams { max_width: DEFAULT_MAX_WIDTH, tcp_offset: DEFAULT_TCP_OFFSET, pregrasp_distance: DEFAULT_PREGRASP_DISTANCE }
+        GripperParams {
+            max_width: DEFAULT_MAX_WIDTH,
+            tcp_offset: DEFAULT_TCP_OFFSET,
+            pregrasp_distance: DEFAULT_PREGRASP_DISTANCE,
+        }
     }
 }
 
@@ -66,7 +70,11 @@ pub enum GripperError {
 
 impl GripperParams {
     /// Checked parameters: a positive maximum width, finite offsets, a non-negative pre-grasp distance.
-    pub fn new(max_width: f64, tcp_offset: f64, pregrasp_distance: f64) -> Result<GripperParams, GripperError> {
+    pub fn new(
+        max_width: f64,
+        tcp_offset: f64,
+        pregrasp_distance: f64,
+    ) -> Result<GripperParams, GripperError> {
         let bad = |name, value, expected| Err(GripperError::BadParameter { name, value, expected });
         if !(max_width.is_finite() && max_width > 0.0) {
             return bad("gripper_max_width", max_width, "a positive width in metres");
@@ -116,10 +124,15 @@ pub struct GripperGrasp {
 }
 
 /// The gripper grasp of one hand (the module comment's formula).
-pub fn gripper_grasp(joints: &[[f32; 3]; NUM_JOINTS], fingertip_contact: &[bool; 5], params: &GripperParams) -> GripperGrasp {
+pub fn gripper_grasp(
+    joints: &[[f32; 3]; NUM_JOINTS],
+    fingertip_contact: &[bool; 5],
+    params: &GripperParams,
+) -> GripperGrasp {
     let j = joint_vectors(joints);
     let thumb = j[FINGERTIPS[0]];
-    let touching: Vec<Vector3<f64>> = (1..5).filter(|&f| fingertip_contact[f]).map(|f| j[FINGERTIPS[f]]).collect();
+    let touching: Vec<Vector3<f64>> =
+        (1..5).filter(|&f| fingertip_contact[f]).map(|f| j[FINGERTIPS[f]]).collect();
     let (mode, finger) = match touching.len() {
         n if n >= 2 => (GripMode::Power, touching.iter().sum::<Vector3<f64>>() / n as f64),
         _ => (GripMode::Pinch, j[FINGERTIPS[1]]),
@@ -159,7 +172,11 @@ pub fn gripper_grasp(joints: &[[f32; 3]; NUM_JOINTS], fingertip_contact: &[bool;
 }
 
 fn unit_or(v: Vector3<f64>, fallback: Vector3<f64>) -> Vector3<f64> {
-    if v.norm() >= DEGENERATE { v.normalize() } else { fallback }
+    if v.norm() >= DEGENERATE {
+        v.normalize()
+    } else {
+        fallback
+    }
 }
 
 #[cfg(test)]
@@ -191,7 +208,13 @@ mod tests {
     #[test]
     fn a_pinch_closes_thumb_against_index_and_approaches_from_the_wrist() {
         // thumb tip at z = +2 cm, index tip at z = -2 cm, both 12 cm out from the wrist
-        let tips = [[0.12, 0.0, 0.02], [0.12, 0.0, -0.02], [0.10, -0.01, 0.0], [0.10, -0.02, 0.0], [0.09, -0.03, 0.0]];
+        let tips = [
+            [0.12, 0.0, 0.02],
+            [0.12, 0.0, -0.02],
+            [0.10, -0.01, 0.0],
+            [0.10, -0.02, 0.0],
+            [0.09, -0.03, 0.0],
+        ];
         let contact = [true, true, false, false, false];
         let params = GripperParams { max_width: 0.08, tcp_offset: 0.1, pregrasp_distance: 0.05 };
         let g = gripper_grasp(&hand(tips), &contact, &params);
@@ -213,12 +236,19 @@ mod tests {
     #[test]
     fn a_power_grasp_closes_against_the_mean_of_the_touching_fingers() {
         // thumb on one side of a 10 cm wide box, three fingers on the other, the little finger off
-        let tips = [[0.1, 0.05, 0.06], [0.1, 0.05, -0.05], [0.1, 0.02, -0.05], [0.1, -0.01, -0.05], [0.05, 0.0, 0.0]];
+        let tips = [
+            [0.1, 0.05, 0.06],
+            [0.1, 0.05, -0.05],
+            [0.1, 0.02, -0.05],
+            [0.1, -0.01, -0.05],
+            [0.05, 0.0, 0.0],
+        ];
         let contact = [true, true, true, true, false];
         let g = gripper_grasp(&hand(tips), &contact, &GripperParams::default());
         assert_eq!(g.mode, GripMode::Power);
         assert!((v(g.finger_point) - Vector3::new(0.1, 0.02, -0.05)).norm() < 1e-7);
-        let expected_width: f64 = (Vector3::new(0.1, 0.05, 0.06) - Vector3::new(0.1, 0.02, -0.05)).norm();
+        let expected_width: f64 =
+            (Vector3::new(0.1, 0.05, 0.06) - Vector3::new(0.1, 0.02, -0.05)).norm();
         assert!((g.width - expected_width).abs() < 1e-7);
         assert!(!g.feasible, "{} m is wider than 8 cm", g.width);
         // the approach is orthogonal to the closing axis and points away from the wrist
@@ -230,7 +260,11 @@ mod tests {
         assert!(z.dot(&centre) > 0.0);
         assert!((v(g.pose.position) + DEFAULT_TCP_OFFSET * z - centre).norm() < 1e-9);
         // one touching finger only: a pinch against the index tip
-        let pinch = gripper_grasp(&hand(tips), &[true, false, true, false, false], &GripperParams::default());
+        let pinch = gripper_grasp(
+            &hand(tips),
+            &[true, false, true, false, false],
+            &GripperParams::default(),
+        );
         assert_eq!(pinch.mode, GripMode::Pinch);
         assert!((v(pinch.finger_point) - Vector3::new(0.1, 0.05, -0.05)).norm() < 1e-7);
     }
@@ -238,10 +272,21 @@ mod tests {
     #[test]
     fn degenerate_hands_still_get_a_right_handed_frame() {
         // thumb on the index tip, and the centre straight along the closing axis from the wrist
-        for tips in [[[0.1f32, 0.0, 0.0]; 5], [[0.0, 0.0, 0.05], [0.0, 0.0, 0.01], [0.0; 3], [0.0; 3], [0.0; 3]]] {
-            let g = gripper_grasp(&hand(tips), &[true, true, false, false, false], &GripperParams::default());
+        for tips in [
+            [[0.1f32, 0.0, 0.0]; 5],
+            [[0.0, 0.0, 0.05], [0.0, 0.0, 0.01], [0.0; 3], [0.0; 3], [0.0; 3]],
+        ] {
+            let g = gripper_grasp(
+                &hand(tips),
+                &[true, true, false, false, false],
+                &GripperParams::default(),
+            );
             let r = rotation_of(&g.pose).into_inner();
-            assert!((r.transpose() * r - Matrix3::identity()).norm() < 1e-9 && (r.determinant() - 1.0).abs() < 1e-9, "{r}");
+            assert!(
+                (r.transpose() * r - Matrix3::identity()).norm() < 1e-9
+                    && (r.determinant() - 1.0).abs() < 1e-9,
+                "{r}"
+            );
             assert!(g.pose.position.iter().all(|c| c.is_finite()));
         }
     }

@@ -57,25 +57,58 @@ pub mod condition {
 /// Joint names in HO-3D order: 0 wrist; index 1-2-3, tip 17; middle 4-5-6, tip 18; little 7-8-9,
 /// tip 20; ring 10-11-12, tip 19; thumb 13-14-15, tip 16.
 pub const JOINT_NAMES: [&str; NUM_JOINTS] = [
-    "wrist", "index1", "index2", "index3", "middle1", "middle2", "middle3", "little1", "little2",
-    "little3", "ring1", "ring2", "ring3", "thumb1", "thumb2", "thumb3", "thumb_tip", "index_tip",
-    "middle_tip", "ring_tip", "little_tip",
+    "wrist",
+    "index1",
+    "index2",
+    "index3",
+    "middle1",
+    "middle2",
+    "middle3",
+    "little1",
+    "little2",
+    "little3",
+    "ring1",
+    "ring2",
+    "ring3",
+    "thumb1",
+    "thumb2",
+    "thumb3",
+    "thumb_tip",
+    "index_tip",
+    "middle_tip",
+    "ring_tip",
+    "little_tip",
 ];
 
 /// Parent of each joint in the kinematic tree (the wrist has none).
 pub const JOINT_PARENTS: [Option<usize>; NUM_JOINTS] = [
     None,
-    Some(0), Some(1), Some(2), // index
-    Some(0), Some(4), Some(5), // middle
-    Some(0), Some(7), Some(8), // little
-    Some(0), Some(10), Some(11), // ring
-    Some(0), Some(13), Some(14), // thumb
-    Some(15), Some(3), Some(6), Some(12), Some(9), // tips: thumb, index, middle, ring, little
+    Some(0),
+    Some(1),
+    Some(2), // index
+    Some(0),
+    Some(4),
+    Some(5), // middle
+    Some(0),
+    Some(7),
+    Some(8), // little
+    Some(0),
+    Some(10),
+    Some(11), // ring
+    Some(0),
+    Some(13),
+    Some(14), // thumb
+    Some(15),
+    Some(3),
+    Some(6),
+    Some(12),
+    Some(9), // tips: thumb, index, middle, ring, little
 ];
 
 /// Each finger's joints from its knuckle out: its three rotating joints (whose MANO local rotations
 /// are pose entries 1..=15, in joint order) and its tip. Index, middle, little, ring, thumb.
-pub const FINGER_CHAINS: [[usize; 4]; 5] = [[1, 2, 3, 17], [4, 5, 6, 18], [7, 8, 9, 20], [10, 11, 12, 19], [13, 14, 15, 16]];
+pub const FINGER_CHAINS: [[usize; 4]; 5] =
+    [[1, 2, 3, 17], [4, 5, 6, 18], [7, 8, 9, 20], [10, 11, 12, 19], [13, 14, 15, 16]];
 
 /// The 20 bones of the skeleton as (parent, child) pairs, for drawing.
 pub fn skeleton_edges() -> impl Iterator<Item = (usize, usize)> {
@@ -105,7 +138,13 @@ mod tests {
         for chain in FINGER_CHAINS {
             assert_eq!(JOINT_PARENTS[chain[0]], Some(0));
             for w in chain.windows(2) {
-                assert_eq!(JOINT_PARENTS[w[1]], Some(w[0]), "{} is not the parent of {}", JOINT_NAMES[w[0]], JOINT_NAMES[w[1]]);
+                assert_eq!(
+                    JOINT_PARENTS[w[1]],
+                    Some(w[0]),
+                    "{} is not the parent of {}",
+                    JOINT_NAMES[w[0]],
+                    JOINT_NAMES[w[1]]
+                );
             }
             assert!(JOINT_NAMES[chain[3]].ends_with("_tip"));
         }

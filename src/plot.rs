@@ -30,7 +30,12 @@ type Series = (&'static str, fn(&EpochMetrics) -> f64, RGBColor);
 
 /// Draws the loss curves (left), the validation errors by group (middle) and the validation
 /// generation error the kept epoch is chosen by (right), log-scaled.
-pub fn training_curves(history: &[EpochMetrics], best_epoch: usize, title: &str, path: &Path) -> Result<(), PlotError> {
+pub fn training_curves(
+    history: &[EpochMetrics],
+    best_epoch: usize,
+    title: &str,
+    path: &Path,
+) -> Result<(), PlotError> {
     let root = BitMapBackend::new(path, (1650, 480)).into_drawing_area();
     root.fill(&WHITE).map_err(draw_error)?;
     let root = root.titled(title, (FONT, 20)).map_err(draw_error)?;
@@ -51,7 +56,8 @@ pub fn training_curves(history: &[EpochMetrics], best_epoch: usize, title: &str,
     panel(&left, history, &losses, "loss per sample", best_epoch)?;
     panel(&middle, history, &errors, "validation MSE (standardised)", best_epoch)?;
     panel(&right, history, &generation, "validation generation error (mm)", best_epoch)?;
-    root.present().map_err(|e| PlotError::Write { file: path.display().to_string(), reason: e.to_string() })
+    root.present()
+        .map_err(|e| PlotError::Write { file: path.display().to_string(), reason: e.to_string() })
 }
 
 fn panel<DB: DrawingBackend>(
@@ -61,7 +67,12 @@ fn panel<DB: DrawingBackend>(
     y_label: &str,
     best_epoch: usize,
 ) -> Result<(), PlotError> {
-    let values = || history.iter().flat_map(|m| series.iter().map(move |(_, f, _)| f(m))).filter(|v| *v > 0.0 && v.is_finite());
+    let values = || {
+        history
+            .iter()
+            .flat_map(|m| series.iter().map(move |(_, f, _)| f(m)))
+            .filter(|v| *v > 0.0 && v.is_finite())
+    };
     let lo = values().fold(f64::INFINITY, f64::min).max(1e-6);
     let hi = values().fold(0.0, f64::max).max(lo * 10.0);
     let epochs = history.len().max(2);
@@ -86,17 +97,31 @@ fn panel<DB: DrawingBackend>(
     for (name, f, color) in series {
         let color = *color;
         chart
-            .draw_series(LineSeries::new(history.iter().map(|m| (m.epoch, f(m))), color.stroke_width(2)))
+            .draw_series(LineSeries::new(
+                history.iter().map(|m| (m.epoch, f(m))),
+                color.stroke_width(2),
+            ))
             .map_err(draw_error)?
             .label(*name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+            });
     }
     chart
-        .draw_series(std::iter::once(PathElement::new(vec![(best_epoch, bottom), (best_epoch, hi * 1.25)], BLACK.mix(0.3))))
+        .draw_series(std::iter::once(PathElement::new(
+            vec![(best_epoch, bottom), (best_epoch, hi * 1.25)],
+            BLACK.mix(0.3),
+        )))
         .map_err(draw_error)?
         .label(format!("kept: epoch {best_epoch}"))
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK.mix(0.3)));
-    chart.configure_series_labels().label_font((FONT, 13)).background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(draw_error)?;
+    chart
+        .configure_series_labels()
+        .label_font((FONT, 13))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(draw_error)?;
     Ok(())
 }
 
@@ -116,7 +141,11 @@ fn tick(v: f64) -> String {
     }
     let decimals = (2 - v.abs().log10().floor() as i32).max(0) as usize;
     let s = format!("{v:.decimals$}");
-    if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.').to_string() } else { s }
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
 }
 
 #[cfg(test)]
@@ -129,7 +158,10 @@ mod tests {
             let bottom = log_axis_bottom(lo);
             // plotters' first label is the power of ten at the ceiling of the bottom's logarithm
             let first_label = 10f64.powf(bottom.log10().ceil());
-            assert!(bottom < power && (first_label - power).abs() < 1e-9 * power, "{lo}: axis from {bottom}, first label {first_label}");
+            assert!(
+                bottom < power && (first_label - power).abs() < 1e-9 * power,
+                "{lo}: axis from {bottom}, first label {first_label}"
+            );
         }
     }
 

@@ -12,12 +12,12 @@ use rand_distr::{Distribution, StandardNormal};
 
 use crate::data::features::{condition_in_model_frame, hand_to_camera_frame};
 use crate::layout::{condition, hand, MANO_POSE_DIM, NUM_CORNERS, NUM_JOINTS};
-use crate::model_dir::{ModelBundle, ModelConfig, ModelError, Scalers};
 use crate::model::kernels::{FastMlp, KernelError, Scratch};
 use crate::model::latent_bank::LatentBank;
 use crate::model::pool::for_each_item;
 use crate::model_dir::quality_calibration::QualityCalibration;
 use crate::model_dir::synthetic::synthetic_bundle;
+use crate::model_dir::{ModelBundle, ModelConfig, ModelError, Scalers};
 
 /// The object the decoder is conditioned on, in an OpenGL-convention camera frame, metres.
 #[derive(Debug, Clone, PartialEq)]
@@ -45,7 +45,11 @@ impl ObjectCondition {
         for (k, c) in corners.iter_mut().enumerate() {
             c.copy_from_slice(&v[condition::CORNERS.start + 3 * k..][..3]);
         }
-        Self { obj_trans: v[0..3].try_into().unwrap(), obj_rot: v[3..6].try_into().unwrap(), corners }
+        Self {
+            obj_trans: v[0..3].try_into().unwrap(),
+            obj_rot: v[3..6].try_into().unwrap(),
+            corners,
+        }
     }
 }
 
@@ -110,7 +114,9 @@ impl GraspModel {
     pub fn load(dir: &Path) -> Result<GraspModel, SamplerError> {
         let bundle = ModelBundle::load(dir)?;
         Self::from_bundle(bundle).map_err(|e| match e {
-            SamplerError::NoScalers(_) => SamplerError::NoScalers(dir.join("config.json").display().to_string()),
+            SamplerError::NoScalers(_) => {
+                SamplerError::NoScalers(dir.join("config.json").display().to_string())
+            }
             other => other,
         })
     }
@@ -118,9 +124,17 @@ impl GraspModel {
     /// Builds the serving model from a bundle; fails when the bundle has no scalers or the serving
     /// kernel asked for (`model::kernels::KERNEL_ENV`) cannot run here.
     pub fn from_bundle(bundle: ModelBundle) -> Result<GraspModel, SamplerError> {
-        let Some(scalers) = bundle.config.scalers.clone() else { return Err(SamplerError::NoScalers(format!("model {}", bundle.config.model_id))) };
+        let Some(scalers) = bundle.config.scalers.clone() else {
+            return Err(SamplerError::NoScalers(format!("model {}", bundle.config.model_id)));
+        };
         let decoder = crate::model::decoder_kernel(&bundle.config.arch, &bundle.weights)?;
-        Ok(GraspModel { config: bundle.config, scalers, decoder, latent_bank: bundle.latent_bank, calibration: bundle.quality_calibration })
+        Ok(GraspModel {
+            config: bundle.config,
+            scalers,
+            decoder,
+            latent_bank: bundle.latent_bank,
+            calibration: bundle.quality_calibration,
+        })
     }
 
     /// A model of random weights and plausible scalers ([`synthetic_bundle`]): the serving cost of
@@ -183,7 +197,12 @@ impl GraspModel {
     }
 
     /// The decoder alone: `[n, 114]` standardised hands in the model's frame, one per latent vector.
-    pub fn decode_standardised(&self, cond_std: &[f32], latents: &[f32], scratch: &mut Scratch) -> Vec<f32> {
+    pub fn decode_standardised(
+        &self,
+        cond_std: &[f32],
+        latents: &[f32],
+        scratch: &mut Scratch,
+    ) -> Vec<f32> {
         let latent = self.latent_dim();
         assert_eq!(latents.len() % latent, 0, "latents are not a whole number of vectors");
         let n = latents.len() / latent;
@@ -195,11 +214,21 @@ impl GraspModel {
     }
 
     /// Unstandardises decoded hands and maps them to the camera frame of `cond_cam`.
-    pub fn hands_in_camera_frame(&self, cond_cam: &[f32], mut decoded_std: Vec<f32>) -> Vec<HandSample> {
+    pub fn hands_in_camera_frame(
+        &self,
+        cond_cam: &[f32],
+        mut decoded_std: Vec<f32>,
+    ) -> Vec<HandSample> {
         self.scalers.hand.unstandardise(&mut decoded_std);
         decoded_std
             .chunks_exact(hand::DIM)
-            .map(|h| HandSample::from_vector(&hand_to_camera_frame(self.config.features.frame, cond_cam, h)))
+            .map(|h| {
+                HandSample::from_vector(&hand_to_camera_frame(
+                    self.config.features.frame,
+                    cond_cam,
+                    h,
+                ))
+            })
             .collect()
     }
 
@@ -210,8 +239,25 @@ impl GraspModel {
     /// The `k` grasps one request gets for a raw camera-frame condition: `k * oversample` draws
     /// of [`GraspModel::latents`], decoded as one batch, of which `k` [`representatives`] are kept
     /// (with `oversample` 1, or `k` 1, the draws themselves). Draw 0 is always sample 0.
-    pub fn sample(&self, cond_cam: &[f32], seed: u64, stamp: (i32, u32), k: usize, oversample: usize, scratch: &mut Scratch) -> Vec<HandSample> {
-        let draws = self.draw_objects(&[cond_cam], seed, stamp, k * effective_oversample(k, oversample), scratch).pop().unwrap_or_default();
+    pub fn sample(
+        &self,
+        cond_cam: &[f32],
+        seed: u64,
+        stamp: (i32, u32),
+        k: usize,
+        oversample: usize,
+        scratch: &mut Scratch,
+    ) -> Vec<HandSample> {
+        let draws = self
+            .draw_objects(
+                &[cond_cam],
+                seed,
+                stamp,
+                k * effective_oversample(k, oversample),
+                scratch,
+            )
+            .pop()
+            .unwrap_or_default();
         keep_representatives(draws, k)
     }
 
@@ -219,24 +265,48 @@ impl GraspModel {
     /// (`objects x count` rows). Object `i`'s latents are [`GraspModel::latents`] of
     /// [`object_seed`]`(seed, i)`: a function of (seed, stamp, object index, draw index) alone, so
     /// objects are independent of each other and object 0 draws what a single object draws.
-    pub fn draw_objects(&self, conds_cam: &[&[f32]], seed: u64, stamp: (i32, u32), count: usize, scratch: &mut Scratch) -> Vec<Vec<HandSample>> {
+    pub fn draw_objects(
+        &self,
+        conds_cam: &[&[f32]],
+        seed: u64,
+        stamp: (i32, u32),
+        count: usize,
+        scratch: &mut Scratch,
+    ) -> Vec<Vec<HandSample>> {
         let row = self.latent_dim() + condition::DIM;
         // the objects' inputs and hands are shared between the decoder's threads, object by object
         let mut input = vec![0.0; conds_cam.len() * count * row];
         let mut object_inputs: Vec<&mut [f32]> = input.chunks_mut((count * row).max(1)).collect();
-        for_each_item(scratch.pool(), &mut object_inputs, &|i, rows| self.fill_decoder_input(conds_cam[i], object_seed(seed, i), stamp, count, rows));
+        for_each_item(scratch.pool(), &mut object_inputs, &|i, rows| {
+            self.fill_decoder_input(conds_cam[i], object_seed(seed, i), stamp, count, rows)
+        });
         let mut decoded = Vec::new();
         self.decoder.forward(&input, conds_cam.len() * count, scratch, &mut decoded);
         let mut hands: Vec<Vec<HandSample>> = vec![Vec::new(); conds_cam.len()];
-        let object_rows = |i: usize| decoded[i * count * hand::DIM..(i + 1) * count * hand::DIM].to_vec();
-        for_each_item(scratch.pool(), &mut hands, &|i, hands| *hands = self.hands_in_camera_frame(conds_cam[i], object_rows(i)));
+        let object_rows =
+            |i: usize| decoded[i * count * hand::DIM..(i + 1) * count * hand::DIM].to_vec();
+        for_each_item(scratch.pool(), &mut hands, &|i, hands| {
+            *hands = self.hands_in_camera_frame(conds_cam[i], object_rows(i))
+        });
         hands
     }
 
     /// One object's `count` decoder input rows: its latents, each followed by its standardised
     /// condition.
-    fn fill_decoder_input(&self, cond_cam: &[f32], seed: u64, stamp: (i32, u32), count: usize, rows: &mut [f32]) {
-        write_decoder_rows(rows, &self.latents(seed, stamp, count), self.latent_dim(), &self.standardised_condition(cond_cam));
+    fn fill_decoder_input(
+        &self,
+        cond_cam: &[f32],
+        seed: u64,
+        stamp: (i32, u32),
+        count: usize,
+        rows: &mut [f32],
+    ) {
+        write_decoder_rows(
+            rows,
+            &self.latents(seed, stamp, count),
+            self.latent_dim(),
+            &self.standardised_condition(cond_cam),
+        );
     }
 
     /// `count` latents for one request, `[count, latent]`, a function of (seed, stamp, count)
@@ -256,7 +326,12 @@ impl GraspModel {
             let (sec, nsec) = (stamp.0 as u32 as u64, stamp.1 as u64);
             let offset = unit_interval(mix(&[seed, sec, nsec, BANK_OFFSET_WORD]));
             for (i, z) in latents.chunks_exact_mut(dim).enumerate() {
-                let entry = bank.stratified_entry(i, count, offset, unit_interval(mix(&[seed, sec, nsec, i as u64, BANK_ENTRY_WORD])));
+                let entry = bank.stratified_entry(
+                    i,
+                    count,
+                    offset,
+                    unit_interval(mix(&[seed, sec, nsec, i as u64, BANK_ENTRY_WORD])),
+                );
                 bank.draw_in_place(entry, z);
             }
         }
@@ -265,7 +340,13 @@ impl GraspModel {
 
     /// The dissertation's one-sample draw, decoded: z ~ N(0, I) (sample index 0 of the stamp, bank
     /// or not), standardised, in the model's frame, where its metric is taken (`eval`'s std_mse).
-    pub fn standard_draw_standardised(&self, cond_cam: &[f32], seed: u64, stamp: (i32, u32), scratch: &mut Scratch) -> Vec<f32> {
+    pub fn standard_draw_standardised(
+        &self,
+        cond_cam: &[f32],
+        seed: u64,
+        stamp: (i32, u32),
+        scratch: &mut Scratch,
+    ) -> Vec<f32> {
         let z = latent_for(seed, stamp.0, stamp.1, 0, self.latent_dim());
         self.decode_standardised(&self.standardised_condition(cond_cam), &z, scratch)
     }
@@ -274,7 +355,8 @@ impl GraspModel {
 /// The decoder's input rows: each latent vector of `latents` (`latent` floats each), followed by
 /// the standardised condition, one row per vector, written into `rows`.
 fn write_decoder_rows(rows: &mut [f32], latents: &[f32], latent: usize, cond_std: &[f32]) {
-    for (row, z) in rows.chunks_exact_mut(latent + cond_std.len()).zip(latents.chunks_exact(latent)) {
+    for (row, z) in rows.chunks_exact_mut(latent + cond_std.len()).zip(latents.chunks_exact(latent))
+    {
         let (row_z, row_cond) = row.split_at_mut(latent);
         row_z.copy_from_slice(z);
         row_cond.copy_from_slice(cond_std);
@@ -346,7 +428,12 @@ pub fn representatives(draws: &[HandSample], k: usize) -> Vec<usize> {
     let mut table = vec![0f64; n * n];
     for a in 0..n {
         for b in a + 1..n {
-            let d: f64 = draws[a].joints.iter().zip(&draws[b].joints).map(|(p, q)| (0..3).map(|i| ((p[i] - q[i]) as f64).powi(2)).sum::<f64>().sqrt()).sum();
+            let d: f64 = draws[a]
+                .joints
+                .iter()
+                .zip(&draws[b].joints)
+                .map(|(p, q)| (0..3).map(|i| ((p[i] - q[i]) as f64).powi(2)).sum::<f64>().sqrt())
+                .sum();
             table[a * n + b] = d;
             table[b * n + a] = d;
         }
@@ -355,7 +442,9 @@ pub fn representatives(draws: &[HandSample], k: usize) -> Vec<usize> {
     let mut chosen = vec![0usize];
     let mut nearest: Vec<f64> = (0..draws.len()).map(|i| distance(i, 0)).collect();
     while chosen.len() < k {
-        let next = (0..draws.len()).max_by(|&a, &b| nearest[a].total_cmp(&nearest[b]).then(b.cmp(&a))).expect("draws");
+        let next = (0..draws.len())
+            .max_by(|&a, &b| nearest[a].total_cmp(&nearest[b]).then(b.cmp(&a)))
+            .expect("draws");
         chosen.push(next);
         for (i, d) in nearest.iter_mut().enumerate() {
             *d = d.min(distance(i, next));
@@ -364,7 +453,9 @@ pub fn representatives(draws: &[HandSample], k: usize) -> Vec<usize> {
     for _ in 0..MEDOID_ROUNDS {
         let mut clusters: Vec<Vec<usize>> = vec![Vec::new(); k];
         for i in 0..draws.len() {
-            let c = (0..k).min_by(|&a, &b| distance(i, chosen[a]).total_cmp(&distance(i, chosen[b]))).expect("k > 0");
+            let c = (0..k)
+                .min_by(|&a, &b| distance(i, chosen[a]).total_cmp(&distance(i, chosen[b])))
+                .expect("k > 0");
             clusters[c].push(i);
         }
         // cluster 0 keeps draw 0: sample 0 stays a plain prior sample (the k = 1 figures)
@@ -380,8 +471,19 @@ pub fn representatives(draws: &[HandSample], k: usize) -> Vec<usize> {
 
 /// The latent vector of one sample, from an RNG seeded by (seed, stamp, sample index) alone, so the
 /// same input gets the same answer whatever arrived before it or was dropped.
-pub fn latent_for(seed: u64, stamp_sec: i32, stamp_nanosec: u32, sample_index: u32, dim: usize) -> Vec<f32> {
-    let mut rng = ChaCha8Rng::seed_from_u64(mix(&[seed, stamp_sec as u32 as u64, stamp_nanosec as u64, sample_index as u64]));
+pub fn latent_for(
+    seed: u64,
+    stamp_sec: i32,
+    stamp_nanosec: u32,
+    sample_index: u32,
+    dim: usize,
+) -> Vec<f32> {
+    let mut rng = ChaCha8Rng::seed_from_u64(mix(&[
+        seed,
+        stamp_sec as u32 as u64,
+        stamp_nanosec as u64,
+        sample_index as u64,
+    ]));
     (0..dim).map(|_| StandardNormal.sample(&mut rng)).collect()
 }
 
@@ -396,7 +498,13 @@ pub fn video_stamp(sequence_ordinal: usize, frame_number: u32) -> (i32, u32) {
 }
 
 /// `count` latent vectors (sample indices 0..count) for one stamp, `[count, dim]` row-major.
-pub fn latents_for(seed: u64, stamp_sec: i32, stamp_nanosec: u32, count: usize, dim: usize) -> Vec<f32> {
+pub fn latents_for(
+    seed: u64,
+    stamp_sec: i32,
+    stamp_nanosec: u32,
+    count: usize,
+    dim: usize,
+) -> Vec<f32> {
     (0..count as u32).flat_map(|i| latent_for(seed, stamp_sec, stamp_nanosec, i, dim)).collect()
 }
 
@@ -419,7 +527,11 @@ mod tests {
     use super::*;
 
     fn hand_at(x: f32) -> HandSample {
-        HandSample { joints: [[x, 0.0, 0.0]; NUM_JOINTS], mano_pose: [0.0; MANO_POSE_DIM], mano_trans: [x, 0.0, 0.0] }
+        HandSample {
+            joints: [[x, 0.0, 0.0]; NUM_JOINTS],
+            mano_pose: [0.0; MANO_POSE_DIM],
+            mano_trans: [x, 0.0, 0.0],
+        }
     }
 
     #[test]
@@ -438,10 +550,15 @@ mod tests {
 
     /// A random model whose bank has three entries, each nearly a point (std 1e-6).
     fn model_with_point_bank() -> (GraspModel, Vec<Vec<f32>>) {
-        let means: Vec<Vec<f32>> = (0..3).map(|e| (0..64).map(|i| (e * 64 + i) as f32 * 0.01 - 1.0).collect()).collect();
-        let rows: Vec<f32> = means.iter().flat_map(|m| m.iter().copied().chain(std::iter::repeat_n((1e-6f32).ln() * 2.0, 64))).collect();
+        let means: Vec<Vec<f32>> =
+            (0..3).map(|e| (0..64).map(|i| (e * 64 + i) as f32 * 0.01 - 1.0).collect()).collect();
+        let rows: Vec<f32> = means
+            .iter()
+            .flat_map(|m| m.iter().copied().chain(std::iter::repeat_n((1e-6f32).ln() * 2.0, 64)))
+            .collect();
         let bank = LatentBank::from_encoder_output(&rows, 64);
-        let bundle = crate::model_dir::synthetic::synthetic_bundle(3).with_latent_bank(bank, "three points".into());
+        let bundle = crate::model_dir::synthetic::synthetic_bundle(3)
+            .with_latent_bank(bank, "three points".into());
         (GraspModel::from_bundle(bundle).unwrap(), means)
     }
 
@@ -452,7 +569,10 @@ mod tests {
         let latents = model.latents(5, (10, 20), 30);
         let mut used = [0; 3];
         for z in latents.chunks_exact(64) {
-            let e = means.iter().position(|m| m.iter().zip(z).all(|(a, b)| (a - b).abs() < 1e-4)).expect("every latent lies at a bank entry");
+            let e = means
+                .iter()
+                .position(|m| m.iter().zip(z).all(|(a, b)| (a - b).abs() < 1e-4))
+                .expect("every latent lies at a bank entry");
             used[e] += 1;
         }
         // stratified: each entry's third of the strata, give or take the two strata the offset cuts
@@ -461,7 +581,12 @@ mod tests {
         assert_ne!(model.latents(6, (10, 20), 30), latents);
         // draw 0 of a request is any entry, not always the first stratum's
         let first_entries: std::collections::BTreeSet<usize> = (0..30)
-            .map(|sec| means.iter().position(|m| (m[0] - model.latents(5, (sec, 0), 4)[0]).abs() < 1e-4).unwrap())
+            .map(|sec| {
+                means
+                    .iter()
+                    .position(|m| (m[0] - model.latents(5, (sec, 0), 4)[0]).abs() < 1e-4)
+                    .unwrap()
+            })
             .collect();
         assert_eq!(first_entries.len(), 3, "draw 0 over 30 stamps: {first_entries:?}");
         // without the bank: the standard normal draws themselves
@@ -473,12 +598,20 @@ mod tests {
     #[test]
     fn the_dissertation_draw_ignores_the_bank() {
         let (model, _) = model_with_point_bank();
-        let pose = crate::geometry::RigidTransform::from_axis_angle([0.2, -0.4, 0.3], [0.05, -0.02, -0.5]);
+        let pose =
+            crate::geometry::RigidTransform::from_axis_angle([0.2, -0.4, 0.3], [0.05, -0.02, -0.5]);
         let mut cond = vec![0.05, -0.02, -0.5, 0.2, -0.4, 0.3];
-        (0..8).for_each(|k| cond.extend(pose.apply([[-0.05, 0.05][k & 1], [-0.1, 0.1][k >> 1 & 1], [-0.03, 0.03][k >> 2 & 1]])));
+        (0..8).for_each(|k| {
+            cond.extend(pose.apply([
+                [-0.05, 0.05][k & 1],
+                [-0.1, 0.1][k >> 1 & 1],
+                [-0.03, 0.03][k >> 2 & 1],
+            ]))
+        });
         let mut scratch = Scratch::default();
         let with_bank = model.standard_draw_standardised(&cond, 1, (2, 3), &mut scratch);
-        let without = model.with_standard_prior().standard_draw_standardised(&cond, 1, (2, 3), &mut scratch);
+        let without =
+            model.with_standard_prior().standard_draw_standardised(&cond, 1, (2, 3), &mut scratch);
         assert_eq!(with_bank, without);
     }
 

@@ -40,7 +40,17 @@ fn train_calibrates_calibrate_refits_the_same_and_eval_ranks_with_it() {
 
     // removed and refitted: the same file, and nothing else touched
     std::fs::remove_file(model.join(CALIBRATION)).unwrap();
-    let without: Json = serde_json::from_str(&ok(&["eval", "--model", &model_arg, "--data", &data, "--json", "--samples", "4"])).unwrap();
+    let without: Json = serde_json::from_str(&ok(&[
+        "eval",
+        "--model",
+        &model_arg,
+        "--data",
+        &data,
+        "--json",
+        "--samples",
+        "4",
+    ]))
+    .unwrap();
     assert_eq!(without["calibrated"], false);
     assert!(without.get("ranking").is_none() && without["generated"]["anatomical_share"].is_null());
     let printed = ok(&["calibrate", "--model", &model_arg, "--data", &data]);
@@ -49,24 +59,52 @@ fn train_calibrates_calibrate_refits_the_same_and_eval_ranks_with_it() {
     assert_eq!(std::fs::read(model.join("model.safetensors")).unwrap(), weights);
     assert_eq!(std::fs::read(model.join("config.json")).unwrap(), config);
 
-    let with: Json = serde_json::from_str(&ok(&["eval", "--model", &model_arg, "--data", &data, "--json", "--samples", "4"])).unwrap();
+    let with: Json = serde_json::from_str(&ok(&[
+        "eval",
+        "--model",
+        &model_arg,
+        "--data",
+        &data,
+        "--json",
+        "--samples",
+        "4",
+    ]))
+    .unwrap();
     assert_eq!(with["calibrated"], true);
     for who in ["generated", "ground_truth"] {
-        for key in ["penetration_mm_mean", "penetration_share_over_5mm", "contact_fingertips_mean", "contact_share_two_with_thumb", "anatomical_share", "diversity_entropy", "diversity_cluster_size_mm"] {
-            assert!(with[who][key].as_f64().is_some_and(f64::is_finite), "{who}.{key} in {}", with[who]);
+        for key in [
+            "penetration_mm_mean",
+            "penetration_share_over_5mm",
+            "contact_fingertips_mean",
+            "contact_share_two_with_thumb",
+            "anatomical_share",
+            "diversity_entropy",
+            "diversity_cluster_size_mm",
+        ] {
+            assert!(
+                with[who][key].as_f64().is_some_and(f64::is_finite),
+                "{who}.{key} in {}",
+                with[who]
+            );
         }
     }
     for key in ["top_mpjpe_mm", "random_mpjpe_mm", "top4_share_two_with_thumb"] {
         assert!(with["ranking"][key].as_f64().is_some(), "ranking.{key}");
     }
     // the geometry is the same with or without the calibration
-    assert_eq!(with["generated"]["penetration_mm_mean"], without["generated"]["penetration_mm_mean"]);
+    assert_eq!(
+        with["generated"]["penetration_mm_mean"],
+        without["generated"]["penetration_mm_mean"]
+    );
 
     // a damaged calibration stops the model loading, naming the file
     std::fs::write(model.join(CALIBRATION), "{}").unwrap();
     let out = run(&["eval", "--model", &model_arg, "--data", &data]);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && stderr.contains(CALIBRATION) && !stderr.contains("panicked"), "{stderr}");
+    assert!(
+        !out.status.success() && stderr.contains(CALIBRATION) && !stderr.contains("panicked"),
+        "{stderr}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -85,15 +123,24 @@ fn calibrate_refuses_a_model_without_a_split_and_a_file_it_was_not_trained_on() 
     }
     let out = run(&["calibrate", "--model", &copy.display().to_string(), "--data", &data]);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && stderr.contains("frames") && stderr.contains("mini.safetensors"), "{stderr}");
+    assert!(
+        !out.status.success() && stderr.contains("frames") && stderr.contains("mini.safetensors"),
+        "{stderr}"
+    );
     assert!(!copy.join(CALIBRATION).exists());
     // no split recorded (as an imported checkpoint)
     let config_path = copy.join("config.json");
-    let mut config: Json = serde_json::from_str(&std::fs::read_to_string(&config_path).unwrap()).unwrap();
+    let mut config: Json =
+        serde_json::from_str(&std::fs::read_to_string(&config_path).unwrap()).unwrap();
     config["provenance"].as_object_mut().unwrap().remove("split");
     std::fs::write(&config_path, serde_json::to_string(&config).unwrap()).unwrap();
     let out = run(&["calibrate", "--model", &copy.display().to_string(), "--data", &data]);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && stderr.contains("records no split") && stderr.contains("config.json"), "{stderr}");
+    assert!(
+        !out.status.success()
+            && stderr.contains("records no split")
+            && stderr.contains("config.json"),
+        "{stderr}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }

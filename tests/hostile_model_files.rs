@@ -36,10 +36,12 @@ struct ModelCopy {
 
 impl ModelCopy {
     fn new(name: &str) -> ModelCopy {
-        let dir = std::env::temp_dir().join(format!("gpg_hostile_model_{}_{name}", std::process::id()));
+        let dir =
+            std::env::temp_dir().join(format!("gpg_hostile_model_{}_{name}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let source = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
-        let originals = FILES.iter().map(|&f| (f, std::fs::read(source.join(f)).unwrap())).collect();
+        let originals =
+            FILES.iter().map(|&f| (f, std::fs::read(source.join(f)).unwrap())).collect();
         let copy = ModelCopy { dir, source, originals };
         FILES.iter().for_each(|f| copy.restore(f));
         copy
@@ -77,7 +79,9 @@ impl ModelCopy {
     /// file of the model, or memory far beyond the files' size.
     fn load(&self, file: &str, what: &str) -> Loaded {
         let case = format!("{file}: {what}");
-        let m = no_panic(&case, || metered(|| GraspModel::load(&self.dir).map(drop).map_err(|e| e.to_string())));
+        let m = no_panic(&case, || {
+            metered(|| GraspModel::load(&self.dir).map(drop).map_err(|e| e.to_string()))
+        });
         let files: usize = self.originals.values().map(Vec::len).sum();
         assert!(m.peak <= 8 * files + (64 << 20), "{case}: loading held {} bytes at once", m.peak);
         if let Err(msg) = &m.value {
@@ -116,9 +120,33 @@ struct Plan {
 }
 
 const PLANS: [Plan; 3] = [
-    Plan { file: CONFIG, header_step: 5, data_cuts: 0, length_flips: 0, header_flips: 150, data_flips: 0, mutations: 40 },
-    Plan { file: WEIGHTS, header_step: 1, data_cuts: 40, length_flips: 64, header_flips: 150, data_flips: 20, mutations: 40 },
-    Plan { file: BANK, header_step: 4, data_cuts: 10, length_flips: 16, header_flips: 40, data_flips: 10, mutations: 10 },
+    Plan {
+        file: CONFIG,
+        header_step: 5,
+        data_cuts: 0,
+        length_flips: 0,
+        header_flips: 150,
+        data_flips: 0,
+        mutations: 40,
+    },
+    Plan {
+        file: WEIGHTS,
+        header_step: 1,
+        data_cuts: 40,
+        length_flips: 64,
+        header_flips: 150,
+        data_flips: 20,
+        mutations: 40,
+    },
+    Plan {
+        file: BANK,
+        header_step: 4,
+        data_cuts: 10,
+        length_flips: 16,
+        header_flips: 40,
+        data_flips: 10,
+        mutations: 10,
+    },
 ];
 
 /// Where a file's header ends: all of config.json; the length field and JSON of a safetensors file.
@@ -137,12 +165,16 @@ fn truncated_model_files_are_errors_naming_the_file() {
     for plan in &PLANS {
         let bytes = copy.original(plan.file).to_vec();
         let end = header_end(plan.file, &bytes);
-        let mut cuts: Vec<usize> = (0..end).step_by(plan.header_step).chain(end.saturating_sub(64)..end).collect();
+        let mut cuts: Vec<usize> =
+            (0..end).step_by(plan.header_step).chain(end.saturating_sub(64)..end).collect();
         cuts.sort_unstable();
         cuts.dedup();
-        cuts.extend((1..=plan.data_cuts).map(|k| end + (bytes.len() - end) * k / (plan.data_cuts + 1)));
+        cuts.extend(
+            (1..=plan.data_cuts).map(|k| end + (bytes.len() - end) * k / (plan.data_cuts + 1)),
+        );
         for len in cuts {
-            let loaded = copy.load_with(plan.file, Some(&bytes[..len]), &format!("first {len} bytes"));
+            let loaded =
+                copy.load_with(plan.file, Some(&bytes[..len]), &format!("first {len} bytes"));
             // config.json ends with a newline, which JSON does without
             let cut_only_space = bytes[len..].iter().all(u8::is_ascii_whitespace);
             assert!(loaded.is_err() != cut_only_space, "{} cut at {len}: {loaded:?}", plan.file);
@@ -176,7 +208,8 @@ fn flipped_bits_in_model_files_load_or_fail_naming_the_file() {
     for plan in &PLANS {
         let bytes = copy.original(plan.file);
         let end = header_end(plan.file, bytes);
-        let mut bits: Vec<(usize, u8)> = (0..8).flat_map(|at| (0..8).map(move |b| (at, b))).collect();
+        let mut bits: Vec<(usize, u8)> =
+            (0..8).flat_map(|at| (0..8).map(move |b| (at, b))).collect();
         bits.shuffle(&mut rng);
         bits.truncate(plan.length_flips);
         let mut flip_in = |range: std::ops::Range<usize>, n: usize| {
@@ -187,23 +220,33 @@ fn flipped_bits_in_model_files_load_or_fail_naming_the_file() {
         for (at, bit) in bits {
             let mut flipped = bytes.to_vec();
             flipped[at] ^= 1 << bit;
-            errors += copy.load_with(plan.file, Some(&flipped), &format!("bit {bit} of byte {at} flipped")).is_err() as usize;
+            errors += copy
+                .load_with(plan.file, Some(&flipped), &format!("bit {bit} of byte {at} flipped"))
+                .is_err() as usize;
             cases += 1;
         }
         for _ in 0..plan.mutations {
             let (what, header) = mutate(&bytes[..end], &mut rng);
             let mutated = [&header[..], &bytes[end..]].concat();
-            errors += copy.load_with(plan.file, Some(&mutated), &format!("{what} (in the header)")).is_err() as usize;
+            errors += copy
+                .load_with(plan.file, Some(&mutated), &format!("{what} (in the header)"))
+                .is_err() as usize;
             cases += 1;
         }
     }
     assert!(errors > 0 && errors < cases, "{errors} of {cases} corrupted files were errors");
-    report(&format!("model files, bit flips and mutations of the three files ({errors} errors)"), cases);
+    report(
+        &format!("model files, bit flips and mutations of the three files ({errors} errors)"),
+        cases,
+    );
 }
 
 /// Values that a config field of the wrong kind might hold.
 fn odd_values() -> Vec<Json> {
-    serde_json::from_str(r#"[-1, 0, 1e308, 18446744073709551616, 1.5, "", "x", null, [], {}, true]"#).unwrap()
+    serde_json::from_str(
+        r#"[-1, 0, 1e308, 18446744073709551616, 1.5, "", "x", null, [], {}, true]"#,
+    )
+    .unwrap()
 }
 
 /// Every leaf of a JSON document, by its path of keys and indices.
@@ -250,25 +293,38 @@ fn config_fields_of_the_wrong_kind_load_or_fail_naming_the_file() {
             let mut c = config.clone();
             set_at(&mut c, path, value.clone());
             let text = serde_json::to_vec_pretty(&c).unwrap();
-            errors += copy.load_with(CONFIG, Some(&text), &format!("{path:?} set to {value}")).is_err() as usize;
+            errors += copy
+                .load_with(CONFIG, Some(&text), &format!("{path:?} set to {value}"))
+                .is_err() as usize;
             cases += 1;
         }
     }
     assert!(errors > 0 && errors < cases, "{errors} of {cases} odd config values were errors");
-    report(&format!("model files, config.json fields set to values of the wrong kind ({errors} errors)"), cases);
+    report(
+        &format!(
+            "model files, config.json fields set to values of the wrong kind ({errors} errors)"
+        ),
+        cases,
+    );
 }
 
 /// A safetensors file of the given tensors: (name, dtype, shape, little-endian bytes).
 fn safetensors_bytes(tensors: &Tensors) -> Vec<u8> {
-    let views: Vec<(String, TensorView)> =
-        tensors.iter().map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap())).collect();
+    let views: Vec<(String, TensorView)> = tensors
+        .iter()
+        .map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap()))
+        .collect();
     safetensors::serialize(views, None).unwrap()
 }
 
 /// The tensors of a safetensors file, as (name, dtype, shape, bytes), in name order.
 fn tensors_of(bytes: &[u8]) -> Tensors {
     let st = safetensors::SafeTensors::deserialize(bytes).unwrap();
-    let mut out: Vec<_> = st.tensors().into_iter().map(|(n, v)| (n, v.dtype(), v.shape().to_vec(), v.data().to_vec())).collect();
+    let mut out: Vec<_> = st
+        .tensors()
+        .into_iter()
+        .map(|(n, v)| (n, v.dtype(), v.shape().to_vec(), v.data().to_vec()))
+        .collect();
     out.sort_by(|a, b| a.0.cmp(&b.0));
     out
 }
@@ -304,37 +360,69 @@ fn as_float(t: &mut Tensors, dtype: Dtype) {
 fn tensor_edits() -> Vec<(&'static str, Edit, bool)> {
     vec![
         ("a matrix transposed", |t| matrix(t).2.reverse(), false),
-        ("a matrix one row short", |t| {
-            let m = matrix(t);
-            let len = m.3.len() - 4 * m.2[1];
-            m.2[0] -= 1;
-            m.3.truncate(len);
-        }, false),
-        ("a matrix flattened", |t| {
-            let m = matrix(t);
-            m.2 = vec![m.2[0] * m.2[1]];
-        }, false),
+        (
+            "a matrix one row short",
+            |t| {
+                let m = matrix(t);
+                let len = m.3.len() - 4 * m.2[1];
+                m.2[0] -= 1;
+                m.3.truncate(len);
+            },
+            false,
+        ),
+        (
+            "a matrix flattened",
+            |t| {
+                let m = matrix(t);
+                m.2 = vec![m.2[0] * m.2[1]];
+            },
+            false,
+        ),
         ("a matrix as I32", |t| matrix(t).1 = Dtype::I32, false),
-        ("a matrix as U8", |t| {
-            let m = matrix(t);
-            m.1 = Dtype::U8;
-            m.2 = vec![m.3.len()];
-        }, false),
-        ("a matrix as BOOL", |t| {
-            let m = matrix(t);
-            m.1 = Dtype::BOOL;
-            m.2 = vec![m.3.len()];
-            m.3.iter_mut().for_each(|b| *b &= 1);
-        }, false),
-        ("a matrix holding NaN", |t| matrix(t).3[..4].copy_from_slice(&f32::NAN.to_le_bytes()), false),
-        ("a matrix holding infinity", |t| matrix(t).3[4..8].copy_from_slice(&f32::INFINITY.to_le_bytes()), false),
-        ("a tensor missing", |t| {
-            t.remove(0);
-        }, false),
-        ("a tensor more", |t| {
-            let extra = (format!("{}.extra", t[0].0), Dtype::F32, vec![2], vec![0; 8]);
-            t.push(extra);
-        }, false),
+        (
+            "a matrix as U8",
+            |t| {
+                let m = matrix(t);
+                m.1 = Dtype::U8;
+                m.2 = vec![m.3.len()];
+            },
+            false,
+        ),
+        (
+            "a matrix as BOOL",
+            |t| {
+                let m = matrix(t);
+                m.1 = Dtype::BOOL;
+                m.2 = vec![m.3.len()];
+                m.3.iter_mut().for_each(|b| *b &= 1);
+            },
+            false,
+        ),
+        (
+            "a matrix holding NaN",
+            |t| matrix(t).3[..4].copy_from_slice(&f32::NAN.to_le_bytes()),
+            false,
+        ),
+        (
+            "a matrix holding infinity",
+            |t| matrix(t).3[4..8].copy_from_slice(&f32::INFINITY.to_le_bytes()),
+            false,
+        ),
+        (
+            "a tensor missing",
+            |t| {
+                t.remove(0);
+            },
+            false,
+        ),
+        (
+            "a tensor more",
+            |t| {
+                let extra = (format!("{}.extra", t[0].0), Dtype::F32, vec![2], vec![0; 8]);
+                t.push(extra);
+            },
+            false,
+        ),
         ("a tensor renamed", |t| t[0].0.push('x'), false),
         ("every tensor as F64", |t| as_float(t, Dtype::F64), true),
         ("every tensor as F16", |t| as_float(t, Dtype::F16), true),
@@ -367,7 +455,14 @@ fn tensors_of_the_wrong_shape_or_dtype_are_errors_naming_the_file() {
 /// Runs `grasp_pose_gen node` on a model directory, expecting it to fail at start-up.
 fn failing_node(dir: &Path, what: &str) -> String {
     let out = Command::new(env!("CARGO_BIN_EXE_grasp_pose_gen"))
-        .args(["node", "--ros-args", "-p", &format!("model_path:={}", dir.display()), "-p", "stats_period:=0"])
+        .args([
+            "node",
+            "--ros-args",
+            "-p",
+            &format!("model_path:={}", dir.display()),
+            "-p",
+            "stats_period:=0",
+        ])
         .env("ROS_DOMAIN_ID", "191")
         .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         .env_remove("RUST_LOG")
@@ -377,7 +472,10 @@ fn failing_node(dir: &Path, what: &str) -> String {
         .expect("the binary runs");
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
     assert!(!out.status.success(), "{what}: the node started: {stderr}");
-    assert!(!stderr.contains("panicked") && !stderr.contains("backtrace"), "{what}: a panic instead of an error: {stderr}");
+    assert!(
+        !stderr.contains("panicked") && !stderr.contains("backtrace"),
+        "{what}: a panic instead of an error: {stderr}"
+    );
     assert!(stderr.contains("error: cannot load the model"), "{what}: {stderr}");
     stderr
 }
@@ -391,7 +489,10 @@ fn the_node_binary_refuses_damaged_model_files_with_a_message() {
         let bytes = copy.original(file);
         let path = copy.dir.join(file);
         let cut = rng.gen_range(1..bytes.len());
-        let mut damaged = vec![(format!("cut at {cut}"), Some(bytes[..cut].to_vec())), ("missing".to_string(), None)];
+        let mut damaged = vec![
+            (format!("cut at {cut}"), Some(bytes[..cut].to_vec())),
+            ("missing".to_string(), None),
+        ];
         if file != CONFIG {
             let mut tensors = tensors_of(bytes);
             matrix(&mut tensors).1 = Dtype::I32;
@@ -400,7 +501,10 @@ fn the_node_binary_refuses_damaged_model_files_with_a_message() {
         for (what, content) in damaged {
             copy.replace(file, content.as_deref());
             let stderr = failing_node(&copy.dir, &format!("{file} {what}"));
-            assert!(stderr.contains(&path.display().to_string()), "{file} {what}: the message does not name the file: {stderr}");
+            assert!(
+                stderr.contains(&path.display().to_string()),
+                "{file} {what}: the message does not name the file: {stderr}"
+            );
             copy.restore(file);
             cases += 1;
         }

@@ -50,7 +50,11 @@ fn corpus() -> Vec<(String, Vec<u8>)> {
         .iter()
         .map(|p| (p.strip_prefix(&root).unwrap().display().to_string(), std::fs::read(p).unwrap()))
         .collect();
-    assert!(files.len() >= 300, "the fixtures hold {} pickles: are tests/fixtures complete?", files.len());
+    assert!(
+        files.len() >= 300,
+        "the fixtures hold {} pickles: are tests/fixtures complete?",
+        files.len()
+    );
     files
 }
 
@@ -65,7 +69,12 @@ fn decode(case: &dyn std::fmt::Display, bytes: &[u8]) -> Decoded {
     let m = no_panic(case, || metered(|| pickle::parse(bytes).err().map(|e| e.to_string())));
     let error = m.value;
     assert!(error.as_ref().is_none_or(|e| !e.is_empty()), "{case}: an empty error message");
-    assert!(m.peak <= allowance(bytes.len()), "{case}: decoding {} bytes held {} bytes at once", bytes.len(), m.peak);
+    assert!(
+        m.peak <= allowance(bytes.len()),
+        "{case}: decoding {} bytes held {} bytes at once",
+        bytes.len(),
+        m.peak
+    );
     // the error message is all that may be left
     let message = error.as_ref().map_or(0, |e| e.capacity()) as isize;
     assert!(m.left <= message, "{case}: {} bytes were never freed", m.left - message);
@@ -96,8 +105,14 @@ fn every_truncation_of_the_fixture_pickles_is_an_error_naming_a_byte() {
     for (file, bytes) in &corpus {
         for (len, prefix) in truncations(bytes) {
             let case = Case { file, what: format!("first {len} bytes") };
-            let e = decode(&case, prefix).error.unwrap_or_else(|| panic!("{case}: a strict prefix decoded"));
-            let named = if len == 0 { e.contains("empty") } else { e.contains("truncated") && e.contains("byte") };
+            let e = decode(&case, prefix)
+                .error
+                .unwrap_or_else(|| panic!("{case}: a strict prefix decoded"));
+            let named = if len == 0 {
+                e.contains("empty")
+            } else {
+                e.contains("truncated") && e.contains("byte")
+            };
             assert!(named, "{case}: {e}");
             cases += 1;
         }
@@ -115,13 +130,19 @@ fn every_bit_flip_of_two_pickles_decodes_or_fails_cleanly() {
         let file = format!("tests/fixtures/pickles/{name}");
         let bytes = std::fs::read(repo().join(&file)).unwrap();
         for (at, bit, flipped) in bit_flips(&bytes) {
-            let d = decode(&Case { file: &file, what: format!("bit {bit} of byte {at} flipped") }, &flipped);
+            let d = decode(
+                &Case { file: &file, what: format!("bit {bit} of byte {at} flipped") },
+                &flipped,
+            );
             errors += d.error.is_some() as usize;
             peak_ratio = peak_ratio.max(d.peak as f64 / bytes.len() as f64);
             cases += 1;
         }
     }
-    assert!(errors > cases / 10, "only {errors} of {cases} bit flips were errors: is the reader checking anything?");
+    assert!(
+        errors > cases / 10,
+        "only {errors} of {cases} bit flips were errors: is the reader checking anything?"
+    );
     report(&format!("pickle reader, every bit flip of 2 pickles ({errors} errors, peak memory up to {peak_ratio:.0}x the file)"), cases);
 }
 
@@ -138,7 +159,13 @@ fn random_mutations_of_every_fixture_pickle_decode_or_fail_cleanly() {
             cases += 1;
         }
     }
-    report(&format!("pickle reader, {PER_FILE} seeded random mutations of each of the {} fixture pickles", corpus.len()), cases);
+    report(
+        &format!(
+            "pickle reader, {PER_FILE} seeded random mutations of each of the {} fixture pickles",
+            corpus.len()
+        ),
+        cases,
+    );
 }
 
 /// A throw-away HO-3D layout with one frame, MC1/0000, rewritten for each case.
@@ -151,7 +178,10 @@ impl OneFrame {
     fn new() -> OneFrame {
         let root = std::env::temp_dir().join(format!("gpg_hostile_pickles_{}", std::process::id()));
         std::fs::create_dir_all(root.join("train/MC1/meta")).unwrap();
-        OneFrame { root, entry: ListEntry { sequence: "MC1".into(), frame: "0000".into(), line: 1 } }
+        OneFrame {
+            root,
+            entry: ListEntry { sequence: "MC1".into(), frame: "0000".into(), line: 1 },
+        }
     }
 
     fn path(&self) -> PathBuf {
@@ -174,13 +204,18 @@ impl Drop for OneFrame {
 fn mutated_frames_read_through_the_ho3d_reader_are_frames_or_errors_naming_the_file() {
     let frame = OneFrame::new();
     let path = frame.path().display().to_string();
-    let originals: Vec<(String, Vec<u8>)> =
-        corpus().into_iter().filter(|(f, _)| f.starts_with("tests/fixtures/ho3d_mini/")).step_by(10).collect();
+    let originals: Vec<(String, Vec<u8>)> = corpus()
+        .into_iter()
+        .filter(|(f, _)| f.starts_with("tests/fixtures/ho3d_mini/"))
+        .step_by(10)
+        .collect();
     let mut rng = rng(2);
     let (mut cases, mut frames) = (0, 0);
     for (file, bytes) in &originals {
-        let mut inputs: Vec<(String, Vec<u8>)> =
-            truncations(bytes).step_by(40).map(|(len, p)| (format!("first {len} bytes"), p.to_vec())).collect();
+        let mut inputs: Vec<(String, Vec<u8>)> = truncations(bytes)
+            .step_by(40)
+            .map(|(len, p)| (format!("first {len} bytes"), p.to_vec()))
+            .collect();
         inputs.extend((0..30).map(|_| mutate(bytes, &mut rng)));
         for (what, mutated) in inputs {
             let case = Case { file, what };
@@ -191,7 +226,10 @@ fn mutated_frames_read_through_the_ho3d_reader_are_frames_or_errors_naming_the_f
                     let msg = e.to_string();
                     assert!(msg.starts_with("MC1/0000: ") && msg.contains(&path), "{case}: {msg}");
                     if let Err(reason) = &parsed {
-                        assert!(matches!(e, FrameError::Pickle { .. }) && msg.contains(reason.as_str()), "{case}: {msg}");
+                        assert!(
+                            matches!(e, FrameError::Pickle { .. }) && msg.contains(reason.as_str()),
+                            "{case}: {msg}"
+                        );
                     }
                 }
             }
@@ -199,7 +237,12 @@ fn mutated_frames_read_through_the_ho3d_reader_are_frames_or_errors_naming_the_f
         }
     }
     assert!(frames > 0 && frames < cases, "{frames} of {cases} mutated frames were read");
-    report(&format!("HO-3D frame reader, truncations and mutations of 30 frames ({frames} still frames)"), cases);
+    report(
+        &format!(
+            "HO-3D frame reader, truncations and mutations of 30 frames ({frames} still frames)"
+        ),
+        cases,
+    );
 }
 
 /// A pickle of protocol 2 holding `body`, then STOP.
@@ -247,7 +290,8 @@ fn frombuffer_calls(buffer: &[u8], shape: &[u8], n: usize) -> Vec<u8> {
     p.extend(shape);
     p.extend(put(3));
     p.push(b'0');
-    let call = [get(1), vec![b'('], get(2), get(0), get(3), binunicode(b"C"), vec![b't', b'R']].concat();
+    let call =
+        [get(1), vec![b'('], get(2), get(0), get(3), binunicode(b"C"), vec![b't', b'R']].concat();
     for _ in 0..n {
         p.extend(&call);
     }
@@ -282,17 +326,33 @@ fn crafted() -> Vec<(&'static str, Vec<u8>, &'static str)> {
             (_, 4) => u32::MAX as u64,
             _ => u64::MAX,
         };
-        cases.push((name, program(&[&[op][..], &len.to_le_bytes()[..width]].concat()), "truncated"));
+        cases.push((
+            name,
+            program(&[&[op][..], &len.to_le_bytes()[..width]].concat()),
+            "truncated",
+        ));
     }
     // a million nested tuples or lists: freeing them recursively would overflow the stack
-    cases.push(("a million nested 1-tuples", program(&[&b"N"[..], &vec![0x85; 1_000_000]].concat()), "nested deeper"));
+    cases.push((
+        "a million nested 1-tuples",
+        program(&[&b"N"[..], &vec![0x85; 1_000_000]].concat()),
+        "nested deeper",
+    ));
     let nested_lists = [vec![b']'; 300_000], vec![b'a'; 299_999]].concat();
     cases.push(("300 000 nested lists", program(&nested_lists), "nested deeper"));
     // one 64 KiB buffer turned into an array 20 000 times: 1.3 GB of copies from 650 kB
     let shape = [&b"J"[..], &8192i32.to_le_bytes(), b"\x85"].concat();
-    cases.push(("a buffer made into 20 000 arrays", frombuffer_calls(&[0; 1 << 16], &shape, 20_000), "expands"));
+    cases.push((
+        "a buffer made into 20 000 arrays",
+        frombuffer_calls(&[0; 1 << 16], &shape, 20_000),
+        "expands",
+    ));
     // one shape of 100 000 dimensions given to 20 000 arrays: 16 GB of shapes from 780 kB
-    cases.push(("a 100 000-dimension shape given to 20 000 arrays", frombuffer_calls(&[0; 8], &list_of_ones(100_000), 20_000), "expands"));
+    cases.push((
+        "a 100 000-dimension shape given to 20 000 arrays",
+        frombuffer_calls(&[0; 8], &list_of_ones(100_000), 20_000),
+        "expands",
+    ));
     // one array of 100 000 dimensions repeated 100 000 times in a list: 80 GB of copies
     let mut p = frombuffer_calls(&[0; 8], &list_of_ones(100_000), 1);
     p.truncate(p.len() - 1);
@@ -302,16 +362,20 @@ fn crafted() -> Vec<(&'static str, Vec<u8>, &'static str)> {
     p.extend(b"l.");
     cases.push(("a 100 000-dimension array repeated 100 000 times", p, "expands"));
     // set(list) 40 000 times over a list of 40 000 ints: 38 GB of copied items
-    let mut p = [&b"cbuiltins\nset\n"[..], &put(0), b"0", &list_of_ones(40_000), &put(1), b"0"].concat();
+    let mut p =
+        [&b"cbuiltins\nset\n"[..], &put(0), b"0", &list_of_ones(40_000), &put(1), b"0"].concat();
     p.extend(std::iter::repeat_n([get(0), get(1), vec![0x85, b'R']].concat(), 40_000).flatten());
     cases.push(("set() of one list 40 000 times", program(&p), ""));
     // bytearray(list) 40 000 times over a list of 40 000 ints: 1.6 GB of bytes
-    let mut p = [&b"cbuiltins\nbytearray\n"[..], &put(0), b"0", &list_of_ones(40_000), &put(1), b"0"].concat();
+    let mut p =
+        [&b"cbuiltins\nbytearray\n"[..], &put(0), b"0", &list_of_ones(40_000), &put(1), b"0"]
+            .concat();
     p.extend(std::iter::repeat_n([get(0), get(1), vec![0x85, b'R']].concat(), 40_000).flatten());
     cases.push(("bytearray() of one list 40 000 times", program(&p), "expands"));
     // a 100 kB module name made into 40 000 globals, and into 40 000 instances: 4 GB each
     let long = vec![b'm'; 100_000];
-    let mut p = [binunicode(&long), put(0), b"0".to_vec(), binunicode(b"C"), put(1), b"0".to_vec()].concat();
+    let mut p = [binunicode(&long), put(0), b"0".to_vec(), binunicode(b"C"), put(1), b"0".to_vec()]
+        .concat();
     p.extend(std::iter::repeat_n([get(0), get(1), vec![0x93]].concat(), 40_000).flatten());
     cases.push(("a 100 kB module name in 40 000 globals", program(&p), "expands"));
     let mut p = [binunicode(&long), binunicode(b"C"), vec![0x93], put(0), b"0".to_vec()].concat();
@@ -319,13 +383,23 @@ fn crafted() -> Vec<(&'static str, Vec<u8>, &'static str)> {
     cases.push(("a 100 kB class name in 40 000 instances", program(&p), "expands"));
     // a 100 kB dtype code ('f', zeros, '8') parsed 40 000 times: 4 GB of text walked over
     let code = [&b"f"[..], &vec![b'0'; 100_000], b"8"].concat();
-    let mut p = [&b"cnumpy\ndtype\n"[..], &put(0), b"0", &binunicode(&code), &put(1), b"0"].concat();
-    p.extend(std::iter::repeat_n([get(0), get(1), vec![0x85, b'R', b'0']].concat(), 40_000).flatten());
+    let mut p =
+        [&b"cnumpy\ndtype\n"[..], &put(0), b"0", &binunicode(&code), &put(1), b"0"].concat();
+    p.extend(
+        std::iter::repeat_n([get(0), get(1), vec![0x85, b'R', b'0']].concat(), 40_000).flatten(),
+    );
     p.extend(b"N");
     cases.push(("a 100 kB dtype code parsed 40 000 times", program(&p), "expands"));
     // a latin-1 text encoded 40 000 times
-    let mut p = [&b"c_codecs\nencode\n"[..], &put(0), b"0", &binunicode(&long), &put(1), b"0"].concat();
-    p.extend(std::iter::repeat_n([get(0), get(1), binunicode(b"latin1"), vec![0x86, b'R']].concat(), 40_000).flatten());
+    let mut p =
+        [&b"c_codecs\nencode\n"[..], &put(0), b"0", &binunicode(&long), &put(1), b"0"].concat();
+    p.extend(
+        std::iter::repeat_n(
+            [get(0), get(1), binunicode(b"latin1"), vec![0x86, b'R']].concat(),
+            40_000,
+        )
+        .flatten(),
+    );
     cases.push(("a 100 kB text encoded 40 000 times", program(&p), "expands"));
     // lists and dicts that hold themselves
     cases.push(("a list holding itself", program(b"]q\x00h\x00a"), "nested deeper"));
@@ -348,5 +422,8 @@ fn crafted_pickles_asking_for_far_more_than_their_size_are_refused_within_a_boun
             (got, want) => panic!("{name}: expected {want:?}, got {got:?}"),
         }
     }
-    report("pickle reader, crafted pickles asking for gigabytes, hours or a stack overflow", cases.len());
+    report(
+        "pickle reader, crafted pickles asking for gigabytes, hours or a stack overflow",
+        cases.len(),
+    );
 }

@@ -24,12 +24,18 @@ use serde::de::DeserializeOwned;
 use serde::{Serialize, Serializer};
 
 /// The representations a DDS reader accepts for these types (rustdds's CDR adapter).
-const REPRESENTATIONS: [RepresentationIdentifier; 3] =
-    [RepresentationIdentifier::CDR_LE, RepresentationIdentifier::CDR_BE, RepresentationIdentifier::PL_CDR_LE];
+const REPRESENTATIONS: [RepresentationIdentifier; 3] = [
+    RepresentationIdentifier::CDR_LE,
+    RepresentationIdentifier::CDR_BE,
+    RepresentationIdentifier::PL_CDR_LE,
+];
 
 /// Decodes a sample as the node's subscription does: ros2-client's reader hands the payload and
 /// the representation it arrived in to rustdds's CDR adapter; an error is an undecodable sample.
-fn decode<T: DeserializeOwned + 'static>(bytes: &[u8], rep: RepresentationIdentifier) -> Result<T, String> {
+fn decode<T: DeserializeOwned + 'static>(
+    bytes: &[u8],
+    rep: RepresentationIdentifier,
+) -> Result<T, String> {
     CDRDeserializerAdapter::<T>::from_bytes(bytes, rep).map_err(|e| format!("{e:?}"))
 }
 
@@ -43,7 +49,10 @@ struct InputType {
 
 impl InputType {
     /// The samples, checked to decode back to themselves in every representation.
-    fn of<T: Serialize + DeserializeOwned + PartialEq + Debug + 'static>(name: &'static str, samples: &[T]) -> InputType {
+    fn of<T: Serialize + DeserializeOwned + PartialEq + Debug + 'static>(
+        name: &'static str,
+        samples: &[T],
+    ) -> InputType {
         let mut valid = Vec::new();
         for sample in samples {
             for rep in REPRESENTATIONS {
@@ -64,11 +73,17 @@ fn input_types() -> Vec<InputType> {
     long_names.header.frame_id = "camera_color_optical_frame".repeat(4);
     long_names.object_name = String::new();
     let header = Header { stamp: t, frame_id: "camera".into() };
-    let detections = Detection3DArray { header: header.clone(), detections: vec![detection(&header, "mug", "d0"), detection(&header, "", "")] };
+    let detections = Detection3DArray {
+        header: header.clone(),
+        detections: vec![detection(&header, "mug", "d0"), detection(&header, "", "")],
+    };
     let edge = |parent: &str, child: &str| TransformStamped {
         header: Header { stamp: t, frame_id: parent.into() },
         child_frame_id: child.into(),
-        transform: Transform { translation: Vector3 { x: 0.1, y: -0.2, z: 0.3 }, rotation: Quaternion { x: 0.0, y: 0.0, z: 0.6, w: 0.8 } },
+        transform: Transform {
+            translation: Vector3 { x: 0.1, y: -0.2, z: 0.3 },
+            rotation: Quaternion { x: 0.0, y: 0.0, z: 0.6, w: 0.8 },
+        },
     };
     let request = GenerateGraspsRequest {
         detections: detections.clone(),
@@ -80,11 +95,22 @@ fn input_types() -> Vec<InputType> {
         approach_max_angle: 45.0,
     };
     vec![
-        InputType::of("geometry_msgs/PoseStamped", &[good_pose(t), pose_at(CENTRE, [0.0; 3], Time::new(-1, 0), "")]),
+        InputType::of(
+            "geometry_msgs/PoseStamped",
+            &[good_pose(t), pose_at(CENTRE, [0.0; 3], Time::new(-1, 0), "")],
+        ),
         InputType::of("grasp_pose_msgs/ObjectBox", &[good_box(t), long_names]),
         InputType::of("vision_msgs/Detection3DArray", &[detections, Detection3DArray::default()]),
-        InputType::of("tf2_msgs/TFMessage", &[TFMessage { transforms: vec![edge("base_link", "camera"), edge("world", "base_link")] }]),
-        InputType::of("grasp_pose_msgs/GenerateGrasps_Request", &[request, GenerateGraspsRequest::default()]),
+        InputType::of(
+            "tf2_msgs/TFMessage",
+            &[TFMessage {
+                transforms: vec![edge("base_link", "camera"), edge("world", "base_link")],
+            }],
+        ),
+        InputType::of(
+            "grasp_pose_msgs/GenerateGrasps_Request",
+            &[request, GenerateGraspsRequest::default()],
+        ),
     ]
 }
 
@@ -94,13 +120,19 @@ fn detection(header: &Header, class_id: &str, id: &str) -> Detection3D {
     let results = if class_id.is_empty() {
         Vec::new()
     } else {
-        vec![ObjectHypothesisWithPose { hypothesis: ObjectHypothesis { class_id: class_id.into(), score: 0.9 }, pose: PoseWithCovariance::default() }]
+        vec![ObjectHypothesisWithPose {
+            hypothesis: ObjectHypothesis { class_id: class_id.into(), score: 0.9 },
+            pose: PoseWithCovariance::default(),
+        }]
     };
     Detection3D {
         header: header.clone(),
         results,
         bbox: BoundingBox3D {
-            center: Pose { position: Point { x: 0.05, y: -0.02, z: -0.6 }, orientation: Quaternion { x: 0.0, y: 0.6, z: 0.0, w: 0.8 } },
+            center: Pose {
+                position: Point { x: 0.05, y: -0.02, z: -0.6 },
+                orientation: Quaternion { x: 0.0, y: 0.6, z: 0.0, w: 0.8 },
+            },
             size: Vector3 { x: 0.06, y: 0.08, z: 0.2 },
         },
         id: id.into(),
@@ -120,7 +152,11 @@ fn every_input_type_decodes_hostile_payloads_or_reports_them_undecodable() {
         let mut cases = 0;
         for (rep, bytes) in &ty.valid {
             for (len, prefix) in truncations(bytes) {
-                assert!(!decodes(&ty, *rep, &format!("first {len} bytes"), prefix), "{}: a {len}-byte prefix decoded", ty.name);
+                assert!(
+                    !decodes(&ty, *rep, &format!("first {len} bytes"), prefix),
+                    "{}: a {len}-byte prefix decoded",
+                    ty.name
+                );
                 cases += 1;
             }
             for (at, bit, flipped) in bit_flips(bytes) {
@@ -184,12 +220,14 @@ fn undecodable(ty: &InputType, rng: &mut rand_chacha::ChaCha8Rng, n: usize) -> V
 fn garbage_under_the_real_type_names_is_counted_undecodable_and_the_node_keeps_answering() {
     let node = start_node(190, &[]);
     let mut client = test_client(190);
-    let raw_pose = raw_publisher::<RawPayload>(&mut client, "/object/pose", type_names::pose_stamped());
+    let raw_pose =
+        raw_publisher::<RawPayload>(&mut client, "/object/pose", type_names::pose_stamped());
     let raw_box = raw_publisher::<RawPayload>(&mut client, "/object/box", type_names::object_box());
     warm_up(&client);
     let types = input_types();
     let mut rng = rng(11);
-    let (poses, boxes) = (undecodable(&types[0], &mut rng, 12), undecodable(&types[1], &mut rng, 12));
+    let (poses, boxes) =
+        (undecodable(&types[0], &mut rng, 12), undecodable(&types[1], &mut rng, 12));
     for p in &poses {
         raw_pose.publish(RawPayload(p.clone())).unwrap();
     }
@@ -198,12 +236,18 @@ fn garbage_under_the_real_type_names_is_counted_undecodable_and_the_node_keeps_a
     }
     let t = stamp(FIRST_STAMP);
     client.send(&good_pose(t), &good_box(t)).unwrap();
-    assert!(client.wait_for(t, Duration::from_secs(5)).is_some(), "no answer to a good pair after the garbage");
+    assert!(
+        client.wait_for(t, Duration::from_secs(5)).is_some(),
+        "no answer to a good pair after the garbage"
+    );
     // the garbage came from other writers: give what is still on its way time to arrive
     std::thread::sleep(Duration::from_millis(300));
     let c = node.stop();
     assert_eq!(c.invalid_for(Reason::Undecodable), (poses.len() + boxes.len()) as u64, "{c:?}");
-    report("node over DDS, undecodable payloads under the real type names", poses.len() + boxes.len());
+    report(
+        "node over DDS, undecodable payloads under the real type names",
+        poses.len() + boxes.len(),
+    );
 }
 
 const NODE: &str = "/grasp_pose_gen";
@@ -211,7 +255,9 @@ const SOURCE: &str = "hostile.yaml";
 
 /// The shipped params file, and the same parameters in the other shapes a params file takes.
 fn params_files() -> Vec<String> {
-    let shipped = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/params/grasp_pose_gen.yaml")).unwrap();
+    let shipped =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/params/grasp_pose_gen.yaml"))
+            .unwrap();
     vec![
         shipped,
         "grasp_pose_gen:\n  ros__parameters:\n    num_samples: 8\n    seed: 3\n    sync_slop: 0.01\n    mano_betas: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]\n".into(),
@@ -222,9 +268,46 @@ fn params_files() -> Vec<String> {
 
 /// Text that makes YAML mean something else: structure, types, extremes, anchors and tags.
 const YAML_TOKENS: [&str; 40] = [
-    ":", "- ", "[", "]", "{", "}", ",", "'", "\"", "#", "&a ", "*a", "!!binary ", "!!str ", "|", ">", "\n", "\t", "  ",
-    "~", "null", ".inf", "-.inf", ".nan", "1e400", "-1", "0", "18446744073709551616", "99999999999999999999999",
-    "true", "yes", "0x1F", "0o17", "1_000", "ros__parameters", "/**", "*", "é", "\u{0}", "---\n",
+    ":",
+    "- ",
+    "[",
+    "]",
+    "{",
+    "}",
+    ",",
+    "'",
+    "\"",
+    "#",
+    "&a ",
+    "*a",
+    "!!binary ",
+    "!!str ",
+    "|",
+    ">",
+    "\n",
+    "\t",
+    "  ",
+    "~",
+    "null",
+    ".inf",
+    "-.inf",
+    ".nan",
+    "1e400",
+    "-1",
+    "0",
+    "18446744073709551616",
+    "99999999999999999999999",
+    "true",
+    "yes",
+    "0x1F",
+    "0o17",
+    "1_000",
+    "ros__parameters",
+    "/**",
+    "*",
+    "é",
+    "\u{0}",
+    "---\n",
 ];
 
 /// One random textual mutation of a params file.
@@ -250,7 +333,10 @@ fn mutate_yaml(text: &str, rng: &mut rand_chacha::ChaCha8Rng) -> (String, String
             let at = rng.gen_range(0..=text.len());
             let at = (0..=at).rev().find(|&i| text.is_char_boundary(i)).unwrap();
             let token = YAML_TOKENS.choose(rng).unwrap();
-            (format!("{token:?} inserted at {at}"), format!("{}{token}{}", &text[..at], &text[at..]))
+            (
+                format!("{token:?} inserted at {at}"),
+                format!("{}{token}{}", &text[..at], &text[at..]),
+            )
         }
         _ => {
             let (what, bytes) = mutate(text.as_bytes(), rng);
@@ -261,7 +347,9 @@ fn mutate_yaml(text: &str, rng: &mut rand_chacha::ChaCha8Rng) -> (String, String
 
 /// Reads a params file as the node does; a failure must name the file.
 fn read_params(case: &str, text: &str, node: &str) -> bool {
-    let result = no_panic(&case, || parse_params_yaml(text, node, SOURCE).and_then(|o| NodeParams::from_overrides(&o)));
+    let result = no_panic(&case, || {
+        parse_params_yaml(text, node, SOURCE).and_then(|o| NodeParams::from_overrides(&o))
+    });
     match result {
         Ok(_) => true,
         Err(e) => {
@@ -279,19 +367,29 @@ fn mutated_params_files_are_parameters_or_errors_naming_the_file() {
     for (f, text) in params_files().iter().enumerate() {
         assert!(read_params(&format!("file {f}"), text, NODE), "file {f} as written must be read");
         for (len, _) in text.char_indices() {
-            accepted += read_params(&format!("file {f}, first {len} bytes"), &text[..len], NODE) as usize;
+            accepted +=
+                read_params(&format!("file {f}, first {len} bytes"), &text[..len], NODE) as usize;
             cases += 1;
         }
         for _ in 0..1500 {
             let (what, mutated) = mutate_yaml(text, &mut rng);
             for node in [NODE, "/robot/grasp_pose_gen"] {
-                accepted += read_params(&format!("file {f}, {what}, node {node}"), &mutated, node) as usize;
+                accepted +=
+                    read_params(&format!("file {f}, {what}, node {node}"), &mutated, node) as usize;
                 cases += 1;
             }
         }
     }
-    assert!(accepted > 0 && accepted < cases, "{accepted} of {cases} mutated params files were accepted");
-    report(&format!("params file, every truncation and seeded mutations of 4 files ({accepted} accepted)"), cases);
+    assert!(
+        accepted > 0 && accepted < cases,
+        "{accepted} of {cases} mutated params files were accepted"
+    );
+    report(
+        &format!(
+            "params file, every truncation and seeded mutations of 4 files ({accepted} accepted)"
+        ),
+        cases,
+    );
 }
 
 #[test]
@@ -342,17 +440,55 @@ fn read_within(what: &'static str, text: String, limit: Duration) -> bool {
 fn params_files_with_many_wildcards_or_deep_nesting_are_read_in_reasonable_time() {
     let limit = Duration::from_secs(20);
     let stars = format!("/{}x:\n  ros__parameters:\n    seed: 1\n", "*".repeat(40));
-    assert!(read_within("a token of 40 `*`", stars, limit), "a section name of 40 `*` is matched against {NODE} for ever");
+    assert!(
+        read_within("a token of 40 `*`", stars, limit),
+        "a section name of 40 `*` is matched against {NODE} for ever"
+    );
     let deep = format!("a: {}{}", "[".repeat(100_000), "]".repeat(100_000));
-    assert!(read_within("100 000 nested lists", deep, limit), "a params file of 100 000 nested lists takes minutes");
+    assert!(
+        read_within("100 000 nested lists", deep, limit),
+        "a params file of 100 000 nested lists takes minutes"
+    );
 }
 
 /// Arguments the node's command line knows, and values that stress them.
 const ARG_TOKENS: [&str; 36] = [
-    "--ros-args", "--", "-p", "--param", "-r", "--remap", "--params-file", "--log-level", "--disable-rosout-logs",
-    "--enable-rosout-logs", "-e", "--enclave", "num_samples:=8", "num_samples:=-1", "seed:=1e400", "mano_betas:=[1,2]",
-    "model_path:=", ":=", "a:=b:=c", "__ns:=/robot", "__ns:=", "__ns:=//", "__node:=gen", "__node:=", "gen:__ns:=/x",
-    "object/pose:=/cam/pose", "~/x:=y", "/:=/", "log_level:=debug", "info", "gen:=warn", "x", "", "é:=ü", "[[[[", "*:=*",
+    "--ros-args",
+    "--",
+    "-p",
+    "--param",
+    "-r",
+    "--remap",
+    "--params-file",
+    "--log-level",
+    "--disable-rosout-logs",
+    "--enable-rosout-logs",
+    "-e",
+    "--enclave",
+    "num_samples:=8",
+    "num_samples:=-1",
+    "seed:=1e400",
+    "mano_betas:=[1,2]",
+    "model_path:=",
+    ":=",
+    "a:=b:=c",
+    "__ns:=/robot",
+    "__ns:=",
+    "__ns:=//",
+    "__node:=gen",
+    "__node:=",
+    "gen:__ns:=/x",
+    "object/pose:=/cam/pose",
+    "~/x:=y",
+    "/:=/",
+    "log_level:=debug",
+    "info",
+    "gen:=warn",
+    "x",
+    "",
+    "é:=ü",
+    "[[[[",
+    "*:=*",
 ];
 
 fn arg_lists(dir: &std::path::Path) -> Vec<Vec<String>> {
@@ -360,9 +496,35 @@ fn arg_lists(dir: &std::path::Path) -> Vec<Vec<String>> {
     std::fs::write(&good, &params_files()[1]).unwrap();
     let s = |v: &[&str]| v.iter().map(|a| a.to_string()).collect::<Vec<_>>();
     vec![
-        s(&["--ros-args", "-p", "num_samples:=8", "-r", "__ns:=/robot", "-r", "__node:=gen", "-r", "object/pose:=/cam/pose"]),
-        s(&["--ros-args", "--params-file", &good.display().to_string(), "--log-level", "debug", "--disable-rosout-logs", "--"]),
-        s(&["--ros-args", "-r", "gen:__ns:=/x", "--param", "mano_betas:=[1,2,3,4,5,6,7,8,9,10]", "--remap", "~/hands:=/out"]),
+        s(&[
+            "--ros-args",
+            "-p",
+            "num_samples:=8",
+            "-r",
+            "__ns:=/robot",
+            "-r",
+            "__node:=gen",
+            "-r",
+            "object/pose:=/cam/pose",
+        ]),
+        s(&[
+            "--ros-args",
+            "--params-file",
+            &good.display().to_string(),
+            "--log-level",
+            "debug",
+            "--disable-rosout-logs",
+            "--",
+        ]),
+        s(&[
+            "--ros-args",
+            "-r",
+            "gen:__ns:=/x",
+            "--param",
+            "mano_betas:=[1,2,3,4,5,6,7,8,9,10]",
+            "--remap",
+            "~/hands:=/out",
+        ]),
     ]
 }
 
@@ -438,7 +600,9 @@ fn mutated_ros_args_are_settings_or_errors() {
         }
     }
     for _ in 0..3000 {
-        let random: Vec<String> = (0..rng.gen_range(0..12)).map(|_| ARG_TOKENS.choose(&mut rng).unwrap().to_string()).collect();
+        let random: Vec<String> = (0..rng.gen_range(0..12))
+            .map(|_| ARG_TOKENS.choose(&mut rng).unwrap().to_string())
+            .collect();
         parsed += parse_args(&format!("random arguments {random:?}"), &random) as usize;
         cases += 1;
     }
@@ -450,7 +614,8 @@ fn mutated_ros_args_are_settings_or_errors() {
 #[test]
 fn namespaces_of_slashes_alone_are_refused() {
     for ns in ["//", "///", "////"] {
-        let args: Vec<String> = ["--ros-args", "-r", &format!("__ns:={ns}")].iter().map(|a| a.to_string()).collect();
+        let args: Vec<String> =
+            ["--ros-args", "-r", &format!("__ns:={ns}")].iter().map(|a| a.to_string()).collect();
         let ros = parse_ros_args(&args).unwrap();
         let e = no_panic(&ns, || ros.node_fqn()).expect_err(ns);
         assert!(format!("{e:#}").contains("empty name token"), "{ns}: {e:#}");

@@ -42,7 +42,8 @@ fn crate_paths(text: &str) -> Vec<(usize, String)> {
         let mut rest = line;
         while let Some(at) = rest.find("crate::") {
             let tail = &rest[at + "crate::".len()..];
-            let name: String = tail.chars().take_while(|c| c.is_ascii_alphanumeric() || *c == '_').collect();
+            let name: String =
+                tail.chars().take_while(|c| c.is_ascii_alphanumeric() || *c == '_').collect();
             if !name.is_empty() {
                 out.push((n + 1, name));
             }
@@ -61,12 +62,22 @@ fn every_module_uses_only_its_layer_and_those_below() {
     let mut seen: BTreeMap<String, usize> = BTreeMap::new();
     for file in &files {
         let rel = file.strip_prefix(&src).unwrap();
-        let top = rel.components().next().unwrap().as_os_str().to_string_lossy().trim_end_matches(".rs").to_string();
+        let top = rel
+            .components()
+            .next()
+            .unwrap()
+            .as_os_str()
+            .to_string_lossy()
+            .trim_end_matches(".rs")
+            .to_string();
         if top == "lib" || top == "main" {
             continue;
         }
         let Some(own) = layer_of(&top) else {
-            violations.push(format!("{}: module {top} is not in the layer map of tests/layers.rs (and lib.rs)", rel.display()));
+            violations.push(format!(
+                "{}: module {top} is not in the layer map of tests/layers.rs (and lib.rs)",
+                rel.display()
+            ));
             continue;
         };
         *seen.entry(top.clone()).or_default() += 1;
@@ -83,6 +94,7 @@ fn every_module_uses_only_its_layer_and_those_below() {
 
 #[test]
 fn the_checker_sees_an_upward_import() {
-    let found = crate_paths("use crate::ros::msgs::Time;\nlet x = crate::model_dir::FORMAT; // crate::");
+    let found =
+        crate_paths("use crate::ros::msgs::Time;\nlet x = crate::model_dir::FORMAT; // crate::");
     assert_eq!(found, vec![(1, "ros".to_string()), (2, "model_dir".to_string())]);
 }

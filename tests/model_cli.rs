@@ -48,7 +48,8 @@ fn data() -> String {
 fn train(name: &str, epochs: &str, extra: &[&str]) -> String {
     let dir = scratch().join(name).display().to_string();
     let data = data();
-    let mut args = vec!["train", "--data", &data, "--out", &dir, "--epochs", epochs, "--eval-samples", "8"];
+    let mut args =
+        vec!["train", "--data", &data, "--out", &dir, "--epochs", epochs, "--eval-samples", "8"];
     args.extend_from_slice(extra);
     ok(&args);
     dir
@@ -70,31 +71,66 @@ fn a_short_training_run_generates_far_better_than_the_mean_pose() {
     // frames split: the test frames come from sequences seen in training, as the dissertation tested
     let model = train("frames_object", "25", &["--split", "frames"]);
     let r = eval_json(&model, &[]);
-    for key in ["std_mse", "std_mae", "mpjpe_mm_k1", "mpjpe_mm_best_of_k", "root_rel_mpjpe_mm_k1", "pose_error_deg_k1", "mean_pose_mpjpe_mm"] {
+    for key in [
+        "std_mse",
+        "std_mae",
+        "mpjpe_mm_k1",
+        "mpjpe_mm_best_of_k",
+        "root_rel_mpjpe_mm_k1",
+        "pose_error_deg_k1",
+        "mean_pose_mpjpe_mm",
+    ] {
         assert!(num(&r, key).is_finite(), "{key}");
     }
     assert_eq!(r["k"], 16);
-    assert_eq!(r["oversample"], grasp_pose_gen::sampler::DEFAULT_OVERSAMPLE, "the node's default draws are scored");
+    assert_eq!(
+        r["oversample"],
+        grasp_pose_gen::sampler::DEFAULT_OVERSAMPLE,
+        "the node's default draws are scored"
+    );
     assert_eq!(r["frames"], 54, "a fifth of the 270 frames is the test part");
     assert!(r["per_object"].as_object().unwrap().len() >= 5);
     let (best, mean_pose) = (num(&r, "mpjpe_mm_best_of_k"), num(&r, "mean_pose_mpjpe_mm"));
-    assert!(best < 0.4 * mean_pose, "best-of-16 {best:.1} mm is not far below the mean pose {mean_pose:.1} mm");
+    assert!(
+        best < 0.4 * mean_pose,
+        "best-of-16 {best:.1} mm is not far below the mean pose {mean_pose:.1} mm"
+    );
     assert!(num(&r, "mpjpe_mm_best_of_k") <= num(&r, "mpjpe_mm_k1"));
     // the model directory has everything a user looks at
-    for file in ["config.json", "model.safetensors", "latent_bank.safetensors", "metrics.csv", "training_curves.png"] {
+    for file in [
+        "config.json",
+        "model.safetensors",
+        "latent_bank.safetensors",
+        "metrics.csv",
+        "training_curves.png",
+    ] {
         assert!(Path::new(&model).join(file).is_file(), "{file} missing");
     }
     let csv = std::fs::read_to_string(Path::new(&model).join("metrics.csv")).unwrap();
     assert_eq!(csv.lines().count(), 26, "a header and one line per epoch");
     // samples come from the bank of training posteriors; the dissertation's metric stays N(0, I)
-    let config: Json = serde_json::from_str(&std::fs::read_to_string(Path::new(&model).join("config.json")).unwrap()).unwrap();
+    let config: Json = serde_json::from_str(
+        &std::fs::read_to_string(Path::new(&model).join("config.json")).unwrap(),
+    )
+    .unwrap();
     let entries = config["latent_bank"]["entries"].as_u64().expect("config.json records the bank");
-    assert_eq!(entries, 162, "every training frame (60 % of 270) while there are fewer than the cap");
+    assert_eq!(
+        entries, 162,
+        "every training frame (60 % of 270) while there are fewer than the cap"
+    );
     assert_eq!(r["latents"], format!("a bank of {entries} training posteriors"));
     let standard = eval_json(&model, &["--latents", "standard"]);
     assert_eq!(standard["latents"], "N(0, I)");
-    assert_eq!(num(&standard, "std_mse"), num(&r, "std_mse"), "std_mse is one z ~ N(0, I) per frame either way");
-    assert_ne!(num(&standard, "mpjpe_mm_best_of_k"), num(&r, "mpjpe_mm_best_of_k"), "the bank's samples are other samples");
+    assert_eq!(
+        num(&standard, "std_mse"),
+        num(&r, "std_mse"),
+        "std_mse is one z ~ N(0, I) per frame either way"
+    );
+    assert_ne!(
+        num(&standard, "mpjpe_mm_best_of_k"),
+        num(&r, "mpjpe_mm_best_of_k"),
+        "the bank's samples are other samples"
+    );
 }
 
 #[test]
@@ -105,7 +141,12 @@ fn a_missing_or_damaged_latent_bank_stops_loading_with_its_name() {
         let out = run(&["eval", "--model", &model, "--data", &data()]);
         let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
         assert!(!out.status.success(), "{what}: eval succeeded");
-        assert!(stderr.starts_with("error: ") && stderr.contains("latent_bank.safetensors") && !stderr.contains("panicked"), "{what}: {stderr}");
+        assert!(
+            stderr.starts_with("error: ")
+                && stderr.contains("latent_bank.safetensors")
+                && !stderr.contains("panicked"),
+            "{what}: {stderr}"
+        );
         stderr
     };
     let good = std::fs::read(&bank).unwrap();
@@ -117,8 +158,14 @@ fn a_missing_or_damaged_latent_bank_stops_loading_with_its_name() {
     let config_path = Path::new(&model).join("config.json");
     let config = std::fs::read_to_string(&config_path).unwrap();
     std::fs::write(&bank, &good).unwrap();
-    let entries = serde_json::from_str::<Json>(&config).unwrap()["latent_bank"]["entries"].as_u64().unwrap();
-    std::fs::write(&config_path, config.replace(&format!("\"entries\": {entries}"), &format!("\"entries\": {}", entries + 1))).unwrap();
+    let entries =
+        serde_json::from_str::<Json>(&config).unwrap()["latent_bank"]["entries"].as_u64().unwrap();
+    std::fs::write(
+        &config_path,
+        config
+            .replace(&format!("\"entries\": {entries}"), &format!("\"entries\": {}", entries + 1)),
+    )
+    .unwrap();
     assert!(fail("wrong entries").contains("tensor mean: expected shape"));
 }
 
@@ -138,15 +185,35 @@ fn box_args() -> Vec<String> {
     let pose = grasp_pose_gen::geometry::RigidTransform::from_axis_angle(r, t);
     let mut corners = vec![];
     for k in 0..8 {
-        let c = [if k & 1 == 0 { -0.05 } else { 0.05 }, if k & 2 == 0 { -0.1 } else { 0.1 }, if k & 4 == 0 { -0.03 } else { 0.03 }];
+        let c = [
+            if k & 1 == 0 { -0.05 } else { 0.05 },
+            if k & 2 == 0 { -0.1 } else { 0.1 },
+            if k & 4 == 0 { -0.03 } else { 0.03 },
+        ];
         corners.extend(pose.apply(c));
     }
     let join = |v: &[f32]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",");
-    vec!["--obj-trans".into(), join(&t), "--obj-rot".into(), join(&r), "--corners".into(), join(&corners)]
+    vec![
+        "--obj-trans".into(),
+        join(&t),
+        "--obj-rot".into(),
+        join(&r),
+        "--corners".into(),
+        join(&corners),
+    ]
 }
 
 fn generate(model: &str, seed: &str) -> Json {
-    let mut args: Vec<String> = vec!["generate".into(), "--model".into(), model.into(), "-n".into(), "4".into(), "--seed".into(), seed.into(), "--json".into()];
+    let mut args: Vec<String> = vec![
+        "generate".into(),
+        "--model".into(),
+        model.into(),
+        "-n".into(),
+        "4".into(),
+        "--seed".into(),
+        seed.into(),
+        "--json".into(),
+    ];
     args.extend(box_args());
     let refs: Vec<&str> = args.iter().map(String::as_str).collect();
     serde_json::from_str(&ok(&refs)).expect("generate --json prints JSON")
@@ -163,7 +230,8 @@ fn generate_gives_k_grasps_near_the_object_and_repeats_exactly() {
         assert_eq!(h["joints"].as_array().unwrap().len(), 21);
         assert_eq!(h["mano_pose"].as_array().unwrap().len(), 48);
         // the wrist is within reach of the object: a hand length or so from its centre
-        let w: Vec<f64> = h["joints"][0].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let w: Vec<f64> =
+            h["joints"][0].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
         let d = ((w[0] - 0.05).powi(2) + (w[1] + 0.02).powi(2) + (w[2] + 0.5).powi(2)).sqrt();
         assert!(d < 0.4, "wrist {d:.2} m from the object");
     }
@@ -174,7 +242,10 @@ fn generate_gives_k_grasps_near_the_object_and_repeats_exactly() {
 #[test]
 fn the_dissertation_frame_trains_too() {
     let model = train("camera", "5", &["--frame", "camera", "--split", "frames"]);
-    let config: Json = serde_json::from_str(&std::fs::read_to_string(Path::new(&model).join("config.json")).unwrap()).unwrap();
+    let config: Json = serde_json::from_str(
+        &std::fs::read_to_string(Path::new(&model).join("config.json")).unwrap(),
+    )
+    .unwrap();
     assert_eq!(config["features"]["frame"], "camera");
     assert_eq!(config["provenance"]["split"]["kind"], "frames");
     assert!(num(&eval_json(&model, &["--split", "all"]), "mpjpe_mm_best_of_k").is_finite());
@@ -185,9 +256,25 @@ fn bad_arguments_and_files_are_clear_errors() {
     let data = data();
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (vec!["eval", "--model", "/nonexistent/model", "--data", &data], "/nonexistent/model"),
-        (vec!["train", "--data", "/nonexistent.safetensors", "--out", "/tmp/x"], "/nonexistent.safetensors"),
+        (
+            vec!["train", "--data", "/nonexistent.safetensors", "--out", "/tmp/x"],
+            "/nonexistent.safetensors",
+        ),
         (vec!["train", "--data", &data, "--out", "/tmp/x", "--arch", "cvae_99"], "cvae_99"),
-        (vec!["generate", "--model", "/nonexistent/model", "--obj-trans", "0,0", "--obj-rot", "0,0,0", "--corners", "0"], "obj-trans"),
+        (
+            vec![
+                "generate",
+                "--model",
+                "/nonexistent/model",
+                "--obj-trans",
+                "0,0",
+                "--obj-rot",
+                "0,0,0",
+                "--corners",
+                "0",
+            ],
+            "obj-trans",
+        ),
         (vec!["bench", "--threads", "0"], "--threads"),
         (vec!["bench", "--batches", "16,0"], "--batches"),
         (vec!["bench", "--model", "/nonexistent/model"], "/nonexistent/model"),
@@ -233,9 +320,14 @@ fn bench_measures_the_batches_and_threads_asked_for_and_trains_with_both_engines
 
 #[test]
 fn bench_decodes_with_the_shipped_model() {
-    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default").display().to_string();
+    let shipped =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default").display().to_string();
     let j = bench_json(&["--no-training", "--batches", "1", "--model", &shipped]);
     assert_eq!(j["model"], "cvae_02_3");
     assert_eq!(decode_cases(&j), [(1, 1)]);
-    assert_eq!(j["training"].as_array().map(Vec::len), Some(0), "--no-training measures no training");
+    assert_eq!(
+        j["training"].as_array().map(Vec::len),
+        Some(0),
+        "--no-training measures no training"
+    );
 }

@@ -7,13 +7,18 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use grasp_pose_gen::model::arch::ArchSpec;
-use grasp_pose_gen::model::weights::{expected_shapes, save_safetensors, HostTensor};
 use grasp_pose_gen::model::latent_bank::LatentBank;
+use grasp_pose_gen::model::weights::{expected_shapes, save_safetensors, HostTensor};
 use grasp_pose_gen::model_dir::synthetic::{save_synthetic_model, synthetic_bundle};
 
 fn node_command(domain: u16, args: &[&str]) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_grasp_pose_gen"));
-    c.arg("node").arg("--ros-args").args(args).env("ROS_DOMAIN_ID", domain.to_string()).env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST").env_remove("RUST_LOG");
+    c.arg("node")
+        .arg("--ros-args")
+        .args(args)
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        .env_remove("RUST_LOG");
     c
 }
 
@@ -122,7 +127,9 @@ fn start_serving(domain: u16, model: &Path) -> (Child, std::thread::JoinHandle<S
     let mut seen = String::new();
     loop {
         let mut line = String::new();
-        if stderr.read_line(&mut line).unwrap_or(0) == 0 || start.elapsed() > Duration::from_secs(20) {
+        if stderr.read_line(&mut line).unwrap_or(0) == 0
+            || start.elapsed() > Duration::from_secs(20)
+        {
             let _ = child.kill();
             panic!("the node did not start: {seen}");
         }
@@ -144,7 +151,11 @@ fn stops_cleanly_on(signal: &str, domain: u16) {
     save_synthetic_model(&dir, 1).unwrap();
     let (mut child, log) = start_serving(domain, &dir);
     std::thread::sleep(Duration::from_millis(300));
-    let sent = Command::new("kill").arg(format!("-{signal}")).arg(child.id().to_string()).status().unwrap();
+    let sent = Command::new("kill")
+        .arg(format!("-{signal}"))
+        .arg(child.id().to_string())
+        .status()
+        .unwrap();
     assert!(sent.success());
     let start = Instant::now();
     let status = loop {

@@ -19,7 +19,8 @@ const ANSWER_TIMEOUT: Duration = Duration::from_secs(5);
 
 #[test]
 fn a_pair_is_answered_with_every_sample_and_its_markers() {
-    let node = start_node(150, &["-p", "num_samples:=4", "-p", "mano_betas:=[1,2,3,4,5,6,7,8,9,10]"]);
+    let node =
+        start_node(150, &["-p", "num_samples:=4", "-p", "mano_betas:=[1,2,3,4,5,6,7,8,9,10]"]);
     let client = test_client(150);
     warm_up(&client);
     let t = Time::new(FIRST_STAMP, 123_456_789);
@@ -41,13 +42,28 @@ fn a_pair_is_answered_with_every_sample_and_its_markers() {
 
 /// What the node must answer for `t`, computed here without DDS.
 fn expected(seed: u64, num_samples: usize, oversample: usize, t: Time) -> HandGraspArray {
-    let params = grasp_pose_gen::ros::params::NodeParams { model_path: model_dir(), seed, num_samples, oversample, ..Default::default() };
+    let params = grasp_pose_gen::ros::params::NodeParams {
+        model_path: model_dir(),
+        seed,
+        num_samples,
+        oversample,
+        ..Default::default()
+    };
     let model = load_model(&params).unwrap();
     let (pose, object) = (good_pose(t), good_box(t));
     let condition = build_condition(&pose, &object, InputConvention::OpenGl, 0.5).unwrap();
     let settings = answer_settings(&params, &model).unwrap();
     let req = Request::pair(pose.header, &object, condition);
-    pair_answer(&answer_objects(&model, &settings, &req, &Placement::input_frame(&req.header), &mut Scratch::default()).unwrap())
+    pair_answer(
+        &answer_objects(
+            &model,
+            &settings,
+            &req,
+            &Placement::input_frame(&req.header),
+            &mut Scratch::default(),
+        )
+        .unwrap(),
+    )
 }
 
 #[test]
@@ -66,7 +82,12 @@ fn the_answer_depends_on_seed_and_input_alone() {
     warm_up(&client);
     for k in 0..20 {
         let other = stamp(FIRST_STAMP + k);
-        client.send(&pose_at([0.1, 0.0, -0.6], [1.0, 0.0, 0.0], other, "camera"), &box_at([0.1, 0.0, -0.6], other, "camera")).unwrap();
+        client
+            .send(
+                &pose_at([0.1, 0.0, -0.6], [1.0, 0.0, 0.0], other, "camera"),
+                &box_at([0.1, 0.0, -0.6], other, "camera"),
+            )
+            .unwrap();
     }
     client.send(&good_pose(t), &good_box(t)).unwrap();
     let second = client.wait_for(t, ANSWER_TIMEOUT).expect("an answer");
@@ -93,7 +114,11 @@ fn with_oversampling_the_answer_is_representatives_of_more_draws() {
 }
 
 /// Sends `bad`, then a good pair; the good one must be answered and the bad one not.
-fn rejects_and_keeps_answering(domain: u16, extra: &[&str], bad: impl FnOnce(&TestClient, Time)) -> grasp_pose_gen::ros::stats::Counters {
+fn rejects_and_keeps_answering(
+    domain: u16,
+    extra: &[&str],
+    bad: impl FnOnce(&TestClient, Time),
+) -> grasp_pose_gen::ros::stats::Counters {
     let node = start_node(domain, extra);
     let client = test_client(domain);
     warm_up(&client);
@@ -102,7 +127,11 @@ fn rejects_and_keeps_answering(domain: u16, extra: &[&str], bad: impl FnOnce(&Te
     let t_good = stamp(FIRST_STAMP + 10);
     client.send(&good_pose(t_good), &good_box(t_good)).unwrap();
     let answers = client.collect_hands(Duration::from_millis(500), ANSWER_TIMEOUT);
-    assert!(answers.iter().any(|a| a.header.stamp == t_good), "the good pair after the bad input got no answer: {:?}", answers.iter().map(|a| a.header.stamp).collect::<Vec<_>>());
+    assert!(
+        answers.iter().any(|a| a.header.stamp == t_good),
+        "the good pair after the bad input got no answer: {:?}",
+        answers.iter().map(|a| a.header.stamp).collect::<Vec<_>>()
+    );
     assert!(answers.iter().all(|a| a.header.stamp != t_bad), "the bad input was answered");
     node.stop()
 }
@@ -150,7 +179,13 @@ fn non_unit_quaternions_are_normalised_and_answered() {
     client.send(&p, &good_box(t)).unwrap();
     let a = client.wait_for(t, ANSWER_TIMEOUT).expect("a normalised quaternion is answered");
     let want = expected(0, 2, DEFAULT_OVERSAMPLE, t);
-    let worst = a.grasps.iter().zip(&want.grasps).flat_map(|(x, y)| x.joints.iter().zip(&y.joints)).map(|(p, q)| (p.x - q.x).abs().max((p.y - q.y).abs()).max((p.z - q.z).abs())).fold(0.0, f64::max);
+    let worst = a
+        .grasps
+        .iter()
+        .zip(&want.grasps)
+        .flat_map(|(x, y)| x.joints.iter().zip(&y.joints))
+        .map(|(p, q)| (p.x - q.x).abs().max((p.y - q.y).abs()).max((p.z - q.z).abs()))
+        .fold(0.0, f64::max);
     assert!(worst < 1e-5, "answer differs from the unit quaternion's by {worst}");
     let c = node.stop();
     assert_eq!(c.normalised_quaternions, 1);
@@ -174,7 +209,9 @@ fn degenerate_boxes_are_rejected() {
 #[test]
 fn boxes_far_from_the_pose_are_rejected() {
     let c = rejects_and_keeps_answering(157, &["-p", "max_box_offset:=0.3"], |client, t| {
-        client.send(&good_pose(t), &box_at([CENTRE[0] + 0.5, CENTRE[1], CENTRE[2]], t, "camera")).unwrap();
+        client
+            .send(&good_pose(t), &box_at([CENTRE[0] + 0.5, CENTRE[1], CENTRE[2]], t, "camera"))
+            .unwrap();
     });
     assert_eq!(c.invalid_for(Reason::BoxTooFar), 1, "{c:?}");
 }
@@ -192,7 +229,8 @@ fn a_stamp_sent_again_is_answered_again_and_small_reordering_is_paired() {
     let node = start_node(159, &[]);
     let client = test_client(159);
     warm_up(&client);
-    let (t1, t0) = (stamp(FIRST_STAMP + 1), Time::from_nanos(stamp(FIRST_STAMP + 1).as_nanos() - 5_000_000));
+    let (t1, t0) =
+        (stamp(FIRST_STAMP + 1), Time::from_nanos(stamp(FIRST_STAMP + 1).as_nanos() - 5_000_000));
     client.send(&good_pose(t1), &good_box(t1)).unwrap();
     let first = client.wait_for(t1, ANSWER_TIMEOUT).expect("answered");
     client.send(&good_pose(t1), &good_box(t1)).unwrap(); // the same stamp again
@@ -213,17 +251,27 @@ fn a_looped_replay_is_answered_on_every_pass() {
     let node = start_node(167, &[]);
     let client = test_client(167);
     warm_up(&client);
-    let stamps: Vec<Time> = (0..10).map(|k| Time::from_nanos(stamp(FIRST_STAMP).as_nanos() + 250_000_000 * k)).collect();
+    let stamps: Vec<Time> = (0..10)
+        .map(|k| Time::from_nanos(stamp(FIRST_STAMP).as_nanos() + 250_000_000 * k))
+        .collect();
     let mut passes = Vec::new();
     for _ in 0..3 {
         let mut answers = Vec::new();
         for &t in &stamps {
             client.send(&good_pose(t), &good_box(t)).unwrap();
-            answers.push(client.wait_for(t, ANSWER_TIMEOUT).unwrap_or_else(|| panic!("pass {}: no answer for {t}", passes.len() + 1)).grasps);
+            answers.push(
+                client
+                    .wait_for(t, ANSWER_TIMEOUT)
+                    .unwrap_or_else(|| panic!("pass {}: no answer for {t}", passes.len() + 1))
+                    .grasps,
+            );
         }
         passes.push(answers);
     }
-    assert!(passes[1] == passes[0] && passes[2] == passes[0], "every pass gets the first pass's grasps");
+    assert!(
+        passes[1] == passes[0] && passes[2] == passes[0],
+        "every pass gets the first pass's grasps"
+    );
     let c = node.stop();
     assert_eq!(c.time_jumps, 2, "{c:?}");
     assert_eq!((c.invalid_total(), c.dropped_total()), (0, 0), "{c:?}");
@@ -231,7 +279,9 @@ fn a_looped_replay_is_answered_on_every_pass() {
 
 #[test]
 fn a_jump_back_in_time_clears_the_waiting_messages() {
-    restart_after_a_waiting_late_pose(168, |client, restart| client.send(&good_pose(restart), &good_box(restart)).unwrap());
+    restart_after_a_waiting_late_pose(168, |client, restart| {
+        client.send(&good_pose(restart), &good_box(restart)).unwrap()
+    });
 }
 
 #[test]
@@ -255,7 +305,10 @@ fn restart_after_a_waiting_late_pose(domain: u16, send_restart: impl Fn(&TestCli
     std::thread::sleep(Duration::from_millis(200));
     let restart = stamp(FIRST_STAMP);
     send_restart(&client, restart);
-    assert!(client.wait_for(restart, ANSWER_TIMEOUT).is_some(), "pairing goes on from the new stamps");
+    assert!(
+        client.wait_for(restart, ANSWER_TIMEOUT).is_some(),
+        "pairing goes on from the new stamps"
+    );
     let c = node.stop();
     assert_eq!((c.time_jumps, c.dropped_for(DropReason::TimeJump)), (1, 1), "{c:?}");
 }
@@ -295,7 +348,19 @@ fn unpaired_messages_time_out_and_are_counted() {
 
 #[test]
 fn bursts_beyond_the_queues_are_counted_and_the_node_recovers() {
-    let node = start_node(162, &["-p", "queue_size:=3", "-p", "num_samples:=64", "-p", "qos_depth:=1000", "-p", "sync_timeout:=0.5"]);
+    let node = start_node(
+        162,
+        &[
+            "-p",
+            "queue_size:=3",
+            "-p",
+            "num_samples:=64",
+            "-p",
+            "qos_depth:=1000",
+            "-p",
+            "sync_timeout:=0.5",
+        ],
+    );
     let client = test_client(162);
     warm_up(&client);
     // poses alone overflow the pairing queue
@@ -323,8 +388,18 @@ fn bursts_beyond_the_queues_are_counted_and_the_node_recovers() {
 
 #[test]
 fn namespace_and_remaps_move_the_topics() {
-    let node = start_node(163, &["-r", "__ns:=/robot", "-r", "__node:=gen", "-r", "object/pose:=/camera/object_pose"]);
-    let client = client_on(163, &ClientTopics { pose: "/camera/object_pose".into(), ..ClientTopics::in_namespace("/robot") }, reliable(100));
+    let node = start_node(
+        163,
+        &["-r", "__ns:=/robot", "-r", "__node:=gen", "-r", "object/pose:=/camera/object_pose"],
+    );
+    let client = client_on(
+        163,
+        &ClientTopics {
+            pose: "/camera/object_pose".into(),
+            ..ClientTopics::in_namespace("/robot")
+        },
+        reliable(100),
+    );
     warm_up(&client);
     assert_eq!(node.setup.node_fqn(), "/robot/gen");
     node.stop();
@@ -351,13 +426,17 @@ fn markers_are_drawn_at_most_at_their_rate_of_stamp_time_while_every_pair_is_ans
     let client = test_client(165);
     warm_up(&client);
     while let Ok(Some(_)) = markers_of(&client).take() {} // the probes' markers
-    // 20 pairs 20 ms apart in stamp time, sent as fast as they go
+                                                          // 20 pairs 20 ms apart in stamp time, sent as fast as they go
     let stamps: Vec<Time> = (0..20).map(|i| Time::new(FIRST_STAMP, i * 20_000_000)).collect();
     for &t in &stamps {
         client.send(&good_pose(t), &good_box(t)).unwrap();
     }
     let hands = client.collect_hands(Duration::from_millis(500), ANSWER_TIMEOUT);
-    assert_eq!(hands.iter().map(|h| h.header.stamp).collect::<Vec<_>>(), stamps, "every pair is answered");
+    assert_eq!(
+        hands.iter().map(|h| h.header.stamp).collect::<Vec<_>>(),
+        stamps,
+        "every pair is answered"
+    );
     let mut drawn = Vec::new();
     let start = std::time::Instant::now();
     while start.elapsed() < Duration::from_millis(500) {
@@ -375,7 +454,14 @@ fn markers_are_drawn_at_most_at_their_rate_of_stamp_time_while_every_pair_is_ans
 #[test]
 fn markers_are_drawn_only_while_someone_reads_them() {
     let node = start_node(170, &["-p", "num_samples:=2", "-p", "markers_max_rate:=0.0"]); // every answer
-    let blind = NodeClient::new(170, &ClientTopics::in_namespace("/"), reliable(1000), reliable(1000), false).expect("the test client starts");
+    let blind = NodeClient::new(
+        170,
+        &ClientTopics::in_namespace("/"),
+        reliable(1000),
+        reliable(1000),
+        false,
+    )
+    .expect("the test client starts");
     warm_up(&blind);
     let stamps: Vec<Time> = (0..5).map(|i| Time::new(FIRST_STAMP, i * 1_000_000)).collect();
     for &t in &stamps {
@@ -386,7 +472,10 @@ fn markers_are_drawn_only_while_someone_reads_them() {
     warm_up(&watcher);
     let t = Time::new(FIRST_STAMP + 1, 0);
     watcher.send(&good_pose(t), &good_box(t)).unwrap();
-    assert!(watcher.wait_for_markers(t, ANSWER_TIMEOUT).is_some(), "markers once someone reads them");
+    assert!(
+        watcher.wait_for_markers(t, ANSWER_TIMEOUT).is_some(),
+        "markers once someone reads them"
+    );
     let c = node.stop();
     // unread: the 5 pairs and at least the blind client's answered probe
     let unread = stamps.len() as u64 + 1;
@@ -406,7 +495,9 @@ fn a_slow_reliable_subscriber_gets_its_depth_and_does_not_hold_up_the_others() {
     warm_up(&fast);
     warm_up(&slow);
     while slow.hands.take().ok().flatten().is_some() {} // the probes' answers
-    let stamps: Vec<Time> = (0..200).map(|k| Time::from_nanos(stamp(FIRST_STAMP).as_nanos() + 10_000_000 * k)).collect();
+    let stamps: Vec<Time> = (0..200)
+        .map(|k| Time::from_nanos(stamp(FIRST_STAMP).as_nanos() + 10_000_000 * k))
+        .collect();
     for &t in &stamps {
         client_send_and_wait(&fast, t);
     }
@@ -421,8 +512,16 @@ fn a_slow_reliable_subscriber_gets_its_depth_and_does_not_hold_up_the_others() {
     }
     // the newest answers, in order, at least as many as its depth (a RustDDS reader keeps some
     // more than its KeepLast depth until they are taken; an rclpy one keeps exactly that many)
-    assert!(late.len() >= SLOW_DEPTH, "the slow reader holds {} answers, fewer than its depth {SLOW_DEPTH}", late.len());
-    assert_eq!(late, stamps[stamps.len() - late.len()..], "the slow reader holds the newest answers, in order");
+    assert!(
+        late.len() >= SLOW_DEPTH,
+        "the slow reader holds {} answers, fewer than its depth {SLOW_DEPTH}",
+        late.len()
+    );
+    assert_eq!(
+        late,
+        stamps[stamps.len() - late.len()..],
+        "the slow reader holds the newest answers, in order"
+    );
     let c = node.stop();
     assert_eq!((c.invalid_total(), c.dropped_total()), (0, 0), "{c:?}");
 }
@@ -430,5 +529,8 @@ fn a_slow_reliable_subscriber_gets_its_depth_and_does_not_hold_up_the_others() {
 /// Sends one pair and waits for its answer: the fast reader keeps up with every one.
 fn client_send_and_wait(client: &TestClient, t: Time) {
     client.send(&good_pose(t), &good_box(t)).unwrap();
-    assert!(client.wait_for(t, ANSWER_TIMEOUT).is_some(), "the fast reader got no answer for {t:?} while the slow one read nothing");
+    assert!(
+        client.wait_for(t, ANSWER_TIMEOUT).is_some(),
+        "the fast reader got no answer for {t:?} while the slow one read nothing"
+    );
 }

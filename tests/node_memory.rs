@@ -13,9 +13,12 @@ use std::process::Command;
 
 /// The figure `bench-node` prints after `label` (e.g. "growth start->end "), as a number.
 fn figure_after(output: &str, label: &str) -> f64 {
-    let at = output.find(label).unwrap_or_else(|| panic!("no `{label}` in the benchmark's output:\n{output}"));
+    let at = output
+        .find(label)
+        .unwrap_or_else(|| panic!("no `{label}` in the benchmark's output:\n{output}"));
     let rest = &output[at + label.len()..];
-    let number: String = rest.chars().take_while(|c| c.is_ascii_digit() || matches!(c, '.' | '+' | '-')).collect();
+    let number: String =
+        rest.chars().take_while(|c| c.is_ascii_digit() || matches!(c, '.' | '+' | '-')).collect();
     number.parse().unwrap_or_else(|_| panic!("`{label}` is not followed by a number in:\n{output}"))
 }
 
@@ -27,7 +30,8 @@ fn mixed_reliable_and_best_effort_subscribers_do_not_grow_the_node() {
         .args(["--memory-rate", "200", "--memory-seconds", "40", "--domain", "205"])
         .output()
         .expect("bench-node runs");
-    let text = String::from_utf8_lossy(&output.stdout).to_string() + &String::from_utf8_lossy(&output.stderr);
+    let text = String::from_utf8_lossy(&output.stdout).to_string()
+        + &String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "bench-node failed:\n{text}");
     let growth = figure_after(&text, "growth start->end ");
     let last_half = figure_after(&text, "20 s->end ");
@@ -36,12 +40,18 @@ fn mixed_reliable_and_best_effort_subscribers_do_not_grow_the_node() {
     // for the best-effort reader; the heap settles over the first few clean-ups. Without the cap
     // it grows for as long as the run lasts (above). Measured with the cap: the second half
     // -0.1 to +1.9 MB on a quiet machine, +11 MB beside a busy loop, +25 MB once in CI.
-    assert!(growth <= 120.0, "the node grew by {growth} MB in 40 s with mixed subscribers:\n{text}");
+    assert!(
+        growth <= 120.0,
+        "the node grew by {growth} MB in 40 s with mixed subscribers:\n{text}"
+    );
     assert!(last_half <= 50.0, "the node grew by {last_half} MB over the last 20 s:\n{text}");
     let (sent, answered) = (figure_after(&text, "  sent "), figure_after(&text, " answered "));
     // the reliable reader keeps up at this rate, so it receives every answer the node sends; a
     // pair the node itself never answered (a starved machine) is not the writers' loss
-    assert!(answered >= 0.99 * sent, "the reliable reader got {answered} answers of {sent} pairs:\n{text}");
+    assert!(
+        answered >= 0.99 * sent,
+        "the reliable reader got {answered} answers of {sent} pairs:\n{text}"
+    );
     // and the node says what the best-effort reader costs, once per output topic it reads
     for topic in ["/grasp/hands", "/grasp/markers"] {
         let line = format!("{topic}: reliable and best-effort subscribers at once");

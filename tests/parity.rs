@@ -8,18 +8,19 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use grasp_pose_gen::model::kernels::Scratch;
-use grasp_pose_gen::model_dir::import::read_checkpoint;
 use grasp_pose_gen::model::weights::{load_safetensors, HostTensor, NamedTensors};
 use grasp_pose_gen::model::{decoder_kernel, encoder_kernel};
+use grasp_pose_gen::model_dir::import::read_checkpoint;
 
 const TOLERANCE: f32 = 1e-4;
 
 /// (checkpoint, architecture, latent) as the brief describes them.
-const CHECKPOINTS: [(&str, &str, usize); 2] = [("cvae_02_weights_2", "cvae_02", 64), ("cvae_01_weights", "cvae_01", 32)];
-
+const CHECKPOINTS: [(&str, &str, usize); 2] =
+    [("cvae_02_weights_2", "cvae_02", 64), ("cvae_01_weights", "cvae_01", 32)];
 
 fn reference(fixtures: &Path, name: &str) -> NamedTensors {
-    load_safetensors(&fixtures.join(format!("{name}.reference.safetensors"))).expect("reference tensors load")
+    load_safetensors(&fixtures.join(format!("{name}.reference.safetensors")))
+        .expect("reference tensors load")
 }
 
 fn tensor<'a>(t: &'a NamedTensors, name: &str) -> &'a HostTensor {
@@ -29,7 +30,11 @@ fn tensor<'a>(t: &'a NamedTensors, name: &str) -> &'a HostTensor {
 /// Row-wise concatenation of two matrices.
 fn hstack(a: &HostTensor, b: &HostTensor) -> Vec<f32> {
     let (ca, cb) = (a.shape[1], b.shape[1]);
-    a.data.chunks_exact(ca).zip(b.data.chunks_exact(cb)).flat_map(|(x, y)| x.iter().chain(y).copied()).collect()
+    a.data
+        .chunks_exact(ca)
+        .zip(b.data.chunks_exact(cb))
+        .flat_map(|(x, y)| x.iter().chain(y).copied())
+        .collect()
 }
 
 fn assert_close(got: &[f32], want: &HostTensor, what: &str) {
@@ -40,10 +45,18 @@ fn assert_close(got: &[f32], want: &HostTensor, what: &str) {
 
 #[test]
 fn the_kernel_reproduces_pytorch_on_both_checkpoints() {
-    let Some(fixtures) = shared_fixtures::dissertation_checkpoints("the_kernel_reproduces_pytorch_on_both_checkpoints") else { return };
+    let Some(fixtures) = shared_fixtures::dissertation_checkpoints(
+        "the_kernel_reproduces_pytorch_on_both_checkpoints",
+    ) else {
+        return;
+    };
     for (name, arch_name, latent) in CHECKPOINTS {
         let checkpoint = read_checkpoint(&fixtures.join(format!("{name}.pth")), None).unwrap();
-        assert_eq!((checkpoint.arch.name.as_str(), checkpoint.arch.latent_dim), (arch_name, latent), "{name}: inferred arch");
+        assert_eq!(
+            (checkpoint.arch.name.as_str(), checkpoint.arch.latent_dim),
+            (arch_name, latent),
+            "{name}: inferred arch"
+        );
         let r = reference(&fixtures, name);
         let (z, c, x) = (tensor(&r, "z"), tensor(&r, "c"), tensor(&r, "x"));
         let rows = z.shape[0];
@@ -84,13 +97,25 @@ fn run_ok(args: &[&std::ffi::OsStr]) -> String {
 
 fn decode_with(fixtures: &Path, model: &Path, name: &str, output: &Path) -> HostTensor {
     let input = fixtures.join(format!("{name}.reference.safetensors"));
-    run_ok(&["decode".as_ref(), "--model".as_ref(), model.as_os_str(), "--input".as_ref(), input.as_os_str(), "--output".as_ref(), output.as_os_str()]);
+    run_ok(&[
+        "decode".as_ref(),
+        "--model".as_ref(),
+        model.as_os_str(),
+        "--input".as_ref(),
+        input.as_os_str(),
+        "--output".as_ref(),
+        output.as_os_str(),
+    ]);
     load_safetensors(output).unwrap().remove("decoded").expect("decode writes `decoded`")
 }
 
 #[test]
 fn the_decode_command_reproduces_pytorch_from_the_pth_and_from_an_import() {
-    let Some(fixtures) = shared_fixtures::dissertation_checkpoints("the_decode_command_reproduces_pytorch_from_the_pth_and_from_an_import") else { return };
+    let Some(fixtures) = shared_fixtures::dissertation_checkpoints(
+        "the_decode_command_reproduces_pytorch_from_the_pth_and_from_an_import",
+    ) else {
+        return;
+    };
     for (name, arch_name, _) in CHECKPOINTS {
         let dir = scratch_dir(name);
         let pth = fixtures.join(format!("{name}.pth"));
@@ -101,7 +126,13 @@ fn the_decode_command_reproduces_pytorch_from_the_pth_and_from_an_import() {
         assert_close(&from_pth.data, &want, &format!("{name}: decode --model .pth"));
 
         let model_dir = dir.join("model");
-        let printed = run_ok(&["import-pth".as_ref(), "--pth".as_ref(), pth.as_os_str(), "--out".as_ref(), model_dir.as_os_str()]);
+        let printed = run_ok(&[
+            "import-pth".as_ref(),
+            "--pth".as_ref(),
+            pth.as_os_str(),
+            "--out".as_ref(),
+            model_dir.as_os_str(),
+        ]);
         assert!(printed.contains(arch_name), "import-pth printed {printed:?}");
         let from_dir = decode_with(&fixtures, &model_dir, name, &dir.join("from_dir.safetensors"));
         assert_close(&from_dir.data, &want, &format!("{name}: decode --model DIR"));

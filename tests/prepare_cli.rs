@@ -21,7 +21,11 @@ fn pickles() -> PathBuf {
 }
 
 fn prepare(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_grasp_pose_gen")).arg("prepare").args(args).output().expect("the binary runs")
+    Command::new(env!("CARGO_BIN_EXE_grasp_pose_gen"))
+        .arg("prepare")
+        .args(args)
+        .output()
+        .expect("the binary runs")
 }
 
 fn text(bytes: &[u8]) -> String {
@@ -33,7 +37,8 @@ struct Scratch(PathBuf);
 
 impl Scratch {
     fn new(name: &str) -> Scratch {
-        let dir = std::env::temp_dir().join(format!("gpg-prepare-cli-{}-{name}", std::process::id()));
+        let dir =
+            std::env::temp_dir().join(format!("gpg-prepare-cli-{}-{name}", std::process::id()));
         std::fs::remove_dir_all(&dir).ok();
         std::fs::create_dir_all(&dir).unwrap();
         Scratch(dir)
@@ -81,7 +86,8 @@ fn row(field: &[f32], i: usize, width: usize) -> &[f32] {
 }
 
 /// What to do when the synthetic fixture changed and its expectations did not.
-const STALE: &str = "if tests/fixtures/ho3d_mini was regenerated, rewrite its expectations: python \
+const STALE: &str =
+    "if tests/fixtures/ho3d_mini was regenerated, rewrite its expectations: python \
     tests/fixtures/pickles/make_pickle_fixtures.py --out tests/fixtures/pickles \
     --ho3d-mini tests/fixtures/ho3d_mini";
 
@@ -107,8 +113,11 @@ fn assert_row_is(set: &PreparedSet, i: usize, want: &Json, hint: &str) {
 /// Every row equals what the crate's own reader reads from the frame's pickle.
 fn assert_rows_match_reader(set: &PreparedSet, root: &Path) {
     for (i, f) in set.frames.iter().enumerate() {
-        let entry = ho3d::ListEntry { sequence: f.sequence.clone(), frame: f.frame.clone(), line: i + 1 };
-        let Ok(FrameContent::Annotated(frame)) = ho3d::read_frame(root, &entry) else { panic!("{entry} is not readable") };
+        let entry =
+            ho3d::ListEntry { sequence: f.sequence.clone(), frame: f.frame.clone(), line: i + 1 };
+        let Ok(FrameContent::Annotated(frame)) = ho3d::read_frame(root, &entry) else {
+            panic!("{entry} is not readable")
+        };
         let single = ho3d::into_prepared(vec![frame]);
         assert_eq!(set.hand_vector(i), single.hand_vector(0), "{entry}");
         assert_eq!(set.condition_vector(i), single.condition_vector(0), "{entry}");
@@ -117,7 +126,13 @@ fn assert_rows_match_reader(set: &PreparedSet, root: &Path) {
 }
 
 fn listed(list: &Path) -> Vec<String> {
-    std::fs::read_to_string(list).unwrap().lines().map(str::trim).filter(|l| !l.is_empty()).map(String::from).collect()
+    std::fs::read_to_string(list)
+        .unwrap()
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .map(String::from)
+        .collect()
 }
 
 #[test]
@@ -136,15 +151,23 @@ fn ho3d_mini_is_prepared_value_for_value() {
     assert!(stdout.contains("frames skipped:  0\n") && stdout.contains(" frames/s)"), "{stdout}");
     let names = listed(&root.join("train.txt"));
     let in_mc1 = names.iter().filter(|n| n.starts_with("MC1/")).count();
-    assert!(stdout.contains("frames per sequence:\n") && stdout.contains(&format!("  {in_mc1:>6}  MC1\n")), "{stdout}");
-    assert!(stdout.contains("frames per object:\n") && stdout.contains("  003_cracker_box\n"), "{stdout}");
+    assert!(
+        stdout.contains("frames per sequence:\n")
+            && stdout.contains(&format!("  {in_mc1:>6}  MC1\n")),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("frames per object:\n") && stdout.contains("  003_cracker_box\n"),
+        "{stdout}"
+    );
     let sha = file_sha256(&out).unwrap();
     assert!(stdout.contains(&format!("({n} frames, sha256 {sha})")), "{stdout}");
 
     assert_eq!(names.len(), n, "{STALE}");
     let set = PreparedSet::load(&out).unwrap();
     assert_eq!(set.len(), n);
-    let rows: Vec<String> = set.frames.iter().map(|f| format!("{}/{}", f.sequence, f.frame)).collect();
+    let rows: Vec<String> =
+        set.frames.iter().map(|f| format!("{}/{}", f.sequence, f.frame)).collect();
     assert_eq!(rows, names, "rows follow the list order");
     let frames = want["frames"].as_array().unwrap();
     assert!(frames.len() >= 20, "the expectations cover a fair sample");
@@ -161,18 +184,38 @@ fn unannotated_frames_are_skipped_and_counted() {
     let root = repo().join("tests/fixtures/ho3d_mini");
     let out = scratch.path("all.safetensors");
     let all = root.join("all.txt");
-    let run = prepare(&["--ho3d", root.to_str().unwrap(), "--out", out.to_str().unwrap(), "--list", all.to_str().unwrap()]);
+    let run = prepare(&[
+        "--ho3d",
+        root.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--list",
+        all.to_str().unwrap(),
+    ]);
     let stdout = text(&run.stdout);
     assert!(run.status.success(), "{stdout}{}", text(&run.stderr));
     let want = json(&pickles().join("ho3d_mini_expected.json"));
-    let unannotated: Vec<&str> = want["unannotated"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
+    let unannotated: Vec<&str> =
+        want["unannotated"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
     let listed_all = listed(&all).len();
     let read = listed_all - unannotated.len();
-    assert!(stdout.contains(&format!("frames listed:   {listed_all}\nframes read:     {read}\n")), "{stdout}");
-    assert!(stdout.contains(&format!("  {:>6}  unannotated (needed fields are None)\n", unannotated.len())), "{stdout}");
+    assert!(
+        stdout.contains(&format!("frames listed:   {listed_all}\nframes read:     {read}\n")),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains(&format!(
+            "  {:>6}  unannotated (needed fields are None)\n",
+            unannotated.len()
+        )),
+        "{stdout}"
+    );
     let set = PreparedSet::load(&out).unwrap();
     assert_eq!(set.len(), read);
-    assert!(set.frames.iter().all(|f| !unannotated.contains(&format!("{}/{}", f.sequence, f.frame).as_str())));
+    assert!(set
+        .frames
+        .iter()
+        .all(|f| !unannotated.contains(&format!("{}/{}", f.sequence, f.frame).as_str())));
 }
 
 #[test]
@@ -235,7 +278,10 @@ fn a_malformed_list_line_is_named() {
     let scratch = Scratch::new("malformed");
     let root = scratch.ho3d(&[("MC1/0000", good())], "MC1/0000\nMC1 0001\n");
     let stderr = fails(&scratch, &["--ho3d", &root]);
-    assert!(stderr.contains(&format!("{root}/train.txt: line 2: \"MC1 0001\" is not SEQ/FRAME")), "{stderr}");
+    assert!(
+        stderr.contains(&format!("{root}/train.txt: line 2: \"MC1 0001\" is not SEQ/FRAME")),
+        "{stderr}"
+    );
 }
 
 #[test]
@@ -243,7 +289,11 @@ fn a_listed_frame_without_a_pickle_is_named() {
     let scratch = Scratch::new("no-pickle");
     let root = scratch.ho3d(&[("ABF10/0000", good())], "ABF10/0000\nABF10/0003\n");
     let stderr = fails(&scratch, &["--ho3d", &root]);
-    assert!(stderr.contains(&format!("ABF10/0003: no annotation file {root}/train/ABF10/meta/0003.pkl")), "{stderr}");
+    assert!(
+        stderr
+            .contains(&format!("ABF10/0003: no annotation file {root}/train/ABF10/meta/0003.pkl")),
+        "{stderr}"
+    );
     assert!(stderr.contains("--skip-bad"), "{stderr}");
 }
 
@@ -253,12 +303,21 @@ fn damaged_pickles_are_named_with_the_reason() {
     let cases: [(&str, Vec<u8>, &[&str]); 4] = [
         ("truncated", g[..g.len() - 40].to_vec(), &["truncated", "byte"]),
         ("not-a-pickle", b"PK\x03\x04 a zip, not a pickle".to_vec(), &["not a pickle"]),
-        ("wrong-shape", bad("wrong_shape"), &["handJoints3D", "shape (21, 3)", "found <f8 array of shape (20, 3)"]),
-        ("wrong-dtype", bad("wrong_dtype"), &["objTrans", "float32 or float64", "found <i4 array of shape (3,)"]),
+        (
+            "wrong-shape",
+            bad("wrong_shape"),
+            &["handJoints3D", "shape (21, 3)", "found <f8 array of shape (20, 3)"],
+        ),
+        (
+            "wrong-dtype",
+            bad("wrong_dtype"),
+            &["objTrans", "float32 or float64", "found <i4 array of shape (3,)"],
+        ),
     ];
     for (name, bytes, reasons) in cases {
         let scratch = Scratch::new(name);
-        let root = scratch.ho3d(&[("MC1/0000", good()), ("MC1/0001", bytes)], "MC1/0000\nMC1/0001\n");
+        let root =
+            scratch.ho3d(&[("MC1/0000", good()), ("MC1/0001", bytes)], "MC1/0000\nMC1/0001\n");
         let stderr = fails(&scratch, &["--ho3d", &root]);
         let file = format!("{root}/train/MC1/meta/0001.pkl");
         assert!(stderr.contains(&format!("MC1/0001: {file}: ")), "{name}: {stderr}");
@@ -283,11 +342,17 @@ fn skip_bad_goes_on_and_reports_why() {
     let run = prepare(&["--ho3d", &root, "--out", &out, "--skip-bad"]);
     let stdout = text(&run.stdout);
     assert!(run.status.success(), "{stdout}{}", text(&run.stderr));
-    assert!(stdout.contains("frames listed:   5\nframes read:     2\nframes skipped:  3\n"), "{stdout}");
+    assert!(
+        stdout.contains("frames listed:   5\nframes read:     2\nframes skipped:  3\n"),
+        "{stdout}"
+    );
     for reason in ["bad: wrong shape", "bad: no annotation file", "bad: not a readable pickle"] {
         assert!(stdout.contains(&format!("       1  {reason}\n")), "{reason}: {stdout}");
     }
-    assert!(stdout.contains(&format!("MC1/0003: no annotation file {root}/train/MC1/meta/0003.pkl")), "{stdout}");
+    assert!(
+        stdout.contains(&format!("MC1/0003: no annotation file {root}/train/MC1/meta/0003.pkl")),
+        "{stdout}"
+    );
     let set = PreparedSet::load(Path::new(&out)).unwrap();
     assert_eq!(set.frames.iter().map(|f| f.frame.as_str()).collect::<Vec<_>>(), ["0000", "0004"]);
     assert_rows_match_reader(&set, Path::new(&root));
@@ -296,5 +361,8 @@ fn skip_bad_goes_on_and_reports_why() {
     let scratch = Scratch::new("skip-bad-none");
     let root = scratch.ho3d(&[("MC1/0000", bad("wrong_dtype"))], "MC1/0000\n");
     let stderr = fails(&scratch, &["--ho3d", &root, "--skip-bad"]);
-    assert!(stderr.contains("none of the 1 listed frames has annotations (0 unannotated, 1 bad)"), "{stderr}");
+    assert!(
+        stderr.contains("none of the 1 listed frames has annotations (0 unannotated, 1 bad)"),
+        "{stderr}"
+    );
 }

@@ -23,7 +23,10 @@ fn plain_node(context: &Context, name: &str) -> Node {
 /// `~/generate_grasps` of the node `grasp_pose_gen` in the root namespace, resolved as the node
 /// resolves its topic names (ros2-client's `Name` knows no `~`).
 fn service_name() -> Name {
-    let fqn = parse_ros_args(&["--ros-args".to_string()]).unwrap().resolve_topic("~/generate_grasps").unwrap();
+    let fqn = parse_ros_args(&["--ros-args".to_string()])
+        .unwrap()
+        .resolve_topic("~/generate_grasps")
+        .unwrap();
     assert_eq!(fqn, "/grasp_pose_gen/generate_grasps");
     Name::parse(&fqn).unwrap()
 }
@@ -34,12 +37,24 @@ fn respond(req: &GenerateGraspsRequest) -> GenerateGraspsResponse {
         .detections
         .detections
         .iter()
-        .map(|d| HandGraspArray { header: req.detections.header.clone(), object_name: d.id.clone(), ..Default::default() })
+        .map(|d| HandGraspArray {
+            header: req.detections.header.clone(),
+            object_name: d.id.clone(),
+            ..Default::default()
+        })
         .collect();
     GenerateGraspsResponse {
         success: req.use_seed,
-        message: format!("{} samples, seed {}, in {:?}", req.num_samples, req.seed, req.target_frame),
-        grasps: DetectionGrasps { header: req.detections.header.clone(), model_id: "test".into(), objects, skipped: req.num_samples },
+        message: format!(
+            "{} samples, seed {}, in {:?}",
+            req.num_samples, req.seed, req.target_frame
+        ),
+        grasps: DetectionGrasps {
+            header: req.detections.header.clone(),
+            model_id: "test".into(),
+            objects,
+            skipped: req.num_samples,
+        },
     }
 }
 
@@ -120,7 +135,10 @@ impl TestClient {
             self.client.wait_for_service(&self.node).await;
             self.client.async_call_service(req).await
         };
-        tokio::time::timeout(CALL_TIMEOUT, call).await.expect("an answer in time").expect("a response")
+        tokio::time::timeout(CALL_TIMEOUT, call)
+            .await
+            .expect("an answer in time")
+            .expect("a response")
     }
 }
 
@@ -130,8 +148,14 @@ fn request(ids: &[&str], num_samples: u32, seed: u64) -> GenerateGraspsRequest {
         .iter()
         .map(|id| Detection3D {
             header: header.clone(),
-            results: vec![ObjectHypothesisWithPose { hypothesis: ObjectHypothesis { class_id: "mug".into(), score: 0.7 }, ..Default::default() }],
-            bbox: BoundingBox3D { center: Pose::default(), size: Vector3 { x: 0.08, y: 0.1, z: 0.08 } },
+            results: vec![ObjectHypothesisWithPose {
+                hypothesis: ObjectHypothesis { class_id: "mug".into(), score: 0.7 },
+                ..Default::default()
+            }],
+            bbox: BoundingBox3D {
+                center: Pose::default(),
+                size: Vector3 { x: 0.08, y: 0.1, z: 0.08 },
+            },
             id: id.to_string(),
         })
         .collect();
@@ -159,7 +183,10 @@ fn a_request_gets_its_response() {
     let resp = runtime().block_on(client.call(request(&["d0", "d1"], 16, u64::MAX - 3)));
     assert!(resp.success);
     assert_eq!(resp.message, format!("16 samples, seed {}, in \"base_link\"", u64::MAX - 3));
-    assert_eq!(resp.grasps.header, Header { stamp: Time::new(1000, 5), frame_id: "camera_optical".into() });
+    assert_eq!(
+        resp.grasps.header,
+        Header { stamp: Time::new(1000, 5), frame_id: "camera_optical".into() }
+    );
     let names: Vec<&str> = resp.grasps.objects.iter().map(|o| o.object_name.as_str()).collect();
     assert_eq!(names, ["d0", "d1"]);
     assert_eq!(resp.grasps.skipped, 16);
@@ -174,9 +201,16 @@ fn several_clients_at_once_each_get_their_own_response() {
     // one participant per client, as separate processes have: the spinners of several nodes of one
     // context compete for the participant's match events, and `wait_for_service` may miss its own
     let contexts: Vec<Context> = (0..3).map(|_| dds_context(191, true).unwrap()).collect();
-    let clients: Vec<TestClient> = contexts.iter().enumerate().map(|(k, c)| TestClient::new(c, &format!("client_{k}"))).collect();
+    let clients: Vec<TestClient> = contexts
+        .iter()
+        .enumerate()
+        .map(|(k, c)| TestClient::new(c, &format!("client_{k}")))
+        .collect();
     let responses = runtime().block_on(futures::future::join_all(
-        clients.iter().enumerate().map(|(k, c)| c.call(request(&[&format!("object_{k}")], k as u32, k as u64))),
+        clients
+            .iter()
+            .enumerate()
+            .map(|(k, c)| c.call(request(&[&format!("object_{k}")], k as u32, k as u64))),
     ));
     for (k, resp) in responses.iter().enumerate() {
         assert_eq!(resp.grasps.objects[0].object_name, format!("object_{k}"));

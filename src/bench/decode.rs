@@ -40,7 +40,8 @@ pub fn bench_model(model: Option<&Path>) -> Result<(ArchSpec, FastMlp), MeasureE
         Some(path) => load_any(path)?,
         None => {
             let arch = ArchSpec::named(DEFAULT_ARCH, 64).expect("the default architecture exists");
-            let weights = crate::model::cvae::initial_weights(&arch, &mut ChaCha8Rng::seed_from_u64(0));
+            let weights =
+                crate::model::cvae::initial_weights(&arch, &mut ChaCha8Rng::seed_from_u64(0));
             (arch, weights)
         }
     };
@@ -64,7 +65,13 @@ fn distinct_inputs(floats: usize) -> usize {
 }
 
 /// p50/p99 of `decoder` at each batch size on `threads` threads (after 50 warm-up decodes).
-pub fn decode_figures(decoder: &FastMlp, arch: &ArchSpec, threads: usize, batches: &[usize], peak: Option<FmaPeak>) -> Vec<DecodeFigure> {
+pub fn decode_figures(
+    decoder: &FastMlp,
+    arch: &ArchSpec,
+    threads: usize,
+    batches: &[usize],
+    peak: Option<FmaPeak>,
+) -> Vec<DecodeFigure> {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     batches
         .iter()
@@ -72,7 +79,9 @@ pub fn decode_figures(decoder: &FastMlp, arch: &ArchSpec, threads: usize, batche
             // Distinct inputs in turn: the kernel skips inputs that are zero after a ReLU, so one
             // input repeated would keep its few active weights in cache, unlike a stream of requests.
             let width = batch * arch.decoder_input_dim();
-            let inputs: Vec<Vec<f32>> = (0..distinct_inputs(width)).map(|_| (0..width).map(|_| StandardNormal.sample(&mut rng)).collect()).collect();
+            let inputs: Vec<Vec<f32>> = (0..distinct_inputs(width))
+                .map(|_| (0..width).map(|_| StandardNormal.sample(&mut rng)).collect())
+                .collect();
             let mut scratch = Scratch::with_threads(threads);
             let mut out = Vec::new();
             for input in inputs.iter().cycle().take(50) {
@@ -95,7 +104,14 @@ pub fn decode_figures(decoder: &FastMlp, arch: &ArchSpec, threads: usize, batche
             let flop = 2.0 * (decoder.macs_per_row() * batch) as f64;
             let gflops = flop / (p50 * 1e3);
             let percent_of_peak = peak.map(|p| 100.0 * gflops / (p.gflops * threads as f64));
-            DecodeFigure { threads, batch, p50_us: p50, p99_us: p99, gflops_at_p50: gflops, percent_of_peak }
+            DecodeFigure {
+                threads,
+                batch,
+                p50_us: p50,
+                p99_us: p99,
+                gflops_at_p50: gflops,
+                percent_of_peak,
+            }
         })
         .collect()
 }

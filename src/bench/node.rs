@@ -10,8 +10,14 @@ use std::time::{Duration, Instant};
 
 use futures::StreamExt;
 
-use crate::ros::client::{example_pair, reliable, ClientError, ClientTopics, Drain, NodeClient, OutputWatcher, PROBE_LIMIT};
-use crate::ros::msgs::{type_names, Detection3D, Detection3DArray, DetectionGrasps, Header, ObjectBox, Point, PoseStamped, Time, Vector3};
+use crate::ros::client::{
+    example_pair, reliable, ClientError, ClientTopics, Drain, NodeClient, OutputWatcher,
+    PROBE_LIMIT,
+};
+use crate::ros::msgs::{
+    type_names, Detection3D, Detection3DArray, DetectionGrasps, Header, ObjectBox, Point,
+    PoseStamped, Time, Vector3,
+};
 use crate::ros::stats::percentile;
 
 /// What can stop a measurement.
@@ -54,13 +60,26 @@ pub struct NodeProcess {
 
 impl NodeProcess {
     /// `stats_period` > 0 lets the node print its stats lines (decode and publish times).
-    pub fn start(model: &Path, domain: u16, num_samples: usize, stats_period: f64, extra: &[String]) -> Result<NodeProcess, BenchError> {
+    pub fn start(
+        model: &Path,
+        domain: u16,
+        num_samples: usize,
+        stats_period: f64,
+        extra: &[String],
+    ) -> Result<NodeProcess, BenchError> {
         let level = if stats_period > 0.0 { "info" } else { "warn" };
         let exe = std::env::current_exe().map_err(io("cannot find this binary"))?;
         let child = Command::new(exe)
             .args(["node", "--ros-args", "-p"])
             .arg(format!("model_path:={}", model.display()))
-            .args(["-p", &format!("num_samples:={num_samples}"), "-p", &format!("stats_period:={stats_period}"), "-p", &format!("log_level:={level}")])
+            .args([
+                "-p",
+                &format!("num_samples:={num_samples}"),
+                "-p",
+                &format!("stats_period:={stats_period}"),
+                "-p",
+                &format!("log_level:={level}"),
+            ])
             .args(extra.iter().flat_map(|p| ["-p", p.as_str()]))
             .env("ROS_DOMAIN_ID", domain.to_string())
             .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -76,7 +95,11 @@ impl NodeProcess {
 
     /// SIGTERM, then waits for a clean exit.
     pub fn stop(mut self) -> Result<(), BenchError> {
-        Command::new("kill").arg("-TERM").arg(self.child.id().to_string()).status().map_err(io("kill"))?;
+        Command::new("kill")
+            .arg("-TERM")
+            .arg(self.child.id().to_string())
+            .status()
+            .map_err(io("kill"))?;
         let status = self.child.wait().map_err(io("waiting for the node"))?;
         match status.success() {
             true => Ok(()),
@@ -144,20 +167,30 @@ pub struct BenchClient {
 }
 
 impl BenchClient {
-    pub fn new(domain: u16, take_markers: bool, readers: OutputReaders) -> Result<BenchClient, BenchError> {
+    pub fn new(
+        domain: u16,
+        take_markers: bool,
+        readers: OutputReaders,
+    ) -> Result<BenchClient, BenchError> {
         let topics = ClientTopics::in_namespace("/");
         let best_effort = || reliable(10).reliability_best_effort();
         let measured_qos = match readers {
             OutputReaders::BestEffort => best_effort(),
             OutputReaders::Reliable | OutputReaders::Mixed => reliable(10),
         };
-        let mut client = NodeClient::new(domain, &topics, reliable(10), measured_qos, take_markers)?;
+        let mut client =
+            NodeClient::new(domain, &topics, reliable(10), measured_qos, take_markers)?;
         let markers = client.markers.take().map(Drain::start);
         let watcher = match readers {
             OutputReaders::Mixed => Some(OutputWatcher::new(domain, &topics, best_effort())?),
             _ => None,
         };
-        let bench = BenchClient { client, markers, watcher, next_stamp_ns: Mutex::new(1000 * 1_000_000_000) };
+        let bench = BenchClient {
+            client,
+            markers,
+            watcher,
+            next_stamp_ns: Mutex::new(1000 * 1_000_000_000),
+        };
         bench.client.warm_up(bench_pair)?;
         Ok(bench)
     }
@@ -220,7 +253,12 @@ impl BenchClient {
     /// Pairs at `rate` per second for `length`, stamped as a sensor at that rate stamps them;
     /// counts the answers (waiting 2 s for stragglers). With `memory`, samples that process's
     /// VmRSS every second into it as (seconds, kB).
-    pub fn paced(&self, rate: u32, length: Duration, memory: Option<(u32, RssSamples)>) -> Result<Paced, BenchError> {
+    pub fn paced(
+        &self,
+        rate: u32,
+        length: Duration,
+        memory: Option<(u32, RssSamples)>,
+    ) -> Result<Paced, BenchError> {
         let count = (length.as_secs_f64() * rate as f64).round() as u64;
         let stamp_step = 1_000_000_000 / rate.max(1) as i64;
         let first = self.stamps(count, stamp_step);
@@ -228,58 +266,66 @@ impl BenchClient {
         let sent_at: Mutex<Vec<Instant>> = Mutex::new(Vec::with_capacity(count as usize));
         let done = AtomicBool::new(false);
         let rt = runtime()?;
-        let (answered, mut latencies, send_rate) = std::thread::scope(|scope| -> Result<(u64, Vec<Duration>, f64), BenchError> {
-            let sender = scope.spawn(|| -> Result<f64, BenchError> {
-                let start = Instant::now();
-                let mut last_rss = f64::NEG_INFINITY;
-                for i in 0..count {
-                    wait_until(start + period * i as u32);
-                    sent_at.lock().unwrap_or_else(|e| e.into_inner()).push(Instant::now());
-                    self.send(Time::from_nanos(first + (i as i64 + 1) * stamp_step))?;
-                    if let Some((pid, samples)) = &memory {
-                        let t = start.elapsed().as_secs_f64();
-                        if t - last_rss >= 1.0 {
-                            last_rss = t;
-                            if let Some(kb) = rss_kb(*pid) {
-                                samples.lock().unwrap_or_else(|e| e.into_inner()).push((t, kb));
+        let (answered, mut latencies, send_rate) =
+            std::thread::scope(|scope| -> Result<(u64, Vec<Duration>, f64), BenchError> {
+                let sender = scope.spawn(|| -> Result<f64, BenchError> {
+                    let start = Instant::now();
+                    let mut last_rss = f64::NEG_INFINITY;
+                    for i in 0..count {
+                        wait_until(start + period * i as u32);
+                        sent_at.lock().unwrap_or_else(|e| e.into_inner()).push(Instant::now());
+                        self.send(Time::from_nanos(first + (i as i64 + 1) * stamp_step))?;
+                        if let Some((pid, samples)) = &memory {
+                            let t = start.elapsed().as_secs_f64();
+                            if t - last_rss >= 1.0 {
+                                last_rss = t;
+                                if let Some(kb) = rss_kb(*pid) {
+                                    samples.lock().unwrap_or_else(|e| e.into_inner()).push((t, kb));
+                                }
                             }
                         }
                     }
-                }
-                let rate = count as f64 / start.elapsed().as_secs_f64();
-                done.store(true, Ordering::SeqCst);
-                Ok(rate)
-            });
-            let (answered, latencies) = rt.block_on(async {
-                let stream = self.client.hands.async_stream();
-                futures::pin_mut!(stream);
-                let mut answered = 0u64;
-                let mut latencies = Vec::with_capacity(count as usize);
-                let mut done_at: Option<Instant> = None;
-                loop {
-                    if done.load(Ordering::SeqCst) {
-                        let d = *done_at.get_or_insert_with(Instant::now);
-                        if answered == count || d.elapsed() > ANSWER_TIMEOUT {
-                            break;
+                    let rate = count as f64 / start.elapsed().as_secs_f64();
+                    done.store(true, Ordering::SeqCst);
+                    Ok(rate)
+                });
+                let (answered, latencies) = rt.block_on(async {
+                    let stream = self.client.hands.async_stream();
+                    futures::pin_mut!(stream);
+                    let mut answered = 0u64;
+                    let mut latencies = Vec::with_capacity(count as usize);
+                    let mut done_at: Option<Instant> = None;
+                    loop {
+                        if done.load(Ordering::SeqCst) {
+                            let d = *done_at.get_or_insert_with(Instant::now);
+                            if answered == count || d.elapsed() > ANSWER_TIMEOUT {
+                                break;
+                            }
                         }
-                    }
-                    if let Ok(Some(Ok((m, _)))) = tokio::time::timeout(Duration::from_millis(50), stream.next()).await {
-                        let k = (m.header.stamp.as_nanos() - first) / stamp_step - 1;
-                        if (0..count as i64).contains(&k) {
-                            answered += 1;
-                            if let Some(at) = sent_at.lock().unwrap_or_else(|e| e.into_inner()).get(k as usize) {
-                                latencies.push(at.elapsed());
+                        if let Ok(Some(Ok((m, _)))) =
+                            tokio::time::timeout(Duration::from_millis(50), stream.next()).await
+                        {
+                            let k = (m.header.stamp.as_nanos() - first) / stamp_step - 1;
+                            if (0..count as i64).contains(&k) {
+                                answered += 1;
+                                if let Some(at) = sent_at
+                                    .lock()
+                                    .unwrap_or_else(|e| e.into_inner())
+                                    .get(k as usize)
+                                {
+                                    latencies.push(at.elapsed());
+                                }
                             }
                         }
                     }
-                }
-                (answered, latencies)
-            });
-            let rate = sender.join().map_err(|_| BenchError::SenderPanicked)??;
-            Ok((answered, latencies, rate))
-        })?;
+                    (answered, latencies)
+                });
+                let rate = sender.join().map_err(|_| BenchError::SenderPanicked)??;
+                Ok((answered, latencies, rate))
+            })?;
         latencies.sort();
-        let pick = |p| if latencies.is_empty() { Duration::ZERO } else { percentile(&latencies, p) };
+        let pick =
+            |p| if latencies.is_empty() { Duration::ZERO } else { percentile(&latencies, p) };
         Ok(Paced { sent: count, answered, send_rate, p50: pick(50.0), p99: pick(99.0) })
     }
 }
@@ -356,14 +402,31 @@ pub struct DetectionBench {
 impl DetectionBench {
     pub fn new(domain: u16, objects: usize) -> Result<DetectionBench, BenchError> {
         let dds = |e: String| BenchError::Client(ClientError::Dds(e));
-        let context = crate::ros::node::dds_context(domain, true).map_err(|e| dds(e.to_string()))?;
-        let options = ros2_client::NodeOptions::new().enable_rosout(false).start_parameter_services(false);
-        let mut node = context.new_node(ros2_client::NodeName::new("/", "detection_bench").map_err(|e| dds(format!("{e:?}")))?, options).map_err(|e| dds(format!("{e:?}")))?;
+        let context =
+            crate::ros::node::dds_context(domain, true).map_err(|e| dds(e.to_string()))?;
+        let options =
+            ros2_client::NodeOptions::new().enable_rosout(false).start_parameter_services(false);
+        let mut node = context
+            .new_node(
+                ros2_client::NodeName::new("/", "detection_bench")
+                    .map_err(|e| dds(format!("{e:?}")))?,
+                options,
+            )
+            .map_err(|e| dds(format!("{e:?}")))?;
         let qos = reliable(10);
-        let topic = |name: &str, t| node.create_topic(&ros2_client::Name::parse(name).expect("a valid name"), t, &qos).map_err(|e| dds(format!("{e:?}")));
-        let (det_t, ans_t) = (topic("/object/detections", type_names::detection_3d_array())?, topic("/grasp/detection_grasps", type_names::detection_grasps())?);
-        let publisher = node.create_publisher(&det_t, Some(qos.clone())).map_err(|e| dds(format!("{e:?}")))?;
-        let answers = node.create_subscription(&ans_t, Some(qos.clone())).map_err(|e| dds(format!("{e:?}")))?;
+        let topic = |name: &str, t| {
+            node.create_topic(&ros2_client::Name::parse(name).expect("a valid name"), t, &qos)
+                .map_err(|e| dds(format!("{e:?}")))
+        };
+        let (det_t, ans_t) = (
+            topic("/object/detections", type_names::detection_3d_array())?,
+            topic("/grasp/detection_grasps", type_names::detection_grasps())?,
+        );
+        let publisher =
+            node.create_publisher(&det_t, Some(qos.clone())).map_err(|e| dds(format!("{e:?}")))?;
+        let answers = node
+            .create_subscription(&ans_t, Some(qos.clone()))
+            .map_err(|e| dds(format!("{e:?}")))?;
         let bench = DetectionBench { publisher, answers, objects, _node: node, _context: context };
         bench.warm_up()?;
         Ok(bench)
@@ -374,7 +437,8 @@ impl DetectionBench {
         let detections = (0..self.objects)
             .map(|i| {
                 let mut d = Detection3D { id: format!("object_{i}"), ..Default::default() };
-                d.bbox.center.position = Point { x: 0.12 * i as f64 - 0.06 * self.objects as f64, y: 0.0, z: -0.6 };
+                d.bbox.center.position =
+                    Point { x: 0.12 * i as f64 - 0.06 * self.objects as f64, y: 0.0, z: -0.6 };
                 d.bbox.center.orientation.w = 1.0;
                 d.bbox.size = Vector3 { x: 0.06, y: 0.2, z: 0.06 };
                 d
@@ -398,7 +462,9 @@ impl DetectionBench {
     fn warm_up(&self) -> Result<(), BenchError> {
         for k in 1..=PROBE_LIMIT {
             let t = Time::new(k as i32, 0);
-            self.publisher.publish(self.message(t)).map_err(|e| BenchError::Client(ClientError::Dds(format!("{e:?}"))))?;
+            self.publisher
+                .publish(self.message(t))
+                .map_err(|e| BenchError::Client(ClientError::Dds(format!("{e:?}"))))?;
             if self.wait_for(t, Duration::from_millis(250)) {
                 return Ok(());
             }
@@ -412,7 +478,9 @@ impl DetectionBench {
         for i in 0..messages {
             let t = Time::from_nanos(1000 * 1_000_000_000 + (i as i64 + 1) * 1_000_000);
             let sent = Instant::now();
-            self.publisher.publish(self.message(t)).map_err(|e| BenchError::Client(ClientError::Dds(format!("{e:?}"))))?;
+            self.publisher
+                .publish(self.message(t))
+                .map_err(|e| BenchError::Client(ClientError::Dds(format!("{e:?}"))))?;
             if !self.wait_for(t, ANSWER_TIMEOUT) {
                 return Err(BenchError::Timeout { stamp: t, timeout: ANSWER_TIMEOUT });
             }

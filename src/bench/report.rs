@@ -67,7 +67,11 @@ pub fn measure(m: Measure<'_>) -> Result<Report, MeasureError> {
     let (arch, decoder) = bench_model(m.model)?;
     let load_before = load_average();
     let fma_peak = FmaPeak::measure(decoder.isa());
-    let decode = m.threads.iter().flat_map(|&t| decode_figures(&decoder, &arch, t, m.batches, fma_peak)).collect();
+    let decode = m
+        .threads
+        .iter()
+        .flat_map(|&t| decode_figures(&decoder, &arch, t, m.batches, fma_peak))
+        .collect();
     let training = match m.training_child {
         Some(child) => training_figures(m.threads, child)?,
         None => Vec::new(),

@@ -49,12 +49,16 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     }
     if let Some(engine) = args.training_child {
         let (arch, _) = bench_model(args.model.as_deref())?;
-        println!("{}", training_throughput(engine, &arch, TRAIN_BATCH, TRAIN_STEPS, args.threads[0])?);
+        println!(
+            "{}",
+            training_throughput(engine, &arch, TRAIN_BATCH, TRAIN_STEPS, args.threads[0])?
+        );
         return Ok(());
     }
     let exe = match args.no_training {
         true => PathBuf::new(),
-        false => std::env::current_exe().context("cannot find this executable to measure training in a child process")?,
+        false => std::env::current_exe()
+            .context("cannot find this executable to measure training in a child process")?,
     };
     let child = |engine: EngineKind, threads: usize| {
         let mut cmd = Command::new(&exe);
@@ -68,7 +72,8 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         model: args.model.as_deref(),
         threads: &args.threads,
         batches: &args.batches,
-        training_child: (!args.no_training).then_some(&child as &dyn Fn(EngineKind, usize) -> Command),
+        training_child: (!args.no_training)
+            .then_some(&child as &dyn Fn(EngineKind, usize) -> Command),
     })?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -79,7 +84,10 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
 }
 
 fn print_table(r: &Report) {
-    println!("model {} (decode {:.2} MFLOP), kernel {} ({KERNEL_ENV} to choose)", r.model, r.mflop_per_decode, r.kernel);
+    println!(
+        "model {} (decode {:.2} MFLOP), kernel {} ({KERNEL_ENV} to choose)",
+        r.model, r.mflop_per_decode, r.kernel
+    );
     let l2 = r.l2_bytes_per_core.map_or("not reported".into(), |b| format!("{} KB", b >> 10));
     println!("chunks of {} rows (a core's L2: {l2})", r.chunk_rows);
     match &r.fma_peak {
@@ -89,17 +97,35 @@ fn print_table(r: &Report) {
     if let (Some(before), Some(after)) = (&r.load_before, &r.load_after) {
         println!("load average before: {before}; after: {after}");
     }
-    println!("{:>7} {:>6} {:>12} {:>12} {:>9} {:>8}", "threads", "batch", "p50", "p99", "GFLOP/s", "of peak");
+    println!(
+        "{:>7} {:>6} {:>12} {:>12} {:>9} {:>8}",
+        "threads", "batch", "p50", "p99", "GFLOP/s", "of peak"
+    );
     for d in &r.decode {
         let of_peak = d.percent_of_peak.map_or("-".into(), |p| format!("{p:.0} %"));
-        println!("{:>7} {:>6} {:>12} {:>12} {:>9.1} {:>8}", d.threads, d.batch, duration(d.p50_us), duration(d.p99_us), d.gflops_at_p50, of_peak);
+        println!(
+            "{:>7} {:>6} {:>12} {:>12} {:>9.1} {:>8}",
+            d.threads,
+            d.batch,
+            duration(d.p50_us),
+            duration(d.p99_us),
+            d.gflops_at_p50,
+            of_peak
+        );
     }
     println!("(GFLOP/s: the dense decode's operations over p50, against the peak of that many cores; inputs that are zero after a ReLU are skipped, so this can pass 100 %)");
     for t in &r.training {
-        let what = format!("training ({} engine), {} threads, batch {}, Adam", t.engine.name(), t.threads, t.batch);
+        let what = format!(
+            "training ({} engine), {} threads, batch {}, Adam",
+            t.engine.name(),
+            t.threads,
+            t.batch
+        );
         match (t.samples_per_s, &t.note) {
             (Some(rate), _) => println!("{what}: {rate:.0} samples/s"),
-            (None, note) => println!("{what}: not measured ({})", note.as_deref().unwrap_or("failed")),
+            (None, note) => {
+                println!("{what}: not measured ({})", note.as_deref().unwrap_or("failed"))
+            }
         }
     }
 }

@@ -14,7 +14,9 @@ use std::time::Duration;
 use anyhow::{bail, Result};
 use clap::Args;
 
-use crate::bench::node::{load_average, model_dir, BenchClient, DetectionBench, MemoryFigures, NodeProcess, OutputReaders};
+use crate::bench::node::{
+    load_average, model_dir, BenchClient, DetectionBench, MemoryFigures, NodeProcess, OutputReaders,
+};
 use crate::ros::stats::percentile;
 
 #[derive(Args, Debug)]
@@ -90,26 +92,39 @@ pub fn run(a: BenchNodeArgs) -> Result<()> {
         Ok((node, client))
     };
     if measure("latency") {
-        println!("\nlatency, publish pair -> HandGraspArray received ({} pairs one at a time):", a.latency_pairs);
+        println!(
+            "\nlatency, publish pair -> HandGraspArray received ({} pairs one at a time):",
+            a.latency_pairs
+        );
         for &n in &a.latency_samples {
             if let Some(objects) = a.objects {
                 let node = NodeProcess::start(&model, a.domain, n, a.node_stats, &a.node_param)?;
                 let lat = DetectionBench::new(a.domain, objects)?.latencies(a.latency_pairs)?;
-                let (p50, p99, max) = (percentile(&lat, 50.0), percentile(&lat, 99.0), lat[lat.len() - 1]);
+                let (p50, p99, max) =
+                    (percentile(&lat, 50.0), percentile(&lat, 99.0), lat[lat.len() - 1]);
                 println!("  {objects} objects x num_samples {n:>3} (Detection3DArray -> DetectionGrasps): p50 {:.3} ms  p99 {:.3} ms  max {:.3} ms", ms(p50), ms(p99), ms(max));
                 node.stop()?;
                 continue;
             }
             let (node, client) = start(n)?;
             let lat = client.latencies(a.latency_pairs)?;
-            let (p50, p99, max) = (percentile(&lat, 50.0), percentile(&lat, 99.0), lat[lat.len() - 1]);
-            println!("  num_samples {n:>3}: p50 {:.3} ms  p99 {:.3} ms  max {:.3} ms", ms(p50), ms(p99), ms(max));
+            let (p50, p99, max) =
+                (percentile(&lat, 50.0), percentile(&lat, 99.0), lat[lat.len() - 1]);
+            println!(
+                "  num_samples {n:>3}: p50 {:.3} ms  p99 {:.3} ms  max {:.3} ms",
+                ms(p50),
+                ms(p99),
+                ms(max)
+            );
             drop(client);
             node.stop()?;
         }
     }
     if measure("throughput") {
-        println!("\nthroughput, num_samples {}, {} s per rate (zero drops = every pair answered):", a.throughput_samples, a.rate_seconds);
+        println!(
+            "\nthroughput, num_samples {}, {} s per rate (zero drops = every pair answered):",
+            a.throughput_samples, a.rate_seconds
+        );
         let (node, client) = start(a.throughput_samples)?;
         let mut best = None;
         for &rate in &a.rates {
@@ -133,24 +148,40 @@ pub fn run(a: BenchNodeArgs) -> Result<()> {
         node.stop()?;
     }
     if measure("memory") {
-        println!("\nmemory, node VmRSS at {} pairs/s for {} s, num_samples {}:", a.memory_rate, a.memory_seconds, a.throughput_samples);
+        println!(
+            "\nmemory, node VmRSS at {} pairs/s for {} s, num_samples {}:",
+            a.memory_rate, a.memory_seconds, a.throughput_samples
+        );
         let (node, client) = start(a.throughput_samples)?;
         let samples = Arc::new(Mutex::new(Vec::new()));
-        let r = client.paced(a.memory_rate, Duration::from_secs_f64(a.memory_seconds), Some((node.pid(), Arc::clone(&samples))))?;
+        let r = client.paced(
+            a.memory_rate,
+            Duration::from_secs_f64(a.memory_seconds),
+            Some((node.pid(), Arc::clone(&samples))),
+        )?;
         let rss = samples.lock().unwrap_or_else(|e| e.into_inner()).clone();
-        let Some(m) = MemoryFigures::of(&rss, a.memory_seconds) else { bail!("too few memory samples") };
+        let Some(m) = MemoryFigures::of(&rss, a.memory_seconds) else {
+            bail!("too few memory samples")
+        };
         println!(
             "  VmRSS start {:.1} MB, end {:.1} MB, peak {:.1} MB; growth start->end {:+.2} MB, {:.0} s->end {:+.2} MB",
             m.start_mb, m.end_mb, m.peak_mb, m.growth_mb(), a.memory_seconds / 2.0, m.last_half_growth_mb
         );
-        let series: Vec<String> = m.series.iter().map(|(t, mb)| format!("{t:.0}s {mb:.1}")).collect();
+        let series: Vec<String> =
+            m.series.iter().map(|(t, mb)| format!("{t:.0}s {mb:.1}")).collect();
         println!("  VmRSS MB every 10 s: {}", series.join(", "));
         println!(
             "  sent {} answered {} (latency p50 {:.3} ms p99 {:.3} ms); MarkerArrays received {}",
-            r.sent, r.answered, ms(r.p50), ms(r.p99), client.markers_seen()
+            r.sent,
+            r.answered,
+            ms(r.p50),
+            ms(r.p99),
+            client.markers_seen()
         );
         if let Some((hands, markers)) = client.watcher_seen() {
-            println!("  best-effort watcher received {hands} HandGraspArrays and {markers} MarkerArrays");
+            println!(
+                "  best-effort watcher received {hands} HandGraspArrays and {markers} MarkerArrays"
+            );
         }
         drop(client);
         node.stop()?;

@@ -7,7 +7,9 @@ use anyhow::{anyhow, Context};
 
 use crate::data::prepared::{file_sha256, PreparedSet};
 use crate::data::split::rebuild;
-use crate::model_dir::quality_calibration::{write_quality_calibration, FittedOn, QUALITY_CALIBRATION_FILE};
+use crate::model_dir::quality_calibration::{
+    write_quality_calibration, FittedOn, QUALITY_CALIBRATION_FILE,
+};
 use crate::model_dir::{read_config, CONFIG_FILE};
 use crate::quality::calibration::fit_on_rows;
 
@@ -35,7 +37,8 @@ pub fn run(a: CalibrateArgs) -> anyhow::Result<()> {
         .as_ref()
         .ok_or_else(|| anyhow!("{}: the model records no split (an imported checkpoint?), so its training hands are unknown", config_path.display()))?;
     let set = PreparedSet::load(&a.data)?;
-    let data_sha256 = file_sha256(&a.data).with_context(|| format!("{}: cannot hash", a.data.display()))?;
+    let data_sha256 =
+        file_sha256(&a.data).with_context(|| format!("{}: cannot hash", a.data.display()))?;
     if let Some(recorded) = &config.provenance.data_sha256 {
         if *recorded != data_sha256 {
             // the split is rebuilt by sequence names, so a re-prepared copy of the same data works
@@ -51,10 +54,21 @@ pub fn run(a: CalibrateArgs) -> anyhow::Result<()> {
     );
     let sequences: Vec<&str> = set.frames.iter().map(|f| f.sequence.as_str()).collect();
     let split = rebuild(record, &sequences).map_err(|e| anyhow!("{}: {e}", a.data.display()))?;
-    anyhow::ensure!(!split.train.is_empty(), "{}: the model's training part has no frames in this file", a.data.display());
+    anyhow::ensure!(
+        !split.train.is_empty(),
+        "{}: the model's training part has no frames in this file",
+        a.data.display()
+    );
     let objects: Vec<&str> = set.frames.iter().map(|f| f.object.as_str()).collect();
-    let fitted_on = FittedOn { data_file: a.data.display().to_string(), data_sha256, train_frames: split.train.len(), validation_frames: split.val.len() };
-    let calibration = fit_on_rows(&set.hand_matrix(), &set.condition_matrix(), &objects, &split, fitted_on).map_err(|e| anyhow!("{}: {e}", a.data.display()))?;
+    let fitted_on = FittedOn {
+        data_file: a.data.display().to_string(),
+        data_sha256,
+        train_frames: split.train.len(),
+        validation_frames: split.val.len(),
+    };
+    let calibration =
+        fit_on_rows(&set.hand_matrix(), &set.condition_matrix(), &objects, &split, fitted_on)
+            .map_err(|e| anyhow!("{}: {e}", a.data.display()))?;
     write_quality_calibration(&a.model, Some(&calibration))?;
     println!(
         "wrote {} ({} training frames of {} objects)",

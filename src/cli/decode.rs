@@ -6,8 +6,8 @@ use anyhow::bail;
 
 use crate::model::arch::ArchSpec;
 use crate::model::kernels::Scratch;
-use crate::model_dir::import::load_any;
 use crate::model::weights::{load_safetensors, save_safetensors, HostTensor, NamedTensors};
+use crate::model_dir::import::load_any;
 
 /// Run a model's decoder on latent vectors z [N, latent] and conditions c [N, condition] read from a
 /// safetensors file; write the decoded hands, `decoded` [N, hand], in standardised units.
@@ -45,7 +45,11 @@ pub fn run(args: DecodeArgs) -> anyhow::Result<()> {
 }
 
 /// The decoder's input rows `z | c`, after checking both tensors against the model.
-fn decoder_input(file: &Path, inputs: &NamedTensors, arch: &ArchSpec) -> anyhow::Result<(usize, Vec<f32>)> {
+fn decoder_input(
+    file: &Path,
+    inputs: &NamedTensors,
+    arch: &ArchSpec,
+) -> anyhow::Result<(usize, Vec<f32>)> {
     let z = matrix(file, inputs, "z", arch.latent_dim, "the model's latent size")?;
     let c = matrix(file, inputs, "c", arch.condition_dim, "the model's condition size")?;
     let rows = z.shape[0];
@@ -53,19 +57,31 @@ fn decoder_input(file: &Path, inputs: &NamedTensors, arch: &ArchSpec) -> anyhow:
         bail!("{}: tensor c has {} rows but tensor z has {rows}", file.display(), c.shape[0]);
     }
     let mut stacked = Vec::with_capacity(rows * arch.decoder_input_dim());
-    for (zr, cr) in z.data.chunks_exact(arch.latent_dim).zip(c.data.chunks_exact(arch.condition_dim)) {
+    for (zr, cr) in
+        z.data.chunks_exact(arch.latent_dim).zip(c.data.chunks_exact(arch.condition_dim))
+    {
         stacked.extend_from_slice(zr);
         stacked.extend_from_slice(cr);
     }
     Ok((rows, stacked))
 }
 
-fn matrix<'a>(file: &Path, inputs: &'a NamedTensors, name: &str, cols: usize, what: &str) -> anyhow::Result<&'a HostTensor> {
+fn matrix<'a>(
+    file: &Path,
+    inputs: &'a NamedTensors,
+    name: &str,
+    cols: usize,
+    what: &str,
+) -> anyhow::Result<&'a HostTensor> {
     let Some(t) = inputs.get(name) else {
         bail!("{}: tensor {name} is missing (expected [N, {cols}])", file.display());
     };
     if t.shape.len() != 2 || t.shape[1] != cols {
-        bail!("{}: tensor {name}: expected shape [N, {cols}] ({what}), found {:?}", file.display(), t.shape);
+        bail!(
+            "{}: tensor {name}: expected shape [N, {cols}] ({what}), found {:?}",
+            file.display(),
+            t.shape
+        );
     }
     if let Some(i) = t.data.iter().position(|v| !v.is_finite()) {
         bail!("{}: tensor {name}: value {i} is not finite", file.display());

@@ -6,7 +6,9 @@ use anyhow::anyhow;
 
 use crate::data::prepared::PreparedSet;
 use crate::data::split::SplitPart;
-use crate::eval::{evaluate_part, EvalOptions, EvalReport, Figures, QualityFigures, DEFAULT_APPROACH_OVERSAMPLE};
+use crate::eval::{
+    evaluate_part, EvalOptions, EvalReport, Figures, QualityFigures, DEFAULT_APPROACH_OVERSAMPLE,
+};
 use crate::model_dir::quality_calibration::read_quality_calibration;
 use crate::quality::ranking::ApproachCone;
 use crate::sampler::{GraspModel, DEFAULT_OVERSAMPLE};
@@ -76,13 +78,22 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     };
     let calibration = read_quality_calibration(&a.model)?;
     let approach = match &a.approach_direction {
-        Some(d) if d.len() != 3 => anyhow::bail!("--approach-direction takes three values, x,y,z; got {}", d.len()),
-        Some(d) => ApproachCone::new([d[0], d[1], d[2]], a.approach_max_angle).map_err(|e| anyhow!("--approach-direction / --approach-max-angle: {e}"))?,
+        Some(d) if d.len() != 3 => {
+            anyhow::bail!("--approach-direction takes three values, x,y,z; got {}", d.len())
+        }
+        Some(d) => ApproachCone::new([d[0], d[1], d[2]], a.approach_max_angle)
+            .map_err(|e| anyhow!("--approach-direction / --approach-max-angle: {e}"))?,
         None => None,
     };
-    let opts = EvalOptions { refine_steps: a.refine_steps, approach, approach_oversample: a.approach_oversample, ..EvalOptions::new(a.samples, a.oversample, a.seed) };
+    let opts = EvalOptions {
+        refine_steps: a.refine_steps,
+        approach,
+        approach_oversample: a.approach_oversample,
+        ..EvalOptions::new(a.samples, a.oversample, a.seed)
+    };
     let set = PreparedSet::load(&a.data)?;
-    let report = evaluate_part(&model, calibration.as_ref(), &set, a.split, &opts).map_err(|e| anyhow!("{}: {e}", a.data.display()))?;
+    let report = evaluate_part(&model, calibration.as_ref(), &set, a.split, &opts)
+        .map_err(|e| anyhow!("{}: {e}", a.data.display()))?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
@@ -94,7 +105,14 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
 fn row(name: &str, f: &Figures) -> String {
     format!(
         "{name:<22} {:>6} {:>8.4} {:>8.4} {:>9.1} {:>9.1} {:>9.1} {:>8.1} {:>10.1}",
-        f.frames, f.std_mse, f.std_mae, f.mpjpe_mm_k1, f.mpjpe_mm_best_of_k, f.root_rel_mpjpe_mm_k1, f.pose_error_deg_k1, f.mean_pose_mpjpe_mm
+        f.frames,
+        f.std_mse,
+        f.std_mae,
+        f.mpjpe_mm_k1,
+        f.mpjpe_mm_best_of_k,
+        f.root_rel_mpjpe_mm_k1,
+        f.pose_error_deg_k1,
+        f.mean_pose_mpjpe_mm
     )
 }
 
@@ -102,8 +120,14 @@ fn quality_row(name: &str, who: &str, q: &QualityFigures) -> String {
     let anatomical = q.anatomical_share.map_or("-".to_string(), |s| format!("{:.2}", s));
     format!(
         "{name:<22} {who:<6} {:>7.1} {:>7.2} {:>8.2} {:>8.2} {:>8.2} {:>8} {:>8.2} {:>8.1}",
-        q.penetration_mm_mean, q.penetration_share_over_5mm, q.contact_fingertips_mean, q.contact_share_two_with_thumb, q.thumb_opposed_share, anatomical,
-        q.diversity_entropy, q.diversity_cluster_size_mm
+        q.penetration_mm_mean,
+        q.penetration_share_over_5mm,
+        q.contact_fingertips_mean,
+        q.contact_share_two_with_thumb,
+        q.thumb_opposed_share,
+        anatomical,
+        q.diversity_entropy,
+        q.diversity_cluster_size_mm
     )
 }
 
@@ -119,7 +143,15 @@ fn print_tables(r: &EvalReport) {
     println!("{} part, K = {} ({draws}; latents: {}{refined}), seed {} (millimetres, degrees; std = standardised units)", r.part, r.k, r.latents, r.seed);
     println!(
         "{:<22} {:>6} {:>8} {:>8} {:>9} {:>9} {:>9} {:>8} {:>10}",
-        "object", "frames", "std_mse", "std_mae", "mpjpe_k1", "best_of_k", "root_rel", "pose_deg", "mean_pose"
+        "object",
+        "frames",
+        "std_mse",
+        "std_mae",
+        "mpjpe_k1",
+        "best_of_k",
+        "root_rel",
+        "pose_deg",
+        "mean_pose"
     );
     for (object, f) in &r.per_object {
         println!("{}", row(object, f));
@@ -130,7 +162,16 @@ fn print_tables(r: &EvalReport) {
     println!("grasps against the object's box: gen = the K samples, truth = the ground-truth hands of the same frames");
     println!(
         "{:<22} {:<6} {:>7} {:>7} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
-        "object", "hands", "pen_mm", ">5mm", "contacts", "2+thumb", "opposed", "anatom", "div_ent", "div_mm"
+        "object",
+        "hands",
+        "pen_mm",
+        ">5mm",
+        "contacts",
+        "2+thumb",
+        "opposed",
+        "anatom",
+        "div_ent",
+        "div_mm"
     );
     for (object, f) in r.per_object.iter().chain([(&"all".to_string(), &r.all)]) {
         println!("{}", quality_row(object, "gen", &f.generated));
@@ -148,7 +189,19 @@ fn print_ranking(r: &EvalReport) {
     let Some(all) = &r.all.ranking else { return };
     println!();
     println!("the score's evidence: the top-ranked of each frame's K against a random one (the mean over the K)");
-    println!("{:<22} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}", "object", "mpjpe_top", "mpjpe_rnd", "cont_top", "cont_rnd", "2+th_top", "2+th_rnd", ">5mm_top", ">5mm_rnd", "top4_2+th");
+    println!(
+        "{:<22} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+        "object",
+        "mpjpe_top",
+        "mpjpe_rnd",
+        "cont_top",
+        "cont_rnd",
+        "2+th_top",
+        "2+th_rnd",
+        ">5mm_top",
+        ">5mm_rnd",
+        "top4_2+th"
+    );
     for (object, f) in r.per_object.iter().chain([(&"all".to_string(), &r.all)]) {
         if let Some(k) = &f.ranking {
             println!(
@@ -162,15 +215,25 @@ fn print_ranking(r: &EvalReport) {
 }
 
 fn print_approach(r: &EvalReport) {
-    let (Some(a), Some(d), Some(angle)) = (&r.all.approach, r.approach_direction, r.approach_max_angle_deg) else { return };
+    let (Some(a), Some(d), Some(angle)) =
+        (&r.all.approach, r.approach_direction, r.approach_max_angle_deg)
+    else {
+        return;
+    };
     println!();
     println!("approach cone: direction ({:.3}, {:.3}, {:.3}), {angle} degrees; constrained from {} draws per frame", d[0], d[1], d[2], a.draws);
-    println!("{:<22} {:>12} {:>12} {:>8} {:>14}", "object", "inside_free", "inside_cone", "short", "cone_best_of_k");
+    println!(
+        "{:<22} {:>12} {:>12} {:>8} {:>14}",
+        "object", "inside_free", "inside_cone", "short", "cone_best_of_k"
+    );
     for (object, f) in r.per_object.iter().chain([(&"all".to_string(), &r.all)]) {
         if let Some(a) = &f.approach {
             println!(
                 "{object:<22} {:>12.2} {:>12.2} {:>8.2} {:>14.1}",
-                a.share_inside_unconstrained, a.share_inside_constrained, a.share_frames_short, a.constrained_mpjpe_mm_best_of_k
+                a.share_inside_unconstrained,
+                a.share_inside_constrained,
+                a.share_frames_short,
+                a.constrained_mpjpe_mm_best_of_k
             );
         }
     }

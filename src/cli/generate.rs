@@ -67,20 +67,41 @@ pub fn run(a: GenerateArgs) -> anyhow::Result<()> {
     let rot = numbers("obj-rot", &a.obj_rot, 3)?;
     let corners = numbers("corners", &a.corners, 3 * NUM_CORNERS)?;
     let model = GraspModel::load(&a.model)?;
-    let mut object = ObjectCondition { obj_trans: [0.0; 3], obj_rot: [0.0; 3], corners: [[0.0; 3]; NUM_CORNERS] };
+    let mut object = ObjectCondition {
+        obj_trans: [0.0; 3],
+        obj_rot: [0.0; 3],
+        corners: [[0.0; 3]; NUM_CORNERS],
+    };
     object.obj_trans.copy_from_slice(&trans);
     object.obj_rot.copy_from_slice(&rot);
     for (c, v) in object.corners.iter_mut().zip(corners.chunks_exact(3)) {
         c.copy_from_slice(v);
     }
-    let hands = model.sample(&object.to_vector(), a.seed, (0, 0), a.num, a.oversample, &mut Scratch::default());
+    let hands = model.sample(
+        &object.to_vector(),
+        a.seed,
+        (0, 0),
+        a.num,
+        a.oversample,
+        &mut Scratch::default(),
+    );
     if a.json {
         let out: Vec<GraspJson> = hands
             .iter()
             .enumerate()
-            .map(|(i, h)| GraspJson { sample_index: i, joints: &h.joints, mano_pose: &h.mano_pose, mano_trans: &h.mano_trans })
+            .map(|(i, h)| GraspJson {
+                sample_index: i,
+                joints: &h.joints,
+                mano_pose: &h.mano_pose,
+                mano_trans: &h.mano_trans,
+            })
             .collect();
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "model_id": model.model_id(), "grasps": out }))?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &serde_json::json!({ "model_id": model.model_id(), "grasps": out })
+            )?
+        );
     } else {
         for (i, h) in hands.iter().enumerate() {
             print_grasp(i, h);
@@ -92,7 +113,10 @@ pub fn run(a: GenerateArgs) -> anyhow::Result<()> {
 fn print_grasp(i: usize, h: &HandSample) {
     let fmt3 = |p: &[f32]| format!("{:8.4} {:8.4} {:8.4}", p[0], p[1], p[2]);
     println!("grasp {i}: mano_trans {}", fmt3(&h.mano_trans));
-    println!("  mano_pose {}", h.mano_pose.iter().map(|v| format!("{v:.3}")).collect::<Vec<_>>().join(" "));
+    println!(
+        "  mano_pose {}",
+        h.mano_pose.iter().map(|v| format!("{v:.3}")).collect::<Vec<_>>().join(" ")
+    );
     for (name, j) in crate::layout::JOINT_NAMES.iter().zip(&h.joints) {
         println!("  {name:<11} {}", fmt3(j));
     }

@@ -4,8 +4,8 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context};
 
-use crate::model_dir::CONFIG_FILE;
 use crate::model_dir::import::{describe, read_checkpoint};
+use crate::model_dir::CONFIG_FILE;
 
 /// Import a PyTorch state-dict checkpoint (.pth) of the dissertation into a model directory.
 ///
@@ -31,13 +31,23 @@ pub struct ImportPthArgs {
 pub fn run(args: ImportPthArgs) -> anyhow::Result<()> {
     let existing = args.out.join(CONFIG_FILE);
     if existing.exists() && !args.force {
-        bail!("{} already holds a model ({} exists); pass --force to replace it", args.out.display(), existing.display());
+        bail!(
+            "{} already holds a model ({} exists); pass --force to replace it",
+            args.out.display(),
+            existing.display()
+        );
     }
     let checkpoint = read_checkpoint(&args.pth, args.arch.as_deref())?;
     println!("{}", describe(&checkpoint.arch));
     let tensors = checkpoint.weights.len();
     let bundle = checkpoint.into_bundle(&args.pth);
-    bundle.save(&args.out).with_context(|| format!("cannot write the model directory {}", args.out.display()))?;
-    println!("model_id {}: {tensors} tensors written to {} (no scalers: standardised units only)", bundle.config.model_id, args.out.display());
+    bundle
+        .save(&args.out)
+        .with_context(|| format!("cannot write the model directory {}", args.out.display()))?;
+    println!(
+        "model_id {}: {tensors} tensors written to {} (no scalers: standardised units only)",
+        bundle.config.model_id,
+        args.out.display()
+    );
     Ok(())
 }

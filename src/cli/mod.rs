@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 pub mod bench;
+pub mod bench_node;
 pub mod calibrate;
 pub mod decode;
 pub mod eval;
@@ -10,12 +11,15 @@ pub mod generate;
 pub mod import_pth;
 pub mod node;
 pub mod params;
-pub mod bench_node;
 pub mod prepare;
 pub mod train;
 
 #[derive(Parser, Debug)]
-#[command(name = "grasp_pose_gen", version, about = "Human-like hand grasps for a seen object, from a conditional VAE")]
+#[command(
+    name = "grasp_pose_gen",
+    version,
+    about = "Human-like hand grasps for a seen object, from a conditional VAE"
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,

@@ -10,8 +10,10 @@ use crate::ros::logging;
 use crate::ros::node::{domain_id_from_env, load_model, run_node, NodeSetup};
 
 #[derive(Args, Debug)]
-#[command(after_help = "Example: grasp_pose_gen node --ros-args --params-file params/grasp_pose_gen.yaml -p num_samples:=8\n\
-The domain comes from ROS_DOMAIN_ID. SIGINT or SIGTERM stops the node cleanly.")]
+#[command(
+    after_help = "Example: grasp_pose_gen node --ros-args --params-file params/grasp_pose_gen.yaml -p num_samples:=8\n\
+The domain comes from ROS_DOMAIN_ID. SIGINT or SIGTERM stops the node cleanly."
+)]
 pub struct NodeArgs {
     /// ROS arguments, passed through untouched: --ros-args [--params-file F] [-p name:=value]
     /// [-r from:=to] [-r __ns:=/ns] [-r __node:=name] [--log-level L] [--disable-rosout-logs]

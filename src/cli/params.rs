@@ -23,7 +23,13 @@ pub fn run(a: ParamsArgs) -> anyhow::Result<()> {
         print!("{}", markdown_table());
     } else {
         for p in PARAMETERS {
-            println!("{:<18} {:<13} {:<26} {}", p.name, p.rule.ros_type(), p.rule.accepted(), p.description);
+            println!(
+                "{:<18} {:<13} {:<26} {}",
+                p.name,
+                p.rule.ros_type(),
+                p.rule.accepted(),
+                p.description
+            );
         }
     }
     Ok(())

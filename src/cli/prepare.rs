@@ -68,7 +68,8 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<()> {
     let summary = summary(&args, &list, &frames, &report, seconds);
     let set = ho3d::into_prepared(frames);
     set.save(&args.out)?;
-    let sha = file_sha256(&args.out).with_context(|| format!("cannot hash {}", args.out.display()))?;
+    let sha =
+        file_sha256(&args.out).with_context(|| format!("cannot hash {}", args.out.display()))?;
     // The summary is for people; a closed stdout (`| head`) must not turn a written file into a failure.
     let mut out = std::io::stdout().lock();
     let _ = write!(out, "{summary}");
@@ -81,14 +82,21 @@ fn progress_bar(len: usize) -> ProgressBar {
         return ProgressBar::hidden();
     }
     let bar = ProgressBar::new(len as u64);
-    let style = ProgressStyle::with_template("reading {bar:40} {pos}/{len} frames, {per_sec}, {eta} left")
-        .expect("a valid progress template");
+    let style =
+        ProgressStyle::with_template("reading {bar:40} {pos}/{len} frames, {per_sec}, {eta} left")
+            .expect("a valid progress template");
     bar.set_style(style);
     bar
 }
 
 /// The run's summary: counts, reasons for skipping, frames per object and per sequence, speed.
-fn summary(args: &PrepareArgs, list: &Path, frames: &[Ho3dFrame], report: &ReadReport, seconds: f64) -> String {
+fn summary(
+    args: &PrepareArgs,
+    list: &Path,
+    frames: &[Ho3dFrame],
+    report: &ReadReport,
+    seconds: f64,
+) -> String {
     let mut s = String::new();
     let skipped = report.unannotated.len() + report.skipped_bad.len();
     let _ = writeln!(s, "HO-3D directory: {}", args.ho3d.display());
@@ -97,7 +105,8 @@ fn summary(args: &PrepareArgs, list: &Path, frames: &[Ho3dFrame], report: &ReadR
     let _ = writeln!(s, "frames read:     {}", frames.len());
     let _ = writeln!(s, "frames skipped:  {skipped}");
     if !report.unannotated.is_empty() {
-        let _ = writeln!(s, "  {:>6}  unannotated (needed fields are None)", report.unannotated.len());
+        let _ =
+            writeln!(s, "  {:>6}  unannotated (needed fields are None)", report.unannotated.len());
     }
     let reasons = count(report.skipped_bad.iter().map(|(_, e)| e.category()));
     for (reason, n) in &reasons {
@@ -107,7 +116,11 @@ fn summary(args: &PrepareArgs, list: &Path, frames: &[Ho3dFrame], report: &ReadR
         let _ = writeln!(s, "          {e}");
     }
     if report.skipped_bad.len() > BAD_FRAMES_LISTED {
-        let _ = writeln!(s, "          ... and {} more bad frames", report.skipped_bad.len() - BAD_FRAMES_LISTED);
+        let _ = writeln!(
+            s,
+            "          ... and {} more bad frames",
+            report.skipped_bad.len() - BAD_FRAMES_LISTED
+        );
     }
     for (title, names) in [
         ("frames per object:", count(frames.iter().map(|f| f.object.as_str()))),
@@ -119,7 +132,8 @@ fn summary(args: &PrepareArgs, list: &Path, frames: &[Ho3dFrame], report: &ReadR
         }
     }
     let rate = report.listed as f64 / seconds.max(1e-9);
-    let _ = writeln!(s, "read {} listed frames in {seconds:.2} s ({rate:.0} frames/s)", report.listed);
+    let _ =
+        writeln!(s, "read {} listed frames in {seconds:.2} s ({rate:.0} frames/s)", report.listed);
     s
 }
 

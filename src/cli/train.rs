@@ -11,7 +11,10 @@ use crate::data::prepared::PreparedSet;
 use crate::data::split::{SplitKind, DEFAULT_SPLIT_SEED};
 use crate::eval::EvalReport;
 use crate::model::arch::{ArchSpec, DEFAULT_ARCH};
-use crate::train::{coverage_candidates, train_model, Augment, EngineKind, EpochMetrics, Progress, TrainOptions, TrainRequest};
+use crate::train::{
+    coverage_candidates, train_model, Augment, EngineKind, EpochMetrics, Progress, TrainOptions,
+    TrainRequest,
+};
 
 /// Train a CVAE on a prepared file (see `prepare`) and write DIR/config.json, DIR/model.safetensors,
 /// DIR/latent_bank.safetensors, DIR/quality_calibration.json (the training hands' ranges and
@@ -86,9 +89,17 @@ pub struct TrainArgs {
 }
 
 pub fn run(a: TrainArgs) -> anyhow::Result<()> {
-    let arch = ArchSpec::named(&a.arch, a.latent)
-        .ok_or_else(|| anyhow!("--arch {}: unknown architecture (one of {})", a.arch, crate::model::arch::ARCH_NAMES.join(", ")))?;
-    anyhow::ensure!(a.batch > 0 && a.epochs > 0 && a.latent > 0, "--batch, --epochs and --latent must be positive");
+    let arch = ArchSpec::named(&a.arch, a.latent).ok_or_else(|| {
+        anyhow!(
+            "--arch {}: unknown architecture (one of {})",
+            a.arch,
+            crate::model::arch::ARCH_NAMES.join(", ")
+        )
+    })?;
+    anyhow::ensure!(
+        a.batch > 0 && a.epochs > 0 && a.latent > 0,
+        "--batch, --epochs and --latent must be positive"
+    );
     let set = PreparedSet::load(&a.data)?;
     let engine = a.engine.unwrap_or_else(|| EngineKind::for_arch(&arch));
     let coverage_candidates = coverage_candidates(engine, a.frame, a.coverage_candidates);
@@ -131,7 +142,8 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
             eprintln!("trained {} epochs in {seconds:.1} s; kept epoch {best_epoch} (lowest validation best-of-16 MPJPE)", a.epochs);
         }
     })?;
-    let title = format!("{} ({:?} split, {:?} frame) on {}", a.arch, a.split, a.frame, dir_name(&a.data));
+    let title =
+        format!("{} ({:?} split, {:?} frame) on {}", a.arch, a.split, a.frame, dir_name(&a.data));
     trained.save(&a.out, &title)?;
     println!("wrote {}", a.out.display());
     print_summary(&trained.test_report);
@@ -148,8 +160,10 @@ fn progress_bar(epochs: usize) -> ProgressBar {
     }
     let bar = ProgressBar::new(epochs as u64);
     bar.set_style(
-        ProgressStyle::with_template("{bar:40} epoch {pos}/{len} [{elapsed_precise} < {eta_precise}] {msg}")
-            .expect("a valid template"),
+        ProgressStyle::with_template(
+            "{bar:40} epoch {pos}/{len} [{elapsed_precise} < {eta_precise}] {msg}",
+        )
+        .expect("a valid template"),
     );
     bar
 }

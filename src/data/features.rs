@@ -19,7 +19,11 @@ pub enum FeatureFrame {
 }
 
 /// The condition and hand of one frame in the model's feature frame.
-pub fn to_model_frame(frame: FeatureFrame, hand_cam: &[f32], cond_cam: &[f32]) -> (Vec<f32>, Vec<f32>) {
+pub fn to_model_frame(
+    frame: FeatureFrame,
+    hand_cam: &[f32],
+    cond_cam: &[f32],
+) -> (Vec<f32>, Vec<f32>) {
     match frame {
         FeatureFrame::Camera => (hand_cam.to_vec(), cond_cam.to_vec()),
         FeatureFrame::Object => {
@@ -46,7 +50,11 @@ pub fn hand_to_camera_frame(frame: FeatureFrame, cond_cam: &[f32], hand_model: &
 }
 
 /// Row-major `[N, 114]` hands and `[N, 30]` conditions, both in the model's frame.
-pub fn matrices_in_frame(frame: FeatureFrame, hands_cam: &[f32], conds_cam: &[f32]) -> (Vec<f32>, Vec<f32>) {
+pub fn matrices_in_frame(
+    frame: FeatureFrame,
+    hands_cam: &[f32],
+    conds_cam: &[f32],
+) -> (Vec<f32>, Vec<f32>) {
     let mut hands = Vec::with_capacity(hands_cam.len());
     let mut conds = Vec::with_capacity(conds_cam.len());
     for (h, c) in hands_cam.chunks_exact(hand::DIM).zip(conds_cam.chunks_exact(condition::DIM)) {

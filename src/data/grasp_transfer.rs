@@ -22,7 +22,10 @@
 
 use nalgebra::{Rotation3, Unit, Vector3};
 
-use crate::geometry::{axis_angle_to_rotation, rotation_to_axis_angle, signed_distance, transform_hand, HalfExtents, RigidTransform};
+use crate::geometry::{
+    axis_angle_to_rotation, rotation_to_axis_angle, signed_distance, transform_hand, HalfExtents,
+    RigidTransform,
+};
 use crate::layout::{hand, FINGER_CHAINS, NUM_JOINTS};
 
 /// Fingers whose tip lies farther than this from the source box (m) did not hold it, and are left.
@@ -44,13 +47,23 @@ const MIN_BEND: f64 = 0.2;
 
 /// Row `hand_vec`, held on a box of half extents `from`, moved onto a box of half extents `to`,
 /// sliding along the held face as `placement` says.
-pub fn move_to_box(hand_vec: &[f32], from: HalfExtents, to: HalfExtents, placement: &FacePlacement) -> Vec<f32> {
+pub fn move_to_box(
+    hand_vec: &[f32],
+    from: HalfExtents,
+    to: HalfExtents,
+    placement: &FacePlacement,
+) -> Vec<f32> {
     let grip = Grip::of(hand_vec, from);
     let mut shift = Vector3::zeros();
-    shift[grip.held_axis] = grip.palm[grip.held_axis].signum() * (to[grip.held_axis] - from[grip.held_axis]);
+    shift[grip.held_axis] =
+        grip.palm[grip.held_axis].signum() * (to[grip.held_axis] - from[grip.held_axis]);
     let along = grip.finger_axis;
-    shift[along] = grip.finger_sign * (placement.palm_offset(to[along]) - placement.palm_offset(from[along]));
-    let moved = transform_hand(&RigidTransform { rotation: Rotation3::identity(), translation: shift }, hand_vec);
+    shift[along] =
+        grip.finger_sign * (placement.palm_offset(to[along]) - placement.palm_offset(from[along]));
+    let moved = transform_hand(
+        &RigidTransform { rotation: Rotation3::identity(), translation: shift },
+        hand_vec,
+    );
     keep_finger_contact(hand_vec, from, moved, to)
 }
 
@@ -70,8 +83,15 @@ impl Grip {
         // from the wrist to the middle finger's knuckle, across the face
         let mut pointing = joint(hand_vec, 4) - joint(hand_vec, 0);
         pointing[held_axis] = 0.0;
-        let finger_axis = (0..3).max_by(|&a, &b| pointing[a].abs().total_cmp(&pointing[b].abs())).expect("three axes");
-        Grip { palm, held_axis, finger_axis, finger_sign: if pointing[finger_axis] < 0.0 { -1.0 } else { 1.0 } }
+        let finger_axis = (0..3)
+            .max_by(|&a, &b| pointing[a].abs().total_cmp(&pointing[b].abs()))
+            .expect("three axes");
+        Grip {
+            palm,
+            held_axis,
+            finger_axis,
+            finger_sign: if pointing[finger_axis] < 0.0 { -1.0 } else { 1.0 },
+        }
     }
 
     /// The palm centre's coordinate along the fingers' direction (m; positive: towards the edge
@@ -121,7 +141,9 @@ impl FacePlacement {
                 (h[grip.finger_axis].ln(), grip.palm_along())
             })
             .collect();
-        let (lo, hi) = points.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| (lo.min(p.0), hi.max(p.0)));
+        let (lo, hi) = points
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| (lo.min(p.0), hi.max(p.0)));
         if points.is_empty() || hi - lo < PLACEMENT_STEP {
             return FacePlacement::flat();
         }
@@ -148,7 +170,8 @@ impl FacePlacement {
         if self.offsets.is_empty() {
             return 0.0;
         }
-        let x = ((half_length.max(1e-9).ln() - self.first_ln_half) / PLACEMENT_STEP).clamp(0.0, (self.offsets.len() - 1) as f64);
+        let x = ((half_length.max(1e-9).ln() - self.first_ln_half) / PLACEMENT_STEP)
+            .clamp(0.0, (self.offsets.len() - 1) as f64);
         let i = (x.floor() as usize).min(self.offsets.len() - 1);
         let j = (i + 1).min(self.offsets.len() - 1);
         let t = x - i as f64;
@@ -189,7 +212,12 @@ fn joints(hand_vec: &[f32]) -> [Vector3<f64>; NUM_JOINTS] {
 }
 
 /// Step 2 of the module comment: `moved` is `source` after the rigid shift.
-fn keep_finger_contact(source: &[f32], from: HalfExtents, mut moved: Vec<f32>, to: HalfExtents) -> Vec<f32> {
+fn keep_finger_contact(
+    source: &[f32],
+    from: HalfExtents,
+    mut moved: Vec<f32>,
+    to: HalfExtents,
+) -> Vec<f32> {
     let source_joints = joints(source);
     let axes = FINGER_CHAINS.map(|chain| bending_axis(&source_joints, chain));
     let fallback = mean_finger_axis(&axes);
@@ -212,9 +240,13 @@ fn keep_finger_contact(source: &[f32], from: HalfExtents, mut moved: Vec<f32>, t
 
 /// The axis a finger bends about (unit, in the hand's frame), from its joints: the sum of the cross
 /// products of its successive bones. `None` for a finger held too straight to tell.
-fn bending_axis(joints: &[Vector3<f64>; NUM_JOINTS], chain: [usize; 4]) -> Option<Unit<Vector3<f64>>> {
+fn bending_axis(
+    joints: &[Vector3<f64>; NUM_JOINTS],
+    chain: [usize; 4],
+) -> Option<Unit<Vector3<f64>>> {
     let bones: Vec<Vector3<f64>> = chain.windows(2).map(|w| joints[w[1]] - joints[w[0]]).collect();
-    let sum: Vector3<f64> = bones.windows(2).map(|b| b[0].cross(&b[1]) / (b[0].norm() * b[1].norm()).max(1e-12)).sum();
+    let sum: Vector3<f64> =
+        bones.windows(2).map(|b| b[0].cross(&b[1]) / (b[0].norm() * b[1].norm()).max(1e-12)).sum();
     (sum.norm() >= MIN_BEND).then(|| Unit::new_normalize(sum))
 }
 
@@ -237,27 +269,51 @@ fn turned_beyond(chain: &[Vector3<f64>; 4], k: usize, turn: &Rotation3<f64>) -> 
 
 /// The chain after turning its knuckle, middle and last joint by `angles` about `axis` (which each
 /// turn leaves in place).
-fn curled_chain(chain: &[Vector3<f64>; 4], axis: Unit<Vector3<f64>>, angles: [f64; 3]) -> [Vector3<f64>; 4] {
-    (0..3).fold(*chain, |points, k| turned_beyond(&points, k, &Rotation3::from_axis_angle(&axis, angles[k])))
+fn curled_chain(
+    chain: &[Vector3<f64>; 4],
+    axis: Unit<Vector3<f64>>,
+    angles: [f64; 3],
+) -> [Vector3<f64>; 4] {
+    (0..3).fold(*chain, |points, k| {
+        turned_beyond(&points, k, &Rotation3::from_axis_angle(&axis, angles[k]))
+    })
 }
 
 /// How far a curled finger is from touching the new box as it touched the old one (m^2).
-fn contact_cost(points: &[Vector3<f64>; 4], to: HalfExtents, target: [f64; 3], knuckle: f64, middle: f64) -> f64 {
+fn contact_cost(
+    points: &[Vector3<f64>; 4],
+    to: HalfExtents,
+    target: [f64; 3],
+    knuckle: f64,
+    middle: f64,
+) -> f64 {
     let d = [1, 2, 3].map(|k| signed_distance(&points[k], to));
-    let entering: f64 = (0..3).map(|k| (target[k].min(FINGER_RADIUS) - d[k]).max(0.0).powi(2)).sum();
-    (d[2] - target[2]).powi(2) + PAD_WEIGHT * (d[1] - target[1]).powi(2) + PENETRATION_WEIGHT * entering + CHANGE_WEIGHT * (knuckle * knuckle + middle * middle)
+    let entering: f64 =
+        (0..3).map(|k| (target[k].min(FINGER_RADIUS) - d[k]).max(0.0).powi(2)).sum();
+    (d[2] - target[2]).powi(2)
+        + PAD_WEIGHT * (d[1] - target[1]).powi(2)
+        + PENETRATION_WEIGHT * entering
+        + CHANGE_WEIGHT * (knuckle * knuckle + middle * middle)
 }
 
 /// The knuckle and middle-joint angles of least contact cost: a coarse grid round (0, 0), then a
 /// fine one round its best. (0, 0), the finger as it was, wins ties. Each grid's turns are made
 /// once, and each knuckle turn is shared by its row of middle-joint angles.
-fn best_curl(chain: &[Vector3<f64>; 4], axis: Unit<Vector3<f64>>, to: HalfExtents, target: [f64; 3]) -> (f64, f64) {
+fn best_curl(
+    chain: &[Vector3<f64>; 4],
+    axis: Unit<Vector3<f64>>,
+    to: HalfExtents,
+    target: [f64; 3],
+) -> (f64, f64) {
     let turn = |angle: f64| Rotation3::from_axis_angle(&axis, angle);
     let mut best = (0.0, 0.0, contact_cost(chain, to, target, 0.0, 0.0));
     for (step, half_width) in [COARSE, FINE] {
         let (k0, m0) = (best.0, best.1);
         let n = half_width as i32;
-        let middles: Vec<(f64, Rotation3<f64>, Rotation3<f64>)> = (-n..=n).map(|j| m0 + step * j as f64).map(|m| (m, turn(m), turn(DISTAL_SHARE * m))).collect();
+        let middles: Vec<(f64, Rotation3<f64>, Rotation3<f64>)> = (-n..=n)
+            .map(|j| m0 + step * j as f64)
+            .map(|m| (m, turn(m), turn(DISTAL_SHARE * m)))
+            .collect();
         for k in (-n..=n).map(|i| k0 + step * i as f64) {
             let after_knuckle = turned_beyond(chain, 0, &turn(k));
             for (m, middle, distal) in &middles {
@@ -276,7 +332,12 @@ fn best_curl(chain: &[Vector3<f64>; 4], axis: Unit<Vector3<f64>>, to: HalfExtent
 /// move about their pivots, and the MANO local rotations change with them, so that the 114 values
 /// stay one hand. A local rotation turned about a world axis `a` becomes `Rot(G_parent^T a) r`,
 /// with `G_parent` the parent's global rotation, which turns about `a` are left unchanged.
-fn curl_finger(hand_vec: &mut [f32], chain: [usize; 4], axis: Unit<Vector3<f64>>, angles: [f64; 3]) {
+fn curl_finger(
+    hand_vec: &mut [f32],
+    chain: [usize; 4],
+    axis: Unit<Vector3<f64>>,
+    angles: [f64; 3],
+) {
     let chain_points = chain.map(|j| joint(hand_vec, j));
     let curled = curled_chain(&chain_points, axis, angles);
     for (k, &j) in chain.iter().enumerate().skip(1) {
@@ -346,7 +407,11 @@ mod tests {
         for j in 1..NUM_JOINTS {
             let parent = JOINT_PARENTS[j].expect("not the wrist");
             p[j] = p[parent] + global[parent] * (rest[j] - rest[parent]);
-            global[j] = if j <= 15 { global[parent] * axis_angle_to_rotation(local_rotation(pose, j)) } else { global[parent] };
+            global[j] = if j <= 15 {
+                global[parent] * axis_angle_to_rotation(local_rotation(pose, j))
+            } else {
+                global[parent]
+            };
         }
         p
     }
@@ -389,7 +454,10 @@ mod tests {
         let (hand, h) = hand_on_box();
         assert_eq!(held_axis(&hand, h), 1);
         let tips = FINGER_CHAINS.map(|c| signed_distance(&joint(&hand, c[3]), h));
-        assert!(tips[..4].iter().all(|&d| (0.0..0.015).contains(&d)), "every fingertip near the box: {tips:?}");
+        assert!(
+            tips[..4].iter().all(|&d| (0.0..0.015).contains(&d)),
+            "every fingertip near the box: {tips:?}"
+        );
     }
 
     #[test]
@@ -403,7 +471,11 @@ mod tests {
         // slide (flat placement), so the wrist stays where it is; taken for the x face's, the hand
         // would move 23 mm along x
         let moved = move_to_box(&hand, thin, h, &FacePlacement::flat());
-        assert!((joint(&moved, 0) - joint(&hand, 0)).norm() < 1e-6, "wrist moved to {:?}", joint(&moved, 0));
+        assert!(
+            (joint(&moved, 0) - joint(&hand, 0)).norm() < 1e-6,
+            "wrist moved to {:?}",
+            joint(&moved, 0)
+        );
     }
 
     #[test]
@@ -417,7 +489,13 @@ mod tests {
         let (hand, h) = hand_on_box();
         // 1 cm longer under the fingers (they would sink into it), 5 mm thicker under the palm
         let to = [h[0] + 0.01, h[1] + 0.005, h[2]];
-        let rigid = transform_hand(&RigidTransform { rotation: Rotation3::identity(), translation: Vector3::new(0.0, 0.005, 0.0) }, &hand);
+        let rigid = transform_hand(
+            &RigidTransform {
+                rotation: Rotation3::identity(),
+                translation: Vector3::new(0.0, 0.005, 0.0),
+            },
+            &hand,
+        );
         let moved = move_to_box(&hand, h, to, &FacePlacement::flat());
         assert_ne!(moved, rigid);
         for (f, chain) in FINGER_CHAINS.iter().enumerate() {
@@ -427,9 +505,15 @@ mod tests {
             }
             let shifted = signed_distance(&joint(&rigid, chain[3]), to);
             let after = signed_distance(&joint(&moved, chain[3]), to);
-            assert!((after - before).abs() < 0.002, "finger {f}: tip {before:.4} from the old box, {after:.4} from the new");
+            assert!(
+                (after - before).abs() < 0.002,
+                "finger {f}: tip {before:.4} from the old box, {after:.4} from the new"
+            );
             if f < 4 {
-                assert!((shifted - before).abs() > 0.005, "finger {f}: the rigid shift alone already fits ({shifted:.4})");
+                assert!(
+                    (shifted - before).abs() > 0.005,
+                    "finger {f}: the rigid shift alone already fits ({shifted:.4})"
+                );
             }
         }
         // the palm moved with the face, the wrist's rotation and MANO translation with it
@@ -438,7 +522,11 @@ mod tests {
         // joints and pose still agree: forward kinematics of the new pose gives the new joints
         let recomputed = forward_kinematics(&moved, joint(&moved, 0));
         for (j, p) in recomputed.iter().enumerate() {
-            assert!((p - joint(&moved, j)).norm() < 1e-5, "joint {j}: {p:?} by kinematics, {:?} stored", joint(&moved, j));
+            assert!(
+                (p - joint(&moved, j)).norm() < 1e-5,
+                "joint {j}: {p:?} by kinematics, {:?} stored",
+                joint(&moved, j)
+            );
         }
     }
 
@@ -452,17 +540,36 @@ mod tests {
     #[test]
     fn placement_learns_where_palms_hold_short_and_long_faces() {
         // short faces held 2 cm behind the middle, long ones 1 cm in front of it, +-2 mm
-        let grasps: Vec<(Vec<f32>, HalfExtents)> = [(0.030, -0.022), (0.030, -0.018), (0.034, -0.020), (0.10, 0.012), (0.11, 0.008), (0.12, 0.010)]
-            .into_iter()
-            .map(|(half_x, palm_x)| hand_with_palm_at(palm_x, half_x))
-            .collect();
+        let grasps: Vec<(Vec<f32>, HalfExtents)> = [
+            (0.030, -0.022),
+            (0.030, -0.018),
+            (0.034, -0.020),
+            (0.10, 0.012),
+            (0.11, 0.008),
+            (0.12, 0.010),
+        ]
+        .into_iter()
+        .map(|(half_x, palm_x)| hand_with_palm_at(palm_x, half_x))
+        .collect();
         for (hand_vec, h) in &grasps {
             let grip = Grip::of(hand_vec, *h);
-            assert_eq!((grip.held_axis, grip.finger_axis, grip.finger_sign), (1, 0, 1.0), "the test hands hold +y, fingers along +x");
+            assert_eq!(
+                (grip.held_axis, grip.finger_axis, grip.finger_sign),
+                (1, 0, 1.0),
+                "the test hands hold +y, fingers along +x"
+            );
         }
         let placement = FacePlacement::fit(grasps.iter().map(|(v, h)| (v.as_slice(), *h)));
-        assert!((placement.palm_offset(0.031) + 0.020).abs() < 0.002, "short face: {}", placement.palm_offset(0.031));
-        assert!((placement.palm_offset(0.11) - 0.010).abs() < 0.002, "long face: {}", placement.palm_offset(0.11));
+        assert!(
+            (placement.palm_offset(0.031) + 0.020).abs() < 0.002,
+            "short face: {}",
+            placement.palm_offset(0.031)
+        );
+        assert!(
+            (placement.palm_offset(0.11) - 0.010).abs() < 0.002,
+            "long face: {}",
+            placement.palm_offset(0.11)
+        );
         // beyond the faces seen, the nearest ones' placement holds
         assert!((placement.palm_offset(0.5) - placement.palm_offset(0.12)).abs() < 0.001);
         // a grasp of a short face, moved to a long one, slides forward by the difference, keeping
@@ -472,13 +579,23 @@ mod tests {
         let moved = move_to_box(hand_vec, *h, to, &placement);
         let slide = joint(&moved, 0)[0] - joint(hand_vec, 0)[0];
         let expected = placement.palm_offset(0.11) - placement.palm_offset(0.030);
-        assert!((slide - expected).abs() < 1e-6 && slide > 0.025, "slid {slide:.4} m, expected {expected:.4}");
-        assert!((palm_centre(&moved)[0] - (0.010 - 0.002)).abs() < 0.003, "palm at {:.4}", palm_centre(&moved)[0]);
+        assert!(
+            (slide - expected).abs() < 1e-6 && slide > 0.025,
+            "slid {slide:.4} m, expected {expected:.4}"
+        );
+        assert!(
+            (palm_centre(&moved)[0] - (0.010 - 0.002)).abs() < 0.003,
+            "palm at {:.4}",
+            palm_centre(&moved)[0]
+        );
     }
 
     #[test]
     fn palms_placed_alike_on_every_face_length_do_not_slide() {
-        let grasps: Vec<(Vec<f32>, HalfExtents)> = [0.03, 0.05, 0.08, 0.12].into_iter().map(|half_x| hand_with_palm_at(-0.004, half_x)).collect();
+        let grasps: Vec<(Vec<f32>, HalfExtents)> = [0.03, 0.05, 0.08, 0.12]
+            .into_iter()
+            .map(|half_x| hand_with_palm_at(-0.004, half_x))
+            .collect();
         let placement = FacePlacement::fit(grasps.iter().map(|(v, h)| (v.as_slice(), *h)));
         let (hand_vec, h) = &grasps[0];
         let to = [0.12, h[1], h[2]];
@@ -487,14 +604,19 @@ mod tests {
         assert!((joint(&slid, 0) - joint(&kept, 0)).norm() < 1e-9);
         // nothing to learn from: no grasps, or faces of one length
         assert_eq!(FacePlacement::fit(std::iter::empty()), FacePlacement::flat());
-        assert_eq!(FacePlacement::fit(grasps[..1].iter().map(|(v, h)| (v.as_slice(), *h))), FacePlacement::flat());
+        assert_eq!(
+            FacePlacement::fit(grasps[..1].iter().map(|(v, h)| (v.as_slice(), *h))),
+            FacePlacement::flat()
+        );
     }
 
     #[test]
     fn a_finger_far_from_the_box_is_left_as_it_was() {
         let (hand, h) = hand_on_box();
         let small = [0.005; 3]; // every fingertip more than 25 mm from it
-        assert!(FINGER_CHAINS.iter().all(|c| signed_distance(&joint(&hand, c[3]), small) > CONTACT_REACH));
+        assert!(FINGER_CHAINS
+            .iter()
+            .all(|c| signed_distance(&joint(&hand, c[3]), small) > CONTACT_REACH));
         assert_eq!(keep_finger_contact(&hand, small, hand.clone(), h), hand);
         let _ = h;
     }

@@ -54,7 +54,9 @@ pub struct Ho3dFrame {
 pub enum FrameContent {
     Annotated(Ho3dFrame),
     /// Needed fields set to None (named here): HO-3D's unannotated frames.
-    Unannotated { none_fields: Vec<&'static str> },
+    Unannotated {
+        none_fields: Vec<&'static str>,
+    },
 }
 
 /// Why one listed frame cannot be used. The message starts with `SEQ/FRAME` and names the file.
@@ -166,7 +168,8 @@ pub fn read_list(path: &Path) -> Result<Vec<ListEntry>, Ho3dError> {
     let mut seen: HashMap<(String, String), usize> = HashMap::new();
     for (k, raw) in text.lines().enumerate() {
         let line = k + 1;
-        let bad = |reason: LineError| Ho3dError::MalformedLine { path: path.to_path_buf(), line, reason };
+        let bad =
+            |reason: LineError| Ho3dError::MalformedLine { path: path.to_path_buf(), line, reason };
         let trimmed = raw.trim();
         if trimmed.is_empty() {
             continue;
@@ -191,7 +194,10 @@ fn parse_entry(text: &str) -> Result<(String, String), LineError> {
         return Err(expected());
     };
     let is_name = |s: &str| {
-        !s.is_empty() && s != "." && s != ".." && s.chars().all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c))
+        !s.is_empty()
+            && s != "."
+            && s != ".."
+            && s.chars().all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c))
     };
     if !is_name(sequence) || !is_name(frame) {
         return Err(expected());
@@ -206,7 +212,8 @@ pub fn read_frame(root: &Path, entry: &ListEntry) -> Result<FrameContent, FrameE
     if !path.is_file() {
         return Err(FrameError::NoAnnotation { entry: name, path });
     }
-    let value = pickle::load_file(&path).map_err(|source| FrameError::Pickle { entry: name.clone(), source })?;
+    let value = pickle::load_file(&path)
+        .map_err(|source| FrameError::Pickle { entry: name.clone(), source })?;
     FrameFields { entry: name, path, value: &value }.extract(entry)
 }
 
@@ -220,7 +227,11 @@ struct FrameFields<'a> {
 impl FrameFields<'_> {
     fn extract(&self, entry: &ListEntry) -> Result<FrameContent, FrameError> {
         if !matches!(self.value, PyValue::Dict(_)) {
-            return Err(FrameError::NotADict { entry: self.entry.clone(), path: self.path.clone(), found: self.value.kind() });
+            return Err(FrameError::NotADict {
+                entry: self.entry.clone(),
+                path: self.path.clone(),
+                found: self.value.kind(),
+            });
         }
         let mut none_fields = Vec::new();
         for key in ARRAY_KEYS.iter().map(|(k, _)| *k).chain([NAME_KEY]) {
@@ -247,9 +258,11 @@ impl FrameFields<'_> {
     }
 
     fn get(&self, key: &'static str) -> Result<&PyValue, FrameError> {
-        self.value
-            .dict_get(key)
-            .ok_or_else(|| FrameError::MissingKey { entry: self.entry.clone(), path: self.path.clone(), key })
+        self.value.dict_get(key).ok_or_else(|| FrameError::MissingKey {
+            entry: self.entry.clone(),
+            path: self.path.clone(),
+            key,
+        })
     }
 
     /// A needed float array of one of the accepted shapes, as finite float32 in C order.
@@ -258,7 +271,15 @@ impl FrameFields<'_> {
         let (entry, path) = (self.entry.clone(), self.path.clone());
         let array = match self.get(key)? {
             PyValue::Array(a) => a,
-            other => return Err(FrameError::WrongDtype { entry, path, key, expected, found: other.kind() }),
+            other => {
+                return Err(FrameError::WrongDtype {
+                    entry,
+                    path,
+                    key,
+                    expected,
+                    found: other.kind(),
+                })
+            }
         };
         let found = self.get(key)?.kind();
         if !array.dtype.is_float() {
@@ -306,7 +327,9 @@ pub fn read_frames(
     for entry in entries {
         match read_frame(root, entry) {
             Ok(FrameContent::Annotated(frame)) => frames.push(frame),
-            Ok(FrameContent::Unannotated { none_fields }) => report.unannotated.push((entry.clone(), none_fields)),
+            Ok(FrameContent::Unannotated { none_fields }) => {
+                report.unannotated.push((entry.clone(), none_fields))
+            }
             Err(e) if skip_bad => report.skipped_bad.push((entry.clone(), e)),
             Err(e) => return Err(Ho3dError::BadFrame(e)),
         }
@@ -346,8 +369,12 @@ mod tests {
         fn new(name: &str) -> TempHo3d {
             // the clock too, not only the process id: a CI run once found its directory removed
             // under it, and a name no other process can hold rules that out
-            let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
-            let root = std::env::temp_dir().join(format!("gpg-ho3d-{}-{nanos}-{name}", std::process::id()));
+            let nanos = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_nanos())
+                .unwrap_or(0);
+            let root = std::env::temp_dir()
+                .join(format!("gpg-ho3d-{}-{nanos}-{name}", std::process::id()));
             std::fs::remove_dir_all(&root).ok();
             std::fs::create_dir_all(root.join("train")).unwrap();
             TempHo3d(root)
@@ -390,7 +417,8 @@ mod tests {
     fn frames_match_what_numpy_wrote() {
         let root = fixtures().join("ho3d_layout");
         let expected: Json =
-            serde_json::from_str(&std::fs::read_to_string(root.join("expected.json")).unwrap()).unwrap();
+            serde_json::from_str(&std::fs::read_to_string(root.join("expected.json")).unwrap())
+                .unwrap();
         let entries = read_list(&default_list(&root)).unwrap();
         let (frames, report) = read_frames(&root, &entries, false, || {}).unwrap();
         let want = expected["frames"].as_array().unwrap();
@@ -407,10 +435,14 @@ mod tests {
             assert_eq!(got.obj_rot, floats(&want["objRot"]), "{what}: objRot");
             assert_eq!(got.obj_corners, floats(&want["objCorners3D"]), "{what}: objCorners3D");
         }
-        let unannotated: Vec<String> = report.unannotated.iter().map(|(e, _)| e.to_string()).collect();
+        let unannotated: Vec<String> =
+            report.unannotated.iter().map(|(e, _)| e.to_string()).collect();
         assert_eq!(unannotated, ["MC1/0001"]);
         assert!(report.unannotated[0].1.contains(&"handPose"));
-        assert!(!report.unannotated[0].1.contains(&"objName"), "the object name stays in unannotated frames");
+        assert!(
+            !report.unannotated[0].1.contains(&"objName"),
+            "the object name stays in unannotated frames"
+        );
     }
 
     #[test]
@@ -418,10 +450,13 @@ mod tests {
         let d = TempHo3d::new("list");
         let path = d.list("\n  ABF10/0000  \nMC1/0001\n\n");
         let entries = read_list(&path).unwrap();
-        assert_eq!(entries, [
-            ListEntry { sequence: "ABF10".into(), frame: "0000".into(), line: 2 },
-            ListEntry { sequence: "MC1".into(), frame: "0001".into(), line: 3 },
-        ]);
+        assert_eq!(
+            entries,
+            [
+                ListEntry { sequence: "ABF10".into(), frame: "0000".into(), line: 2 },
+                ListEntry { sequence: "MC1".into(), frame: "0001".into(), line: 3 },
+            ]
+        );
         for (text, line) in [
             ("ABF10/0000\nABF10\n", 2),
             ("ABF10/0000/x\n", 1),
@@ -450,7 +485,10 @@ mod tests {
         let d = TempHo3d::new("no-train");
         std::fs::remove_dir(d.0.join("train")).unwrap();
         let msg = check_dir(&d.0).unwrap_err().to_string();
-        assert!(msg.contains(&d.0.display().to_string()) && msg.contains("no train/ directory"), "{msg}");
+        assert!(
+            msg.contains(&d.0.display().to_string()) && msg.contains("no train/ directory"),
+            "{msg}"
+        );
     }
 
     #[test]
@@ -467,7 +505,10 @@ mod tests {
         let path = d.frame("MC1", "0007", bytes);
         let e = read_frame(&d.0, &entry("MC1", "0007")).unwrap_err();
         let msg = e.to_string();
-        assert!(msg.starts_with("MC1/0007: ") && msg.contains(&path.display().to_string()), "{msg}");
+        assert!(
+            msg.starts_with("MC1/0007: ") && msg.contains(&path.display().to_string()),
+            "{msg}"
+        );
         (e, msg)
     }
 
@@ -521,10 +562,16 @@ mod tests {
         d.frame("MC1", "0001", &bad_fixture("wrong_shape"));
         d.frame("MC1", "0003", &good[..100]);
         d.frame("MC1", "0004", &good);
-        let entries = read_list(&d.list("MC1/0000\nMC1/0001\nMC1/0002\nMC1/0003\nMC1/0004\n")).unwrap();
+        let entries =
+            read_list(&d.list("MC1/0000\nMC1/0001\nMC1/0002\nMC1/0003\nMC1/0004\n")).unwrap();
 
         let msg = read_frames(&d.0, &entries, false, || {}).unwrap_err().to_string();
-        assert!(msg.starts_with("MC1/0001: ") && msg.contains("handJoints3D") && msg.contains("(20, 3)"), "{msg}");
+        assert!(
+            msg.starts_with("MC1/0001: ")
+                && msg.contains("handJoints3D")
+                && msg.contains("(20, 3)"),
+            "{msg}"
+        );
         assert!(msg.contains("--skip-bad"), "{msg}");
 
         let mut seen = 0;
@@ -533,11 +580,14 @@ mod tests {
         assert_eq!(frames.iter().map(|f| f.frame.as_str()).collect::<Vec<_>>(), ["0000", "0004"]);
         let skipped: Vec<(String, &str)> =
             report.skipped_bad.iter().map(|(e, err)| (e.to_string(), err.category())).collect();
-        assert_eq!(skipped, [
-            ("MC1/0001".to_string(), "wrong shape"),
-            ("MC1/0002".to_string(), "no annotation file"),
-            ("MC1/0003".to_string(), "not a readable pickle"),
-        ]);
+        assert_eq!(
+            skipped,
+            [
+                ("MC1/0001".to_string(), "wrong shape"),
+                ("MC1/0002".to_string(), "no annotation file"),
+                ("MC1/0003".to_string(), "not a readable pickle"),
+            ]
+        );
         let set = into_prepared(frames);
         assert_eq!(set.len(), 2);
         set.check_consistent().unwrap();

@@ -113,7 +113,12 @@ impl PreparedSet {
             let expected = n * row.iter().product::<usize>();
             let found = self.field(name).len();
             if found != expected {
-                return Err(PreparedError::Inconsistent { field: name.into(), found, expected, frames: n });
+                return Err(PreparedError::Inconsistent {
+                    field: name.into(),
+                    found,
+                    expected,
+                    frames: n,
+                });
             }
         }
         Ok(())
@@ -171,19 +176,34 @@ impl PreparedSet {
         let fail = |reason: String| PreparedError::File { file: file.clone(), reason };
         let parent = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
         if !parent.is_dir() {
-            return Err(fail(format!("cannot write: directory {} does not exist", parent.display())));
+            return Err(fail(format!(
+                "cannot write: directory {} does not exist",
+                parent.display()
+            )));
         }
-        let (sequences, sequence_index) = name_table(self.frames.iter().map(|f| f.sequence.as_str()));
+        let (sequences, sequence_index) =
+            name_table(self.frames.iter().map(|f| f.sequence.as_str()));
         let (objects, object_index) = name_table(self.frames.iter().map(|f| f.object.as_str()));
         let frame_ids: Vec<&str> = self.frames.iter().map(|f| f.frame.as_str()).collect();
 
         let mut buffers: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
         for (name, row) in FLOAT_TENSORS {
             let shape = [&[self.len()][..], row].concat();
-            buffers.push((name, Dtype::F32, shape, self.field(name).iter().flat_map(|v| v.to_le_bytes()).collect()));
+            buffers.push((
+                name,
+                Dtype::F32,
+                shape,
+                self.field(name).iter().flat_map(|v| v.to_le_bytes()).collect(),
+            ));
         }
-        for (name, index) in [("frame_sequence", &sequence_index), ("frame_object", &object_index)] {
-            buffers.push((name, Dtype::I64, vec![self.len()], index.iter().flat_map(|v| v.to_le_bytes()).collect()));
+        for (name, index) in [("frame_sequence", &sequence_index), ("frame_object", &object_index)]
+        {
+            buffers.push((
+                name,
+                Dtype::I64,
+                vec![self.len()],
+                index.iter().flat_map(|v| v.to_le_bytes()).collect(),
+            ));
         }
         let views = buffers
             .iter()
@@ -204,9 +224,12 @@ impl PreparedSet {
             ".{}.partial",
             path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
         ));
-        let mut bytes = safetensors::serialize(views, Some(metadata.clone())).map_err(|e| fail(format!("cannot write: {e}")))?;
+        let mut bytes = safetensors::serialize(views, Some(metadata.clone()))
+            .map_err(|e| fail(format!("cannot write: {e}")))?;
         if !sort_metadata(&mut bytes, &metadata) {
-            return Err(fail("cannot write: safetensors did not put the metadata first in the header".into()));
+            return Err(fail(
+                "cannot write: safetensors did not put the metadata first in the header".into(),
+            ));
         }
         std::fs::write(&partial, bytes).map_err(|e| fail(format!("cannot write: {e}")))?;
         std::fs::rename(&partial, path).map_err(|e| {
@@ -219,12 +242,20 @@ impl PreparedSet {
     /// frame everywhere, finite values, and name indices within their tables.
     pub fn load(path: &Path) -> Result<PreparedSet, PreparedError> {
         let file = path.display().to_string();
-        let bytes = std::fs::read(path)
-            .map_err(|e| PreparedError::File { file: file.clone(), reason: format!("cannot read: {e}") })?;
-        let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
-            .map_err(|e| PreparedError::File { file: file.clone(), reason: format!("not a safetensors file: {e}") })?;
-        let st = safetensors::SafeTensors::deserialize(&bytes)
-            .map_err(|e| PreparedError::File { file: file.clone(), reason: format!("not a safetensors file: {e}") })?;
+        let bytes = std::fs::read(path).map_err(|e| PreparedError::File {
+            file: file.clone(),
+            reason: format!("cannot read: {e}"),
+        })?;
+        let (_, header) =
+            safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| PreparedError::File {
+                file: file.clone(),
+                reason: format!("not a safetensors file: {e}"),
+            })?;
+        let st =
+            safetensors::SafeTensors::deserialize(&bytes).map_err(|e| PreparedError::File {
+                file: file.clone(),
+                reason: format!("not a safetensors file: {e}"),
+            })?;
         let meta = Metadata { file: &file, map: header.metadata().clone().unwrap_or_default() };
         let format = meta.text("format")?;
         if format != FORMAT {
@@ -240,7 +271,9 @@ impl PreparedSet {
         let objects = meta.names("objects")?;
         let frame_ids = meta.names("frame_ids")?;
         if frame_ids.len() != n {
-            return Err(meta.error("frame_ids", format!("holds {} ids for {n} frames", frame_ids.len())));
+            return Err(
+                meta.error("frame_ids", format!("holds {} ids for {n} frames", frame_ids.len()))
+            );
         }
         let sequence_index = read_index(&st, &file, "frame_sequence", n, sequences.len())?;
         let object_index = read_index(&st, &file, "frame_object", n, objects.len())?;
@@ -267,7 +300,10 @@ fn sort_metadata(bytes: &mut [u8], metadata: &HashMap<String, String>) -> bool {
     let sorted: BTreeMap<&String, &String> = metadata.iter().collect();
     let sorted = serde_json::to_vec(&sorted).expect("a map of strings serialises");
     let start = 8 + OPENING.len();
-    let written = bytes.get(8..start + sorted.len()).filter(|h| h.starts_with(OPENING)).map(|h| &h[OPENING.len()..]);
+    let written = bytes
+        .get(8..start + sorted.len())
+        .filter(|h| h.starts_with(OPENING))
+        .map(|h| &h[OPENING.len()..]);
     match written.map(serde_json::from_slice::<HashMap<String, String>>) {
         Some(Ok(map)) if &map == metadata => {
             bytes[start..start + sorted.len()].copy_from_slice(&sorted);
@@ -321,14 +357,21 @@ fn tensor_error(file: &str, name: &str, reason: String) -> PreparedError {
     PreparedError::Tensor { file: file.into(), name: name.into(), reason }
 }
 
-fn tensor<'a>(st: &safetensors::SafeTensors<'a>, file: &str, name: &str) -> Result<TensorView<'a>, PreparedError> {
+fn tensor<'a>(
+    st: &safetensors::SafeTensors<'a>,
+    file: &str,
+    name: &str,
+) -> Result<TensorView<'a>, PreparedError> {
     st.tensor(name).map_err(|_| tensor_error(file, name, "is missing".into()))
 }
 
 /// The number of frames, from the first tensor's leading dimension.
 fn frame_count(st: &safetensors::SafeTensors, file: &str) -> Result<usize, PreparedError> {
     let view = tensor(st, file, FLOAT_TENSORS[0].0)?;
-    view.shape().first().copied().ok_or_else(|| tensor_error(file, FLOAT_TENSORS[0].0, "has no frame dimension".into()))
+    view.shape()
+        .first()
+        .copied()
+        .ok_or_else(|| tensor_error(file, FLOAT_TENSORS[0].0, "has no frame dimension".into()))
 }
 
 fn read_f32(
@@ -341,16 +384,31 @@ fn read_f32(
     let view = tensor(st, file, name)?;
     let expected = [&[n][..], row].concat();
     if view.dtype() != Dtype::F32 {
-        return Err(tensor_error(file, name, format!("has dtype {:?}, expected F32", view.dtype())));
+        return Err(tensor_error(
+            file,
+            name,
+            format!("has dtype {:?}, expected F32", view.dtype()),
+        ));
     }
     if view.shape() != expected.as_slice() {
-        return Err(tensor_error(file, name, format!("has shape {:?}, expected {expected:?}", view.shape())));
+        return Err(tensor_error(
+            file,
+            name,
+            format!("has shape {:?}, expected {expected:?}", view.shape()),
+        ));
     }
-    let values: Vec<f32> =
-        view.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect();
+    let values: Vec<f32> = view
+        .data()
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+        .collect();
     if let Some(k) = values.iter().position(|v| !v.is_finite()) {
         let width: usize = row.iter().product();
-        return Err(tensor_error(file, name, format!("frame {} holds a non-finite value", k / width)));
+        return Err(tensor_error(
+            file,
+            name,
+            format!("frame {} holds a non-finite value", k / width),
+        ));
     }
     Ok(values)
 }
@@ -367,7 +425,11 @@ fn read_index(
         return Err(tensor_error(
             file,
             name,
-            format!("has dtype {:?} and shape {:?}, expected I64 [{n}]", view.dtype(), view.shape()),
+            format!(
+                "has dtype {:?} and shape {:?}, expected I64 [{n}]",
+                view.dtype(),
+                view.shape()
+            ),
         ));
     }
     view.data()
@@ -375,10 +437,9 @@ fn read_index(
         .enumerate()
         .map(|(i, c)| {
             let v = i64::from_le_bytes(c.try_into().expect("8 bytes"));
-            usize::try_from(v)
-                .ok()
-                .filter(|&v| v < table_len)
-                .ok_or_else(|| tensor_error(file, name, format!("frame {i} refers to name {v} of {table_len}")))
+            usize::try_from(v).ok().filter(|&v| v < table_len).ok_or_else(|| {
+                tensor_error(file, name, format!("frame {i} refers to name {v} of {table_len}"))
+            })
         })
         .collect()
 }
@@ -403,7 +464,9 @@ mod tests {
     use super::*;
 
     fn sample(n: usize) -> PreparedSet {
-        let ramp = |len: usize, base: f32| (0..n * len).map(|k| base + k as f32 * 0.25).collect::<Vec<f32>>();
+        let ramp = |len: usize, base: f32| {
+            (0..n * len).map(|k| base + k as f32 * 0.25).collect::<Vec<f32>>()
+        };
         PreparedSet {
             hand_pose: ramp(48, 0.0),
             hand_trans: ramp(3, 1000.0),
@@ -415,7 +478,9 @@ mod tests {
                 .map(|i| FrameRef {
                     sequence: ["ABF10", "MC1", "ABF10"][i % 3].into(),
                     frame: format!("{i:04}"),
-                    object: ["021_bleach_cleanser", "003_cracker_box", "021_bleach_cleanser"][i % 3].into(),
+                    object: ["021_bleach_cleanser", "003_cracker_box", "021_bleach_cleanser"]
+                        [i % 3]
+                        .into(),
                 })
                 .collect(),
         }
@@ -449,10 +514,20 @@ mod tests {
                 std::fs::read(&path).unwrap()
             })
             .collect();
-        assert!(written.iter().all(|w| w == &written[0]), "the metadata order changes from one save to the next");
+        assert!(
+            written.iter().all(|w| w == &written[0]),
+            "the metadata order changes from one save to the next"
+        );
         let header = String::from_utf8_lossy(&written[0][8..300]).into_owned();
-        let at = |key: &str| header.find(&format!("\"{key}\":")).unwrap_or_else(|| panic!("{key}: {header}"));
-        assert!(at("format") < at("frame_ids") && at("frame_ids") < at("objects") && at("objects") < at("sequences"), "{header}");
+        let at = |key: &str| {
+            header.find(&format!("\"{key}\":")).unwrap_or_else(|| panic!("{key}: {header}"))
+        };
+        assert!(
+            at("format") < at("frame_ids")
+                && at("frame_ids") < at("objects")
+                && at("objects") < at("sequences"),
+            "{header}"
+        );
         assert_eq!(PreparedSet::load(&path).unwrap(), set);
         std::fs::remove_dir_all(path.parent().unwrap()).ok();
     }
@@ -478,16 +553,27 @@ mod tests {
         let mut set = sample(2);
         set.obj_rot.pop();
         let msg = set.save(&temp_path("inconsistent")).unwrap_err().to_string();
-        assert!(msg.contains("obj_rot") && msg.contains("5 values") && msg.contains("6 expected"), "{msg}");
+        assert!(
+            msg.contains("obj_rot") && msg.contains("5 values") && msg.contains("6 expected"),
+            "{msg}"
+        );
     }
 
     /// Rewrites a saved file with one tensor replaced, to check that load() names what is wrong.
-    fn save_with(path: &Path, set: &PreparedSet, name: &str, dtype: Dtype, shape: Vec<usize>, bytes: Vec<u8>) {
+    fn save_with(
+        path: &Path,
+        set: &PreparedSet,
+        name: &str,
+        dtype: Dtype,
+        shape: Vec<usize>,
+        bytes: Vec<u8>,
+    ) {
         set.save(path).unwrap();
         let original = std::fs::read(path).unwrap();
         let st = safetensors::SafeTensors::deserialize(&original).unwrap();
         let (_, header) = safetensors::SafeTensors::read_metadata(&original).unwrap();
-        let mut views: Vec<(String, TensorView)> = st.tensors().into_iter().filter(|(n, _)| n != name).collect();
+        let mut views: Vec<(String, TensorView)> =
+            st.tensors().into_iter().filter(|(n, _)| n != name).collect();
         views.push((name.to_string(), TensorView::new(dtype, shape, &bytes).unwrap()));
         safetensors::serialize_to_file(views, header.metadata().clone(), path).unwrap();
     }
@@ -500,21 +586,31 @@ mod tests {
 
         save_with(&path, &set, "hand_joints", Dtype::F32, vec![4, 20, 3], vec![0; 4 * 60 * 4]);
         let msg = PreparedSet::load(&path).unwrap_err().to_string();
-        assert!(msg.contains(&file) && msg.contains("hand_joints") && msg.contains("[4, 21, 3]"), "{msg}");
+        assert!(
+            msg.contains(&file) && msg.contains("hand_joints") && msg.contains("[4, 21, 3]"),
+            "{msg}"
+        );
 
         save_with(&path, &set, "obj_rot", Dtype::F64, vec![4, 3], vec![0; 4 * 3 * 8]);
         let msg = PreparedSet::load(&path).unwrap_err().to_string();
         assert!(msg.contains("obj_rot") && msg.contains("F64"), "{msg}");
 
-        let nan: Vec<u8> = (0..12).flat_map(|k| if k == 7 { f32::NAN } else { 0.0 }.to_le_bytes()).collect();
+        let nan: Vec<u8> =
+            (0..12).flat_map(|k| if k == 7 { f32::NAN } else { 0.0 }.to_le_bytes()).collect();
         save_with(&path, &set, "obj_trans", Dtype::F32, vec![4, 3], nan);
         let msg = PreparedSet::load(&path).unwrap_err().to_string();
-        assert!(msg.contains("obj_trans") && msg.contains("frame 2") && msg.contains("non-finite"), "{msg}");
+        assert!(
+            msg.contains("obj_trans") && msg.contains("frame 2") && msg.contains("non-finite"),
+            "{msg}"
+        );
 
         let bad_index: Vec<u8> = [0i64, 1, 9, 0].iter().flat_map(|v| v.to_le_bytes()).collect();
         save_with(&path, &set, "frame_object", Dtype::I64, vec![4], bad_index);
         let msg = PreparedSet::load(&path).unwrap_err().to_string();
-        assert!(msg.contains("frame_object") && msg.contains("frame 2 refers to name 9 of 2"), "{msg}");
+        assert!(
+            msg.contains("frame_object") && msg.contains("frame 2 refers to name 9 of 2"),
+            "{msg}"
+        );
 
         std::fs::write(&path, b"not a safetensors file at all").unwrap();
         let msg = PreparedSet::load(&path).unwrap_err().to_string();

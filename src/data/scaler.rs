@@ -51,7 +51,11 @@ impl GroupScaler {
             }
         }
         // population variance (ddof 0), as StandardScaler
-        let std = sq.iter().map(|s| (s / n).sqrt()).map(|s| if s < MIN_STD { 1.0 } else { s }).collect::<Vec<f64>>();
+        let std = sq
+            .iter()
+            .map(|s| (s / n).sqrt())
+            .map(|s| if s < MIN_STD { 1.0 } else { s })
+            .collect::<Vec<f64>>();
         GroupScaler {
             group: group.name.to_string(),
             mean: mean.into_iter().map(|m| m as f32).collect(),
@@ -68,8 +72,15 @@ pub struct LayoutScaler {
 
 impl LayoutScaler {
     /// Fits one scaler per group on the given rows of a row-major `[rows, width]` matrix.
-    pub fn fit(groups: &[FeatureGroup], data: &[f32], width: usize, rows: &[usize]) -> LayoutScaler {
-        LayoutScaler { groups: groups.iter().map(|g| GroupScaler::fit(g, data, width, rows)).collect() }
+    pub fn fit(
+        groups: &[FeatureGroup],
+        data: &[f32],
+        width: usize,
+        rows: &[usize],
+    ) -> LayoutScaler {
+        LayoutScaler {
+            groups: groups.iter().map(|g| GroupScaler::fit(g, data, width, rows)).collect(),
+        }
     }
 
     pub fn width(&self) -> usize {
@@ -103,7 +114,10 @@ impl LayoutScaler {
     /// Checks that the scaler matches a layout: same groups, in order, of the same widths.
     pub fn check_layout(&self, groups: &[FeatureGroup]) -> Result<(), ScalerError> {
         if self.groups.len() != groups.len() {
-            return Err(ScalerError::GroupCount { found: self.groups.len(), expected: groups.len() });
+            return Err(ScalerError::GroupCount {
+                found: self.groups.len(),
+                expected: groups.len(),
+            });
         }
         for (s, g) in self.groups.iter().zip(groups) {
             if s.group != g.name || s.mean.len() != g.len || s.std.len() != g.len {
@@ -132,7 +146,9 @@ mod tests {
     use crate::layout::{condition, hand};
 
     fn matrix(rows: usize, width: usize) -> Vec<f32> {
-        (0..rows * width).map(|i| ((i * 7919 % 1000) as f32) * 0.01 - 3.0 + (i % width) as f32).collect()
+        (0..rows * width)
+            .map(|i| ((i * 7919 % 1000) as f32) * 0.01 - 3.0 + (i % width) as f32)
+            .collect()
     }
 
     #[test]
@@ -162,14 +178,20 @@ mod tests {
             assert!(m.abs() < 1e-4 && (v - 1.0).abs() < 1e-3, "column {col}: mean {m}, var {v}");
         }
         // the held-out rows did not take part in the fit
-        let all = LayoutScaler::fit(&condition::GROUPS, &data, width, &(0..rows).collect::<Vec<_>>());
+        let all =
+            LayoutScaler::fit(&condition::GROUPS, &data, width, &(0..rows).collect::<Vec<_>>());
         assert_ne!(s, all);
     }
 
     #[test]
     fn constant_columns_get_unit_std() {
         let data = vec![2.5f32; 10 * condition::DIM];
-        let s = LayoutScaler::fit(&condition::GROUPS, &data, condition::DIM, &(0..10).collect::<Vec<_>>());
+        let s = LayoutScaler::fit(
+            &condition::GROUPS,
+            &data,
+            condition::DIM,
+            &(0..10).collect::<Vec<_>>(),
+        );
         assert!(s.groups.iter().all(|g| g.std.iter().all(|&v| v == 1.0)));
         assert!(s.check_layout(&condition::GROUPS).is_ok());
         assert!(s.check_layout(&hand::GROUPS).is_err());

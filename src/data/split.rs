@@ -76,9 +76,21 @@ pub enum SplitError {
 pub const DEFAULT_SPLIT_SEED: u64 = 42;
 
 /// Makes a split of frames given the sequence and object of each.
-pub fn make_split(kind: SplitKind, seed: u64, sequences: &[&str], objects: &[&str]) -> (Split, SplitRecord) {
+pub fn make_split(
+    kind: SplitKind,
+    seed: u64,
+    sequences: &[&str],
+    objects: &[&str],
+) -> (Split, SplitRecord) {
     let n = sequences.len();
-    let mut record = SplitRecord { kind, seed, frames: n, train_sequences: vec![], val_sequences: vec![], test_sequences: vec![] };
+    let mut record = SplitRecord {
+        kind,
+        seed,
+        frames: n,
+        train_sequences: vec![],
+        val_sequences: vec![],
+        test_sequences: vec![],
+    };
     match kind {
         SplitKind::Frames => (frames_split(n, seed), record),
         SplitKind::Sequences => {
@@ -97,7 +109,10 @@ pub fn rebuild(record: &SplitRecord, sequences: &[&str]) -> Result<Split, SplitE
     match record.kind {
         SplitKind::Frames => {
             if record.frames != sequences.len() {
-                return Err(SplitError::OtherFile { recorded: record.frames, found: sequences.len() });
+                return Err(SplitError::OtherFile {
+                    recorded: record.frames,
+                    found: sequences.len(),
+                });
             }
             Ok(frames_split(record.frames, record.seed))
         }
@@ -105,7 +120,11 @@ pub fn rebuild(record: &SplitRecord, sequences: &[&str]) -> Result<Split, SplitE
             fn member(list: &[String]) -> BTreeSet<&str> {
                 list.iter().map(String::as_str).collect()
             }
-            let (tr, va, te) = (member(&record.train_sequences), member(&record.val_sequences), member(&record.test_sequences));
+            let (tr, va, te) = (
+                member(&record.train_sequences),
+                member(&record.val_sequences),
+                member(&record.test_sequences),
+            );
             let mut split = Split::default();
             for (i, s) in sequences.iter().enumerate() {
                 if te.contains(s) {
@@ -127,7 +146,11 @@ fn frames_split(n: usize, seed: u64) -> Split {
     let mut perm: Vec<usize> = (0..n).collect();
     perm.shuffle(&mut ChaCha8Rng::seed_from_u64(seed));
     let fifth = n / 5;
-    let mut split = Split { test: perm[..fifth].to_vec(), val: perm[fifth..2 * fifth].to_vec(), train: perm[2 * fifth..].to_vec() };
+    let mut split = Split {
+        test: perm[..fifth].to_vec(),
+        val: perm[fifth..2 * fifth].to_vec(),
+        train: perm[2 * fifth..].to_vec(),
+    };
     for part in [&mut split.train, &mut split.val, &mut split.test] {
         part.sort_unstable();
     }
@@ -143,13 +166,18 @@ const HELD_OUT_SHARE: f64 = 0.2;
 /// sequences of each of 10 objects that is 24/8/8: 8 objects give one sequence to test, 8 one to
 /// validation (a split within each object would round to 2/1/1, 20/10/10). If no object can spare
 /// a sequence (a tiny set), the split falls back to 60/20/20 over all sequences.
-fn sequence_parts(seed: u64, sequences: &[&str], objects: &[&str]) -> (Vec<String>, Vec<String>, Vec<String>) {
+fn sequence_parts(
+    seed: u64,
+    sequences: &[&str],
+    objects: &[&str],
+) -> (Vec<String>, Vec<String>, Vec<String>) {
     let mut by_object: BTreeMap<&str, BTreeSet<&str>> = BTreeMap::new();
     for (s, o) in sequences.iter().zip(objects) {
         by_object.entry(o).or_default().insert(s);
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut per_object: Vec<Vec<&str>> = by_object.values().map(|seqs| seqs.iter().copied().collect()).collect();
+    let mut per_object: Vec<Vec<&str>> =
+        by_object.values().map(|seqs| seqs.iter().copied().collect()).collect();
     per_object.iter_mut().for_each(|seqs| seqs.shuffle(&mut rng));
     let sizes: Vec<usize> = per_object.iter().map(Vec::len).collect();
     let wanted = (sizes.iter().sum::<usize>() as f64 * HELD_OUT_SHARE).round() as usize;
@@ -179,10 +207,16 @@ fn sequence_parts(seed: u64, sequences: &[&str], objects: &[&str]) -> (Vec<Strin
 /// sequences `sizes` of each object and those it has already `held` out: the whole part of each
 /// object's share (HELD_OUT_SHARE of its sequences), then one more each in order of the largest
 /// remainder, ties in a seeded random order, never taking an object's last training sequence.
-fn held_out_counts(sizes: &[usize], held: &[usize], wanted: usize, rng: &mut ChaCha8Rng) -> Vec<usize> {
+fn held_out_counts(
+    sizes: &[usize],
+    held: &[usize],
+    wanted: usize,
+    rng: &mut ChaCha8Rng,
+) -> Vec<usize> {
     let spare = |o: usize| sizes[o].saturating_sub(1 + held[o]);
     let share = |o: usize| sizes[o] as f64 * HELD_OUT_SHARE;
-    let mut counts: Vec<usize> = (0..sizes.len()).map(|o| (share(o).floor() as usize).min(spare(o))).collect();
+    let mut counts: Vec<usize> =
+        (0..sizes.len()).map(|o| (share(o).floor() as usize).min(spare(o))).collect();
     let mut order: Vec<usize> = (0..sizes.len()).collect();
     order.shuffle(rng);
     order.sort_by(|&a, &b| (share(b) - counts[b] as f64).total_cmp(&(share(a) - counts[a] as f64)));
@@ -233,7 +267,10 @@ mod tests {
         assert!(seqs_of(&split.train).is_disjoint(&seqs_of(&split.test)));
         assert!(seqs_of(&split.val).is_disjoint(&seqs_of(&split.test)));
         // 60/20/20 of the 40 sequences, no object giving more than one to a held-out part
-        assert_eq!((record.train_sequences.len(), record.val_sequences.len(), record.test_sequences.len()), (24, 8, 8));
+        assert_eq!(
+            (record.train_sequences.len(), record.val_sequences.len(), record.test_sequences.len()),
+            (24, 8, 8)
+        );
         let objs_of = |rows: &[usize]| rows.iter().map(|&i| o[i].clone()).collect::<BTreeSet<_>>();
         assert_eq!(objs_of(&split.test).len(), 8);
         assert_eq!(objs_of(&split.val).len(), 8);
@@ -259,12 +296,20 @@ mod tests {
             }
         }
         let (_, record) = make_split(SplitKind::Sequences, 42, &refs(&s), &refs(&o));
-        assert_eq!((record.train_sequences.len(), record.val_sequences.len(), record.test_sequences.len()), (14, 4, 4));
-        let count = |list: &[String], obj: usize| list.iter().filter(|n| n.starts_with(&format!("S{obj}_"))).count();
+        assert_eq!(
+            (record.train_sequences.len(), record.val_sequences.len(), record.test_sequences.len()),
+            (14, 4, 4)
+        );
+        let count = |list: &[String], obj: usize| {
+            list.iter().filter(|n| n.starts_with(&format!("S{obj}_"))).count()
+        };
         // the largest object holds out its whole share (2.2 -> 2) in each part
         assert_eq!((count(&record.test_sequences, 0), count(&record.val_sequences, 0)), (2, 2));
         for obj in 0..sizes.len() {
-            assert!(count(&record.train_sequences, obj) >= 1, "object {obj} kept no training sequence: {record:?}");
+            assert!(
+                count(&record.train_sequences, obj) >= 1,
+                "object {obj} kept no training sequence: {record:?}"
+            );
         }
     }
 

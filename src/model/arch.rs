@@ -26,7 +26,8 @@ pub struct ArchSpec {
 }
 
 /// The names accepted by `--arch`, default first.
-pub const ARCH_NAMES: [&str; 6] = ["cvae_02_3", "cvae_01", "cvae_02", "cvae_03", "cvae_02_1", "cvae_02_2"];
+pub const ARCH_NAMES: [&str; 6] =
+    ["cvae_02_3", "cvae_01", "cvae_02", "cvae_03", "cvae_02_1", "cvae_02_2"];
 pub const DEFAULT_ARCH: &str = "cvae_02_3";
 
 impl ArchSpec {
@@ -74,7 +75,11 @@ impl ArchSpec {
 
     /// Number of `nn.Sequential` slots one hidden layer takes: Linear, ReLU (+ BatchNorm, Dropout).
     pub fn slots_per_hidden_layer(&self) -> usize {
-        if self.batch_norm { 4 } else { 2 }
+        if self.batch_norm {
+            4
+        } else {
+            2
+        }
     }
 
     /// `nn.Sequential` index of the k-th Linear layer of either network.

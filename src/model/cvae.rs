@@ -82,14 +82,19 @@ fn batch_norm(bn: &mut BatchNorm, h: &Tensor, mode: Mode) -> Result<Tensor> {
             let (m, v): (Vec<f32>, Vec<f32>) = (mean.to_vec1()?, var.to_vec1()?);
             for i in 0..m.len() {
                 let unbiased = if n > 1.0 { v[i] * n / (n - 1.0) } else { v[i] };
-                bn.running_mean[i] = (1.0 - BN_MOMENTUM as f32) * bn.running_mean[i] + BN_MOMENTUM as f32 * m[i];
-                bn.running_var[i] = (1.0 - BN_MOMENTUM as f32) * bn.running_var[i] + BN_MOMENTUM as f32 * unbiased;
+                bn.running_mean[i] =
+                    (1.0 - BN_MOMENTUM as f32) * bn.running_mean[i] + BN_MOMENTUM as f32 * m[i];
+                bn.running_var[i] =
+                    (1.0 - BN_MOMENTUM as f32) * bn.running_var[i] + BN_MOMENTUM as f32 * unbiased;
             }
             (mean, var)
         }
         Mode::Eval => {
             let dev = h.device();
-            (Tensor::new(bn.running_mean.as_slice(), dev)?, Tensor::new(bn.running_var.as_slice(), dev)?)
+            (
+                Tensor::new(bn.running_mean.as_slice(), dev)?,
+                Tensor::new(bn.running_var.as_slice(), dev)?,
+            )
         }
     };
     let normed = h.broadcast_sub(&mean)?.broadcast_div(&(var + BN_EPS)?.sqrt()?)?;
@@ -98,7 +103,8 @@ fn batch_norm(bn: &mut BatchNorm, h: &Tensor, mode: Mode) -> Result<Tensor> {
 
 fn dropout(h: &Tensor, p: f32, rng: &mut ChaCha8Rng) -> Result<Tensor> {
     let keep = 1.0 / (1.0 - p);
-    let mask: Vec<f32> = (0..h.elem_count()).map(|_| if rng.gen::<f32>() < p { 0.0 } else { keep }).collect();
+    let mask: Vec<f32> =
+        (0..h.elem_count()).map(|_| if rng.gen::<f32>() < p { 0.0 } else { keep }).collect();
     h.mul(&Tensor::from_vec(mask, h.shape(), h.device())?)
 }
 
@@ -158,7 +164,8 @@ fn is_batch_norm(arch: &ArchSpec, name: &str) -> bool {
 
 fn fan_in_of(arch: &ArchSpec, name: &str) -> usize {
     let k = layer_index(name) / arch.slots_per_hidden_layer();
-    let linears = if name.starts_with("encoder") { arch.encoder_linears() } else { arch.decoder_linears() };
+    let linears =
+        if name.starts_with("encoder") { arch.encoder_linears() } else { arch.decoder_linears() };
     linears[k].0
 }
 
@@ -166,12 +173,17 @@ impl Cvae {
     /// Builds the model from tensors that passed `weights::check_against(arch, ..)`.
     pub fn from_weights(arch: &ArchSpec, w: &NamedTensors, device: &Device) -> Result<Cvae> {
         let mlp = |net: &str, linears: usize| -> Result<Mlp> {
-            let get = |n: String| w.get(&n).ok_or_else(|| candle_core::Error::Msg(format!("tensor {n} missing")));
+            let get = |n: String| {
+                w.get(&n).ok_or_else(|| candle_core::Error::Msg(format!("tensor {n} missing")))
+            };
             let mut layers = vec![];
             let mut norms = vec![];
             for k in 0..linears {
                 let i = arch.linear_index(k);
-                layers.push(Linear { weight: var_from(get(format!("{net}.{i}.weight"))?, device)?, bias: var_from(get(format!("{net}.{i}.bias"))?, device)? });
+                layers.push(Linear {
+                    weight: var_from(get(format!("{net}.{i}.weight"))?, device)?,
+                    bias: var_from(get(format!("{net}.{i}.bias"))?, device)?,
+                });
                 if let Some(b) = arch.batch_norm_index(k).filter(|_| k + 1 < linears) {
                     norms.push(BatchNorm {
                         gamma: var_from(get(format!("{net}.{b}.weight"))?, device)?,
@@ -214,7 +226,9 @@ impl Cvae {
     /// The current weights, PyTorch-named, as host tensors.
     pub fn weights(&self) -> Result<NamedTensors> {
         let mut out = NamedTensors::new();
-        let host = |t: &Tensor| -> Result<HostTensor> { Ok(HostTensor::new(t.dims().to_vec(), t.flatten_all()?.to_vec1()?)) };
+        let host = |t: &Tensor| -> Result<HostTensor> {
+            Ok(HostTensor::new(t.dims().to_vec(), t.flatten_all()?.to_vec1()?))
+        };
         for (name, net) in [("encoder", &self.encoder), ("decoder", &self.decoder)] {
             for (k, l) in net.linears.iter().enumerate() {
                 let i = self.arch.linear_index(k);
@@ -225,27 +239,55 @@ impl Cvae {
                 let b = self.arch.batch_norm_index(k).expect("norms exist only with batch_norm");
                 out.insert(format!("{name}.{b}.weight"), host(n.gamma.as_tensor())?);
                 out.insert(format!("{name}.{b}.bias"), host(n.beta.as_tensor())?);
-                out.insert(format!("{name}.{b}.running_mean"), HostTensor::new(vec![n.running_mean.len()], n.running_mean.clone()));
-                out.insert(format!("{name}.{b}.running_var"), HostTensor::new(vec![n.running_var.len()], n.running_var.clone()));
+                out.insert(
+                    format!("{name}.{b}.running_mean"),
+                    HostTensor::new(vec![n.running_mean.len()], n.running_mean.clone()),
+                );
+                out.insert(
+                    format!("{name}.{b}.running_var"),
+                    HostTensor::new(vec![n.running_var.len()], n.running_var.clone()),
+                );
             }
         }
         Ok(out)
     }
 
     /// Encoder: mean and log-variance of q(z | hand [, condition]).
-    pub fn encode(&mut self, hand: &Tensor, cond: &Tensor, mode: Mode, rng: &mut ChaCha8Rng) -> Result<(Tensor, Tensor)> {
-        let input = if self.arch.encoder_sees_condition { Tensor::cat(&[hand, cond], 1)? } else { hand.clone() };
+    pub fn encode(
+        &mut self,
+        hand: &Tensor,
+        cond: &Tensor,
+        mode: Mode,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(Tensor, Tensor)> {
+        let input = if self.arch.encoder_sees_condition {
+            Tensor::cat(&[hand, cond], 1)?
+        } else {
+            hand.clone()
+        };
         let out = self.encoder.forward(&input, mode, rng)?;
         let l = self.arch.latent_dim;
         Ok((out.narrow(1, 0, l)?, out.narrow(1, l, l)?))
     }
 
-    pub fn decode(&mut self, z: &Tensor, cond: &Tensor, mode: Mode, rng: &mut ChaCha8Rng) -> Result<Tensor> {
+    pub fn decode(
+        &mut self,
+        z: &Tensor,
+        cond: &Tensor,
+        mode: Mode,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Tensor> {
         self.decoder.forward(&Tensor::cat(&[z, cond], 1)?, mode, rng)
     }
 
     /// Full pass with the reparameterisation trick, noise from `rng`.
-    pub fn forward(&mut self, hand: &Tensor, cond: &Tensor, mode: Mode, rng: &mut ChaCha8Rng) -> Result<CvaeOutput> {
+    pub fn forward(
+        &mut self,
+        hand: &Tensor,
+        cond: &Tensor,
+        mode: Mode,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<CvaeOutput> {
         let (mean, log_var) = self.encode(hand, cond, mode, rng)?;
         let eps = normal_tensor(mean.dims2()?, rng, &self.device)?;
         let z = (&mean + (log_var.affine(0.5, 0.0)?.exp()? * eps)?)?;
@@ -255,7 +297,11 @@ impl Cvae {
 }
 
 /// A `[rows, cols]` tensor of standard normal draws from `rng`.
-pub fn normal_tensor((rows, cols): (usize, usize), rng: &mut ChaCha8Rng, device: &Device) -> Result<Tensor> {
+pub fn normal_tensor(
+    (rows, cols): (usize, usize),
+    rng: &mut ChaCha8Rng,
+    device: &Device,
+) -> Result<Tensor> {
     let v: Vec<f32> = (0..rows * cols).map(|_| StandardNormal.sample(rng)).collect();
     Tensor::from_vec(v, (rows, cols), device)
 }
@@ -285,7 +331,12 @@ impl Trainer {
     }
 
     /// One optimiser step on a batch; returns the summed loss terms.
-    pub fn step(&mut self, hand: &Tensor, cond: &Tensor, rng: &mut ChaCha8Rng) -> Result<(f32, f32)> {
+    pub fn step(
+        &mut self,
+        hand: &Tensor,
+        cond: &Tensor,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(f32, f32)> {
         let out = self.model.forward(hand, cond, Mode::Train, rng)?;
         let terms = loss(&out, hand, self.beta)?;
         self.optimizer.backward_step(&terms.total)?;
@@ -312,7 +363,8 @@ mod tests {
             check_against(&arch, &w).unwrap();
             let mut m = Cvae::from_weights(&arch, &w, &Device::Cpu).unwrap();
             let mut rng = ChaCha8Rng::seed_from_u64(2);
-            let out = m.forward(&batch(5, 114, 3), &batch(5, 30, 4), Mode::Train, &mut rng).unwrap();
+            let out =
+                m.forward(&batch(5, 114, 3), &batch(5, 30, 4), Mode::Train, &mut rng).unwrap();
             assert_eq!(out.reconstruction.dims(), &[5, 114], "{name}");
             assert_eq!(out.mean.dims(), &[5, 16]);
             assert_eq!(out.log_var.dims(), &[5, 16]);
@@ -326,7 +378,9 @@ mod tests {
             let arch = ArchSpec::named("cvae_02", 8).unwrap();
             let mut rng = ChaCha8Rng::seed_from_u64(5);
             let w = initial_weights(&arch, &mut rng);
-            let mut t = Trainer::new(Cvae::from_weights(&arch, &w, &Device::Cpu).unwrap(), 1e-3, 1.0).unwrap();
+            let mut t =
+                Trainer::new(Cvae::from_weights(&arch, &w, &Device::Cpu).unwrap(), 1e-3, 1.0)
+                    .unwrap();
             let (x, c) = (batch(32, 114, 6), batch(32, 30, 7));
             let first = t.step(&x, &c, &mut rng).unwrap();
             let mut last = first;
@@ -350,11 +404,23 @@ mod tests {
         let (x, c) = (batch(16, 114, 1), batch(16, 30, 2));
         m.forward(&x, &c, Mode::Train, &mut rng).unwrap();
         let w = m.weights().unwrap();
-        assert_ne!(w["encoder.1.running_mean"].data, vec![0.0; 512], "running mean was not updated");
+        assert_ne!(
+            w["encoder.1.running_mean"].data,
+            vec![0.0; 512],
+            "running mean was not updated"
+        );
         // eval mode is deterministic: the same input twice gives the same decode
         let z = batch(4, 8, 3);
-        let a = m.decode(&z, &c.narrow(0, 0, 4).unwrap(), Mode::Eval, &mut rng).unwrap().to_vec2::<f32>().unwrap();
-        let b = m.decode(&z, &c.narrow(0, 0, 4).unwrap(), Mode::Eval, &mut rng).unwrap().to_vec2::<f32>().unwrap();
+        let a = m
+            .decode(&z, &c.narrow(0, 0, 4).unwrap(), Mode::Eval, &mut rng)
+            .unwrap()
+            .to_vec2::<f32>()
+            .unwrap();
+        let b = m
+            .decode(&z, &c.narrow(0, 0, 4).unwrap(), Mode::Eval, &mut rng)
+            .unwrap()
+            .to_vec2::<f32>()
+            .unwrap();
         assert_eq!(a, b);
     }
 }

@@ -34,8 +34,14 @@ pub struct LatentBank {
 impl LatentBank {
     /// From encoder outputs, one `mean | log-variance` row of `2 * dim` values per frame.
     pub fn from_encoder_output(mean_log_var: &[f32], dim: usize) -> LatentBank {
-        assert!(dim > 0 && mean_log_var.len().is_multiple_of(2 * dim), "encoder rows are mean | log-variance");
-        let (mut means, mut stds) = (Vec::with_capacity(mean_log_var.len() / 2), Vec::with_capacity(mean_log_var.len() / 2));
+        assert!(
+            dim > 0 && mean_log_var.len().is_multiple_of(2 * dim),
+            "encoder rows are mean | log-variance"
+        );
+        let (mut means, mut stds) = (
+            Vec::with_capacity(mean_log_var.len() / 2),
+            Vec::with_capacity(mean_log_var.len() / 2),
+        );
         for row in mean_log_var.chunks_exact(2 * dim) {
             means.extend_from_slice(&row[..dim]);
             stds.extend(row[dim..].iter().map(|log_var| (0.5 * log_var).exp()));
@@ -50,7 +56,10 @@ impl LatentBank {
     /// Turns a standard normal draw `eps` into a draw of entry `entry`'s Gaussian, in place.
     pub fn draw_in_place(&self, entry: usize, eps: &mut [f32]) {
         assert_eq!(eps.len(), self.dim);
-        let (mean, std) = (&self.means[entry * self.dim..][..self.dim], &self.stds[entry * self.dim..][..self.dim]);
+        let (mean, std) = (
+            &self.means[entry * self.dim..][..self.dim],
+            &self.stds[entry * self.dim..][..self.dim],
+        );
         for ((z, m), s) in eps.iter_mut().zip(mean).zip(std) {
             *z = m + s * *z;
         }
@@ -73,7 +82,11 @@ impl LatentBank {
 
     /// Reads the tensors of [`LatentBank::to_tensors`] back, for a model with latent size `dim`;
     /// the error names the tensor and what is wrong with it.
-    pub fn from_tensors(tensors: &NamedTensors, dim: usize, entries: usize) -> Result<LatentBank, LatentBankError> {
+    pub fn from_tensors(
+        tensors: &NamedTensors,
+        dim: usize,
+        entries: usize,
+    ) -> Result<LatentBank, LatentBankError> {
         let get = |name: &'static str| -> Result<&HostTensor, LatentBankError> {
             let t = tensors.get(name).ok_or(LatentBankError::Missing { name })?;
             if t.shape != [entries, dim] {
@@ -130,14 +143,20 @@ mod tests {
     #[test]
     fn encoder_rows_become_means_and_deviations() {
         // two frames, latent size 2: mean | log-variance
-        let bank = LatentBank::from_encoder_output(&[1.0, -1.0, 0.0, 2.0f32.ln() * 2.0, 3.0, 4.0, -2.0, 0.0], 2);
+        let bank = LatentBank::from_encoder_output(
+            &[1.0, -1.0, 0.0, 2.0f32.ln() * 2.0, 3.0, 4.0, -2.0, 0.0],
+            2,
+        );
         assert_eq!(bank.entries(), 2);
         let mut eps = [1.0, 1.0];
         bank.draw_in_place(0, &mut eps);
         assert!((eps[0] - 2.0).abs() < 1e-6 && (eps[1] - 1.0).abs() < 1e-6, "{eps:?}");
         let mut eps = [0.5, -1.0];
         bank.draw_in_place(1, &mut eps);
-        assert!((eps[0] - (3.0 + 0.5 * (-1.0f32).exp())).abs() < 1e-6 && (eps[1] - 3.0).abs() < 1e-6, "{eps:?}");
+        assert!(
+            (eps[0] - (3.0 + 0.5 * (-1.0f32).exp())).abs() < 1e-6 && (eps[1] - 3.0).abs() < 1e-6,
+            "{eps:?}"
+        );
     }
 
     #[test]
@@ -149,22 +168,36 @@ mod tests {
         assert!(e.contains("tensor mean") && e.contains("[2, 3]") && e.contains("[2, 2]"), "{e}");
         let mut bad = t.clone();
         bad.get_mut("std").unwrap().data[1] = 0.0;
-        assert!(LatentBank::from_tensors(&bad, 2, 2).unwrap_err().to_string().contains("not positive"));
+        assert!(LatentBank::from_tensors(&bad, 2, 2)
+            .unwrap_err()
+            .to_string()
+            .contains("not positive"));
         let mut bad = t.clone();
         bad.get_mut("mean").unwrap().data[0] = f32::NAN;
-        assert!(LatentBank::from_tensors(&bad, 2, 2).unwrap_err().to_string().contains("tensor mean holds a non-finite"));
+        assert!(LatentBank::from_tensors(&bad, 2, 2)
+            .unwrap_err()
+            .to_string()
+            .contains("tensor mean holds a non-finite"));
         let mut bad = t.clone();
         bad.remove("std");
-        assert!(LatentBank::from_tensors(&bad, 2, 2).unwrap_err().to_string().contains("tensor std is missing"));
+        assert!(LatentBank::from_tensors(&bad, 2, 2)
+            .unwrap_err()
+            .to_string()
+            .contains("tensor std is missing"));
         let mut bad = t;
         bad.insert("extra".into(), HostTensor::new(vec![1], vec![0.0]));
-        assert!(LatentBank::from_tensors(&bad, 2, 2).unwrap_err().to_string().contains("tensor extra"));
+        assert!(LatentBank::from_tensors(&bad, 2, 2)
+            .unwrap_err()
+            .to_string()
+            .contains("tensor extra"));
     }
 
     #[test]
     fn stratified_entries_take_one_stratum_each() {
         let bank = LatentBank::from_encoder_output(&[0.0; 2 * 2 * 10], 2);
-        let entries = |offset: f64, place: f64| -> Vec<usize> { (0..5).map(|d| bank.stratified_entry(d, 5, offset, place)).collect() };
+        let entries = |offset: f64, place: f64| -> Vec<usize> {
+            (0..5).map(|d| bank.stratified_entry(d, 5, offset, place)).collect()
+        };
         assert_eq!(entries(0.0, 0.0), vec![0, 2, 4, 6, 8]);
         assert_eq!(entries(0.0, 0.99), vec![1, 3, 5, 7, 9]);
         // the offset turns the strata round the bank

@@ -4,9 +4,9 @@
 pub mod arch;
 pub mod cvae;
 pub mod kernels;
+pub mod latent_bank;
 pub mod native;
 pub mod pool;
-pub mod latent_bank;
 pub mod pth;
 pub mod weights;
 
@@ -16,7 +16,12 @@ use weights::{HostTensor, NamedTensors};
 
 /// Builds the serving kernel of an MLP from its PyTorch-named tensors, folding each eval-mode
 /// BatchNorm (cvae_03) into the Linear before it; Dropout is the identity at inference.
-fn mlp_kernel(arch: &ArchSpec, net: &str, linears: usize, w: &NamedTensors) -> Result<FastMlp, KernelError> {
+fn mlp_kernel(
+    arch: &ArchSpec,
+    net: &str,
+    linears: usize,
+    w: &NamedTensors,
+) -> Result<FastMlp, KernelError> {
     let layers: Vec<(HostTensor, HostTensor)> = (0..linears)
         .map(|k| {
             let i = arch.linear_index(k);
@@ -34,9 +39,15 @@ fn mlp_kernel(arch: &ArchSpec, net: &str, linears: usize, w: &NamedTensors) -> R
 /// PyTorch's BatchNorm1d epsilon.
 const BATCH_NORM_EPS: f32 = 1e-5;
 
-fn fold_batch_norm(mut weight: HostTensor, mut bias: HostTensor, w: &NamedTensors, prefix: &str) -> (HostTensor, HostTensor) {
+fn fold_batch_norm(
+    mut weight: HostTensor,
+    mut bias: HostTensor,
+    w: &NamedTensors,
+    prefix: &str,
+) -> (HostTensor, HostTensor) {
     let get = |p: &str| &w[&format!("{prefix}.{p}")].data;
-    let (gamma, beta, mean, var) = (get("weight"), get("bias"), get("running_mean"), get("running_var"));
+    let (gamma, beta, mean, var) =
+        (get("weight"), get("bias"), get("running_mean"), get("running_var"));
     let inputs = weight.shape[1];
     for o in 0..weight.shape[0] {
         let scale = gamma[o] / (var[o] + BATCH_NORM_EPS).sqrt();
@@ -59,10 +70,20 @@ pub fn encoder_kernel(arch: &ArchSpec, w: &NamedTensors) -> Result<FastMlp, Kern
 
 /// The latent bank of standardised training hands `[n, 114]` (with their standardised conditions
 /// `[n, 30]`, which only an encoder that sees the condition reads): one posterior per hand.
-pub fn encode_latent_bank(arch: &ArchSpec, w: &NamedTensors, hands_std: &[f32], conds_std: &[f32]) -> Result<latent_bank::LatentBank, KernelError> {
+pub fn encode_latent_bank(
+    arch: &ArchSpec,
+    w: &NamedTensors,
+    hands_std: &[f32],
+    conds_std: &[f32],
+) -> Result<latent_bank::LatentBank, KernelError> {
     let n = hands_std.len() / arch.hand_dim;
     let input: Vec<f32> = match arch.encoder_sees_condition {
-        true => hands_std.chunks_exact(arch.hand_dim).zip(conds_std.chunks_exact(arch.condition_dim)).flat_map(|(h, c)| h.iter().chain(c)).copied().collect(),
+        true => hands_std
+            .chunks_exact(arch.hand_dim)
+            .zip(conds_std.chunks_exact(arch.condition_dim))
+            .flat_map(|(h, c)| h.iter().chain(c))
+            .copied()
+            .collect(),
         false => hands_std.to_vec(),
     };
     let mut out = Vec::new();

@@ -19,14 +19,29 @@ use super::weights::{HostTensor, NamedTensors};
 
 /// `dst[m, n] (+)= lhs[m, k] * rhs[k, n]` with arbitrary strides (rs: row stride, cs: column stride).
 #[allow(clippy::too_many_arguments)]
-fn matmul(m: usize, n: usize, k: usize, dst: &mut [f32], accumulate: bool, lhs: (&[f32], usize, usize), rhs: (&[f32], usize, usize)) {
+fn matmul(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f32],
+    accumulate: bool,
+    lhs: (&[f32], usize, usize),
+    rhs: (&[f32], usize, usize),
+) {
     check_bounds(m, n, k, dst, lhs, rhs);
     // SAFETY: bounds checked above; dst does not alias lhs or rhs (distinct borrows).
     unsafe { gemm_columns(m, n, k, (dst.as_mut_ptr(), n), accumulate, lhs, rhs, 0..n) }
 }
 
 /// The asserts that keep every index gemm computes from the strides inside the slices.
-fn check_bounds(m: usize, n: usize, k: usize, dst: &[f32], lhs: (&[f32], usize, usize), rhs: (&[f32], usize, usize)) {
+fn check_bounds(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &[f32],
+    lhs: (&[f32], usize, usize),
+    rhs: (&[f32], usize, usize),
+) {
     let ((l, l_rs, l_cs), (r, r_rs, r_cs)) = (lhs, rhs);
     assert!(dst.len() >= m * n);
     assert!(m == 0 || k == 0 || l.len() > (m - 1) * l_rs + (k - 1) * l_cs);
@@ -39,17 +54,39 @@ fn check_bounds(m: usize, n: usize, k: usize, dst: &[f32], lhs: (&[f32], usize, 
 /// [`check_bounds`] must hold for the whole product, `dst` must not alias `lhs` or `rhs`, and no one
 /// else may access these columns of `dst` meanwhile.
 #[allow(clippy::too_many_arguments)]
-unsafe fn gemm_columns(m: usize, n: usize, k: usize, dst: (*mut f32, usize), accumulate: bool, lhs: (&[f32], usize, usize), rhs: (&[f32], usize, usize), cols: std::ops::Range<usize>) {
+unsafe fn gemm_columns(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: (*mut f32, usize),
+    accumulate: bool,
+    lhs: (&[f32], usize, usize),
+    rhs: (&[f32], usize, usize),
+    cols: std::ops::Range<usize>,
+) {
     let ((l, l_rs, l_cs), (r, r_rs, r_cs)) = (lhs, rhs);
     debug_assert!(cols.end <= n);
     gemm::gemm(
-        m, cols.len(), k,
-        dst.0.add(cols.start), 1, dst.1 as isize, accumulate,
-        l.as_ptr(), l_cs as isize, l_rs as isize,
-        r.as_ptr().add(cols.start * r_cs), r_cs as isize, r_rs as isize,
-        if accumulate { 1.0 } else { 0.0 }, 1.0,
+        m,
+        cols.len(),
+        k,
+        dst.0.add(cols.start),
+        1,
+        dst.1 as isize,
+        accumulate,
+        l.as_ptr(),
+        l_cs as isize,
+        l_rs as isize,
+        r.as_ptr().add(cols.start * r_cs),
+        r_cs as isize,
+        r_rs as isize,
+        if accumulate { 1.0 } else { 0.0 },
+        1.0,
         // one thread: `matmul_columns` shares products between threads a level up
-        false, false, false, gemm::Parallelism::None,
+        false,
+        false,
+        false,
+        gemm::Parallelism::None,
     )
 }
 
@@ -83,7 +120,16 @@ unsafe impl Sync for SharedMut {}
 /// As [`matmul`] with `rhs` [k, n] and `dst` [m, n] (row stride n), the n columns cut between the
 /// threads.
 #[allow(clippy::too_many_arguments)]
-fn matmul_columns(threads: Threads, m: usize, n: usize, k: usize, dst: &mut [f32], accumulate: bool, lhs: (&[f32], usize, usize), rhs: (&[f32], usize, usize)) {
+fn matmul_columns(
+    threads: Threads,
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f32],
+    accumulate: bool,
+    lhs: (&[f32], usize, usize),
+    rhs: (&[f32], usize, usize),
+) {
     let parts = threads.count().min(n / MIN_SPLIT_COLUMNS).max(1);
     let pool = match threads.pool {
         Some(pool) if parts > 1 => pool,
@@ -96,11 +142,14 @@ fn matmul_columns(threads: Threads, m: usize, n: usize, k: usize, dst: &mut [f32
     pool.run(&|t| {
         let first = t * per;
         if first < n {
-            #[allow(clippy::redundant_locals)] // moves the whole SharedMut (Sync) into the closure, not its raw pointer field
+            #[allow(clippy::redundant_locals)]
+            // moves the whole SharedMut (Sync) into the closure, not its raw pointer field
             let d = d;
             // SAFETY: bounds checked above for the whole product; this part writes dst columns
             // first..first + per only, which no other part touches, and dst does not alias lhs or rhs.
-            unsafe { gemm_columns(m, n, k, (d.0, n), accumulate, lhs, rhs, first..(first + per).min(n)) }
+            unsafe {
+                gemm_columns(m, n, k, (d.0, n), accumulate, lhs, rhs, first..(first + per).min(n))
+            }
         }
     });
 }
@@ -126,7 +175,12 @@ impl Dense {
             bias: bias.data.clone(),
             grad_weight: vec![0.0; weight.data.len()],
             grad_bias: vec![0.0; outputs],
-            moments: [vec![0.0; weight.data.len()], vec![0.0; weight.data.len()], vec![0.0; outputs], vec![0.0; outputs]],
+            moments: [
+                vec![0.0; weight.data.len()],
+                vec![0.0; weight.data.len()],
+                vec![0.0; outputs],
+                vec![0.0; outputs],
+            ],
         }
     }
 
@@ -135,17 +189,43 @@ impl Dense {
         for row in y.chunks_exact_mut(self.outputs) {
             row.copy_from_slice(&self.bias);
         }
-        matmul_columns(threads, rows, self.outputs, self.inputs, y, true, (x, self.inputs, 1), (&self.weight, 1, self.inputs));
+        matmul_columns(
+            threads,
+            rows,
+            self.outputs,
+            self.inputs,
+            y,
+            true,
+            (x, self.inputs, 1),
+            (&self.weight, 1, self.inputs),
+        );
     }
 
     /// dx[rows, in] = dy[rows, out] W
     fn input_gradient(&self, dy: &[f32], rows: usize, dx: &mut [f32], threads: Threads) {
-        matmul_columns(threads, rows, self.inputs, self.outputs, dx, false, (dy, self.outputs, 1), (&self.weight, self.inputs, 1));
+        matmul_columns(
+            threads,
+            rows,
+            self.inputs,
+            self.outputs,
+            dx,
+            false,
+            (dy, self.outputs, 1),
+            (&self.weight, self.inputs, 1),
+        );
     }
 
     /// The batch's dW = dy^T x and db = sum of dy's rows (in row order).
     fn parameter_gradient(&mut self, x: &[f32], dy: &[f32], batch: usize) {
-        matmul(self.outputs, self.inputs, batch, &mut self.grad_weight, false, (dy, 1, self.outputs), (x, self.inputs, 1));
+        matmul(
+            self.outputs,
+            self.inputs,
+            batch,
+            &mut self.grad_weight,
+            false,
+            (dy, 1, self.outputs),
+            (x, self.inputs, 1),
+        );
         self.grad_bias.iter_mut().for_each(|g| *g = 0.0);
         for row in dy.chunks_exact(self.outputs) {
             self.grad_bias.iter_mut().zip(row).for_each(|(g, d)| *g += d);
@@ -199,13 +279,23 @@ impl Tape {
     /// caller): fills every layer's output gradient, and returns the gradient of the MLP's input
     /// when `input_gradient` asks for it (the decoder's feeds the encoder; the encoder's would go
     /// nowhere).
-    fn backward(&mut self, layers: &[Dense], rows: usize, input_gradient: bool, threads: Threads) -> Vec<f32> {
+    fn backward(
+        &mut self,
+        layers: &[Dense],
+        rows: usize,
+        input_gradient: bool,
+        threads: Threads,
+    ) -> Vec<f32> {
         for k in (1..layers.len()).rev() {
             let (below, here) = self.grads.split_at_mut(k);
             let dx = &mut below[k - 1];
             layers[k].input_gradient(&here[0], rows, dx, threads);
             // ReLU: the stored input of layer k is post-ReLU, so zero where it is zero
-            dx.iter_mut().zip(&self.values[k]).for_each(|(g, a)| if *a <= 0.0 { *g = 0.0 });
+            dx.iter_mut().zip(&self.values[k]).for_each(|(g, a)| {
+                if *a <= 0.0 {
+                    *g = 0.0
+                }
+            });
         }
         let mut dx = Vec::new();
         if input_gradient {
@@ -231,7 +321,15 @@ impl Adam {
     }
 }
 
-fn adam_update(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], a: &Adam, scale_m: f32, scale_v: f32) {
+fn adam_update(
+    p: &mut [f32],
+    g: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    a: &Adam,
+    scale_m: f32,
+    scale_v: f32,
+) {
     for (((pi, &gi), mi), vi) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
         *mi = a.beta1 * *mi + (1.0 - a.beta1) * gi;
         *vi = a.beta2 * *vi + (1.0 - a.beta2) * gi * gi;
@@ -290,7 +388,12 @@ pub enum NativeError {
 
 impl NativeCvae {
     /// Builds the engine from PyTorch-named weights. Refuses BatchNorm/dropout architectures.
-    pub fn new(arch: &ArchSpec, w: &NamedTensors, adam: Adam, threads: usize) -> Result<NativeCvae, NativeError> {
+    pub fn new(
+        arch: &ArchSpec,
+        w: &NamedTensors,
+        adam: Adam,
+        threads: usize,
+    ) -> Result<NativeCvae, NativeError> {
         if arch.batch_norm || arch.dropout > 0.0 {
             return Err(NativeError::BatchNormOrDropout { arch: arch.name.clone() });
         }
@@ -343,7 +446,10 @@ impl NativeCvae {
             for (k, l) in net.iter().enumerate() {
                 let i = self.arch.linear_index(k);
                 let (w, b) = pick(l);
-                out.insert(format!("{name}.{i}.weight"), HostTensor::new(vec![l.outputs, l.inputs], w.clone()));
+                out.insert(
+                    format!("{name}.{i}.weight"),
+                    HostTensor::new(vec![l.outputs, l.inputs], w.clone()),
+                );
                 out.insert(format!("{name}.{i}.bias"), HostTensor::new(vec![l.outputs], b.clone()));
             }
         }
@@ -352,7 +458,14 @@ impl NativeCvae {
 
     /// Forward pass of a batch (`hand` [b, 114], `cond` [b, 30], standardised), with noise drawn
     /// from `rng` as the candle model draws it; fills the tapes and returns the summed loss.
-    fn forward(&mut self, hand: &[f32], cond: &[f32], batch: usize, training: bool, rng: &mut ChaCha8Rng) -> BatchLoss {
+    fn forward(
+        &mut self,
+        hand: &[f32],
+        cond: &[f32],
+        batch: usize,
+        training: bool,
+        rng: &mut ChaCha8Rng,
+    ) -> BatchLoss {
         let (hd, cd, l) = (self.arch.hand_dim, self.arch.condition_dim, self.arch.latent_dim);
         self.eps.clear();
         self.eps.extend((0..batch * l).map(|_| -> f32 { StandardNormal.sample(rng) }));
@@ -377,16 +490,31 @@ impl NativeCvae {
                 dec_in[b * (l + cd) + j] = mu + (0.5 * lv).exp() * self.eps[b * l + j];
                 kl += 1.0 + lv - mu * mu - lv.exp();
             }
-            dec_in[b * (l + cd) + l..(b + 1) * (l + cd)].copy_from_slice(&cond[b * cd..(b + 1) * cd]);
+            dec_in[b * (l + cd) + l..(b + 1) * (l + cd)]
+                .copy_from_slice(&cond[b * cd..(b + 1) * cd]);
         }
         // The chosen candidates join the decoder's batch and are decoded again there (1/K of the
         // candidates' work): simpler than copying every layer's values of the chosen rows.
         if let Some(c) = coverage {
-            nearest_prior_candidates(&self.decoder, &mut self.prior_tape, c.candidates, hand, cond, batch, threads, rng, &mut dec.values[0][batch * (l + cd)..]);
+            nearest_prior_candidates(
+                &self.decoder,
+                &mut self.prior_tape,
+                c.candidates,
+                hand,
+                cond,
+                batch,
+                threads,
+                rng,
+                &mut dec.values[0][batch * (l + cd)..],
+            );
         }
         dec.forward(&self.decoder, batch + coverage_rows, threads);
         let decoded = &dec.values[self.decoder.len()];
-        BatchLoss { reconstruction: squared_distance(&decoded[..batch * hd], hand), kl: -0.5 * kl, coverage: squared_distance(&decoded[batch * hd..], hand) }
+        BatchLoss {
+            reconstruction: squared_distance(&decoded[..batch * hd], hand),
+            kl: -0.5 * kl,
+            coverage: squared_distance(&decoded[batch * hd..], hand),
+        }
     }
 
     /// The backward pass of the last forward pass to every layer's output gradient.
@@ -413,7 +541,8 @@ impl NativeCvae {
                 let (mu, lv) = (enc_out[b * 2 * l + j], enc_out[b * 2 * l + l + j]);
                 let dz = grad_dec_in[b * (l + cd) + j];
                 grad_enc_out[b * 2 * l + j] = dz + beta * mu;
-                grad_enc_out[b * 2 * l + l + j] = dz * self.eps[b * l + j] * 0.5 * (0.5 * lv).exp() - 0.5 * beta * (1.0 - lv.exp());
+                grad_enc_out[b * 2 * l + l + j] = dz * self.eps[b * l + j] * 0.5 * (0.5 * lv).exp()
+                    - 0.5 * beta * (1.0 - lv.exp());
             }
         }
         enc.backward(&self.encoder, batch, false, threads);
@@ -425,7 +554,9 @@ impl NativeCvae {
     fn parameter_gradients(&mut self, adam: Option<(f32, f32)>) {
         let a = self.adam;
         let mut tasks: Vec<(&mut Dense, &[f32], &[f32])> = Vec::new();
-        for (layers, tape) in [(&mut self.encoder, &self.encoder_tape), (&mut self.decoder, &self.decoder_tape)] {
+        for (layers, tape) in
+            [(&mut self.encoder, &self.encoder_tape), (&mut self.decoder, &self.decoder_tape)]
+        {
             for (k, layer) in layers.iter_mut().enumerate() {
                 tasks.push((layer, &tape.values[k][..], &tape.grads[k][..]));
             }
@@ -442,7 +573,8 @@ impl NativeCvae {
         match &self.pool {
             Some(pool) => {
                 // each thread takes the next task left until none is
-                let (tasks, next) = (tasks.into_iter().map(Mutex::new).collect::<Vec<_>>(), AtomicUsize::new(0));
+                let (tasks, next) =
+                    (tasks.into_iter().map(Mutex::new).collect::<Vec<_>>(), AtomicUsize::new(0));
                 pool.run(&|_| {
                     while let Some(task) = tasks.get(next.fetch_add(1, Ordering::Relaxed)) {
                         let mut task = task.lock().unwrap_or_else(|e| e.into_inner());
@@ -456,7 +588,13 @@ impl NativeCvae {
     }
 
     /// Loss and reconstruction of a batch without touching the gradients (validation).
-    pub fn evaluate(&mut self, hand: &[f32], cond: &[f32], batch: usize, rng: &mut ChaCha8Rng) -> (BatchLoss, Vec<f32>) {
+    pub fn evaluate(
+        &mut self,
+        hand: &[f32],
+        cond: &[f32],
+        batch: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> (BatchLoss, Vec<f32>) {
         let loss = self.forward(hand, cond, batch, false, rng);
         let n = self.decoder.len();
         (loss, self.decoder_tape.values[n][..batch * self.arch.hand_dim].to_vec())
@@ -465,7 +603,14 @@ impl NativeCvae {
     /// Forward and backward pass of one batch; leaves the gradients in the layers (for the tests
     /// that compare them with candle's; training takes [`step`](Self::step)).
     #[cfg(test)]
-    pub fn forward_backward(&mut self, hand: &[f32], cond: &[f32], batch: usize, beta: f32, rng: &mut ChaCha8Rng) -> BatchLoss {
+    pub fn forward_backward(
+        &mut self,
+        hand: &[f32],
+        cond: &[f32],
+        batch: usize,
+        beta: f32,
+        rng: &mut ChaCha8Rng,
+    ) -> BatchLoss {
         let loss = self.forward(hand, cond, batch, true, rng);
         self.backward(hand, batch, beta);
         self.parameter_gradients(None);
@@ -481,7 +626,14 @@ impl NativeCvae {
 
     /// One training step: forward, backward, and each layer's gradient followed at once by its
     /// Adam update.
-    pub fn step(&mut self, hand: &[f32], cond: &[f32], batch: usize, beta: f32, rng: &mut ChaCha8Rng) -> BatchLoss {
+    pub fn step(
+        &mut self,
+        hand: &[f32],
+        cond: &[f32],
+        batch: usize,
+        beta: f32,
+        rng: &mut ChaCha8Rng,
+    ) -> BatchLoss {
         let corrections = self.next_bias_corrections();
         let loss = self.forward(hand, cond, batch, true, rng);
         self.backward(hand, batch, beta);
@@ -500,7 +652,17 @@ impl NativeCvae {
 /// writes the decoder input of the one nearest the row's hand into `chosen` ([batch, latent +
 /// condition]). Latents are drawn row by row, candidate by candidate, from `rng`.
 #[allow(clippy::too_many_arguments)]
-fn nearest_prior_candidates(decoder: &[Dense], tape: &mut Tape, candidates: usize, hand: &[f32], cond: &[f32], batch: usize, threads: Threads, rng: &mut ChaCha8Rng, chosen: &mut [f32]) {
+fn nearest_prior_candidates(
+    decoder: &[Dense],
+    tape: &mut Tape,
+    candidates: usize,
+    hand: &[f32],
+    cond: &[f32],
+    batch: usize,
+    threads: Threads,
+    rng: &mut ChaCha8Rng,
+    chosen: &mut [f32],
+) {
     let (width, cd) = (decoder[0].inputs, cond.len() / batch);
     let (l, hd) = (width - cd, hand.len() / batch);
     let rows = batch * candidates;
@@ -514,11 +676,19 @@ fn nearest_prior_candidates(decoder: &[Dense], tape: &mut Tape, candidates: usiz
     let decoded = &tape.values[decoder.len()];
     for b in 0..batch {
         let truth = &hand[b * hd..(b + 1) * hd];
-        let distance = |k: usize| squared_distance(&decoded[(b * candidates + k) * hd..(b * candidates + k + 1) * hd], truth);
+        let distance = |k: usize| {
+            squared_distance(
+                &decoded[(b * candidates + k) * hd..(b * candidates + k + 1) * hd],
+                truth,
+            )
+        };
         // the first of equally near candidates, so that the choice never depends on sort order
-        let (nearest, _) = (0..candidates).map(|k| (k, distance(k))).fold((0, f32::INFINITY), |best, c| if c.1 < best.1 { c } else { best });
+        let (nearest, _) = (0..candidates)
+            .map(|k| (k, distance(k)))
+            .fold((0, f32::INFINITY), |best, c| if c.1 < best.1 { c } else { best });
         let row = b * candidates + nearest;
-        chosen[b * width..(b + 1) * width].copy_from_slice(&tape.values[0][row * width..(row + 1) * width]);
+        chosen[b * width..(b + 1) * width]
+            .copy_from_slice(&tape.values[0][row * width..(row + 1) * width]);
     }
 }
 
@@ -529,7 +699,9 @@ fn squared_distance(a: &[f32], b: &[f32]) -> f32 {
 
 /// Rows of `a` [rows, wa] and `b` [rows, wb] side by side into `out` [rows, wa + wb].
 fn interleave_into(out: &mut [f32], a: &[f32], wa: usize, b: &[f32], wb: usize) {
-    for ((row, ra), rb) in out.chunks_exact_mut(wa + wb).zip(a.chunks_exact(wa)).zip(b.chunks_exact(wb)) {
+    for ((row, ra), rb) in
+        out.chunks_exact_mut(wa + wb).zip(a.chunks_exact(wa)).zip(b.chunks_exact(wb))
+    {
         row[..wa].copy_from_slice(ra);
         row[wa..].copy_from_slice(rb);
     }
@@ -553,14 +725,16 @@ mod tests {
         let arch = ArchSpec::named(arch_name, 16).unwrap();
         let w = initial_weights(&arch, &mut ChaCha8Rng::seed_from_u64(3));
         let (x, c) = (random(batch, 114, 4), random(batch, 30, 5));
-        let mut native = NativeCvae::new(&arch, &w, Adam::with_lr(1e-3), 2).unwrap().with_coverage(coverage);
+        let mut native =
+            NativeCvae::new(&arch, &w, Adam::with_lr(1e-3), 2).unwrap().with_coverage(coverage);
         let ours = native.forward_backward(&x, &c, batch, 1.0, &mut ChaCha8Rng::seed_from_u64(6));
 
         let dev = Device::Cpu;
         let mut reference = Cvae::from_weights(&arch, &w, &dev).unwrap();
         let xt = Tensor::from_vec(x.clone(), (batch, 114), &dev).unwrap();
         let ct = Tensor::from_vec(c.clone(), (batch, 30), &dev).unwrap();
-        let out = reference.forward(&xt, &ct, Mode::Train, &mut ChaCha8Rng::seed_from_u64(6)).unwrap();
+        let out =
+            reference.forward(&xt, &ct, Mode::Train, &mut ChaCha8Rng::seed_from_u64(6)).unwrap();
         let terms = loss(&out, &xt, 1.0).unwrap();
         let close = |a: f32, b: f32| (a - b).abs() < 1e-3 * a.abs().max(1.0);
         assert!(close(terms.reconstruction, ours.reconstruction));
@@ -568,7 +742,14 @@ mod tests {
         let mut total = terms.total;
         if let Some(cov) = coverage {
             let chosen = chosen_prior_latents(&native, &x, batch);
-            let decoded = reference.decode(&Tensor::from_vec(chosen, (batch, 16), &dev).unwrap(), &ct, Mode::Train, &mut ChaCha8Rng::seed_from_u64(0)).unwrap();
+            let decoded = reference
+                .decode(
+                    &Tensor::from_vec(chosen, (batch, 16), &dev).unwrap(),
+                    &ct,
+                    Mode::Train,
+                    &mut ChaCha8Rng::seed_from_u64(0),
+                )
+                .unwrap();
             let squared = (decoded - &xt).unwrap().sqr().unwrap().sum_all().unwrap();
             assert!(close(squared.to_scalar::<f32>().unwrap(), ours.coverage));
             total = (total + (squared * cov.weight as f64).unwrap()).unwrap();
@@ -581,28 +762,42 @@ mod tests {
         for var in theirs {
             let g = grads.get(&var).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
             let value = var.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap();
-            let name = names.iter().find(|n| w[*n].data == value).expect("every var is a named weight");
+            let name =
+                names.iter().find(|n| w[*n].data == value).expect("every var is a named weight");
             let ours = &mine[name].data;
             let scale = g.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-3);
             let worst = g.iter().zip(ours).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
-            assert!(worst <= 1e-4 * scale.max(1.0), "{arch_name} {name}: gradients differ by {worst} (scale {scale})");
+            assert!(
+                worst <= 1e-4 * scale.max(1.0),
+                "{arch_name} {name}: gradients differ by {worst} (scale {scale})"
+            );
         }
     }
 
     /// The prior latents the last forward pass chose, [batch, latent], after checking that each
     /// is the candidate whose decode lies nearest its row's hand (`truth`).
     fn chosen_prior_latents(native: &NativeCvae, truth: &[f32], batch: usize) -> Vec<f32> {
-        let (l, width, hd) = (native.arch.latent_dim, native.decoder[0].inputs, native.arch.hand_dim);
+        let (l, width, hd) =
+            (native.arch.latent_dim, native.decoder[0].inputs, native.arch.hand_dim);
         let candidates = native.coverage.unwrap().candidates;
-        let (inputs, decoded) = (&native.prior_tape.values[0], &native.prior_tape.values[native.decoder.len()]);
-        let candidate = |data: &[f32], stride: usize, b: usize, k: usize| -> Vec<f32> { data[(b * candidates + k) * stride..][..stride].to_vec() };
+        let (inputs, decoded) =
+            (&native.prior_tape.values[0], &native.prior_tape.values[native.decoder.len()]);
+        let candidate = |data: &[f32], stride: usize, b: usize, k: usize| -> Vec<f32> {
+            data[(b * candidates + k) * stride..][..stride].to_vec()
+        };
         let mut chosen = Vec::new();
         for b in 0..batch {
             // the coverage rows follow the batch's posterior rows in the decoder's tape
             let row = &native.decoder_tape.values[0][(batch + b) * width..][..width];
-            let k = (0..candidates).position(|k| candidate(inputs, width, b, k) == row).expect("the chosen input is a candidate");
-            let distance = |k: usize| squared_distance(&candidate(decoded, hd, b, k), &truth[b * hd..]);
-            assert!((0..candidates).all(|j| distance(k) <= distance(j)), "row {b}: candidate {k} is not the nearest");
+            let k = (0..candidates)
+                .position(|k| candidate(inputs, width, b, k) == row)
+                .expect("the chosen input is a candidate");
+            let distance =
+                |k: usize| squared_distance(&candidate(decoded, hd, b, k), &truth[b * hd..]);
+            assert!(
+                (0..candidates).all(|j| distance(k) <= distance(j)),
+                "row {b}: candidate {k} is not the nearest"
+            );
             chosen.extend_from_slice(&row[..l]);
         }
         chosen
@@ -633,7 +828,9 @@ mod tests {
     fn batch_norm_archs_are_refused() {
         let arch = ArchSpec::named("cvae_03", 16).unwrap();
         let w = initial_weights(&arch, &mut ChaCha8Rng::seed_from_u64(3));
-        let refused = NativeCvae::new(&arch, &w, Adam::with_lr(1e-3), 1).err().expect("cvae_03 must be refused");
+        let refused = NativeCvae::new(&arch, &w, Adam::with_lr(1e-3), 1)
+            .err()
+            .expect("cvae_03 must be refused");
         assert!(refused.to_string().contains("candle"));
     }
 
@@ -643,7 +840,9 @@ mod tests {
             let run = |threads| {
                 let arch = ArchSpec::named("cvae_02", 8).unwrap();
                 let w = initial_weights(&arch, &mut ChaCha8Rng::seed_from_u64(1));
-                let mut m = NativeCvae::new(&arch, &w, Adam::with_lr(1e-3), threads).unwrap().with_coverage(coverage);
+                let mut m = NativeCvae::new(&arch, &w, Adam::with_lr(1e-3), threads)
+                    .unwrap()
+                    .with_coverage(coverage);
                 let (x, c) = (random(64, 114, 2), random(64, 30, 3));
                 let mut rng = ChaCha8Rng::seed_from_u64(4);
                 let first = m.step(&x, &c, 64, 1.0, &mut rng);
@@ -655,7 +854,10 @@ mod tests {
             };
             let (first, last, w1) = run(1);
             assert!(last.reconstruction < 0.7 * first.reconstruction, "{coverage:?}");
-            assert!(last.coverage <= 0.7 * first.coverage, "{coverage:?}: the nearest prior decodes must come closer");
+            assert!(
+                last.coverage <= 0.7 * first.coverage,
+                "{coverage:?}: the nearest prior decodes must come closer"
+            );
             assert_eq!(w1, run(1).2);
             assert_eq!(w1, run(2).2, "{coverage:?}: thread count must not change the weights");
             assert_eq!(w1, run(3).2, "{coverage:?}: thread count must not change the weights");

@@ -12,7 +12,11 @@ pub type Job<'a> = dyn Fn(usize) + Sync + 'a;
 
 /// [`WorkerPool::for_each`] where there is a pool and more than one item; otherwise the items in
 /// turn on this thread.
-pub fn for_each_item<T: Send>(pool: Option<&WorkerPool>, items: &mut [T], work: &(dyn Fn(usize, &mut T) + Sync)) {
+pub fn for_each_item<T: Send>(
+    pool: Option<&WorkerPool>,
+    items: &mut [T],
+    work: &(dyn Fn(usize, &mut T) + Sync),
+) {
     match pool {
         Some(pool) if items.len() > 1 => pool.for_each(items, work),
         _ => items.iter_mut().enumerate().for_each(|(i, item)| work(i, item)),
@@ -181,7 +185,8 @@ impl WorkerPool {
         let shared = &*self.shared;
         // SAFETY: the reference is only used by workers inside the gate, and the guard below closes
         // the gate and waits for them even if `job(0)` unwinds, so it never outlives `job`.
-        let erased: &'static Job<'static> = unsafe { std::mem::transmute::<&Job<'_>, &'static Job<'static>>(job) };
+        let erased: &'static Job<'static> =
+            unsafe { std::mem::transmute::<&Job<'_>, &'static Job<'static>>(job) };
         // SAFETY: the previous job's gate was closed with no worker inside, so none reads `job`.
         unsafe { *shared.job.get() = Some((erased, attendance)) };
         shared.finished.store(0, Ordering::Relaxed);
@@ -300,7 +305,6 @@ impl Drop for WorkerPool {
     }
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -335,7 +339,10 @@ mod tests {
             pool.share(&|_| {
                 // a worker that got in after share returned would find `open` false, and its
                 // panic would reach the next dispatch
-                assert!(open.load(Ordering::SeqCst), "round {round}: a worker ran the job after share returned");
+                assert!(
+                    open.load(Ordering::SeqCst),
+                    "round {round}: a worker ran the job after share returned"
+                );
                 loop {
                     let p = next.fetch_add(1, Ordering::Relaxed);
                     if p >= pieces {
@@ -345,7 +352,10 @@ mod tests {
                 }
             });
             open.store(false, Ordering::SeqCst);
-            assert!(done.iter().all(|d| d.load(Ordering::Relaxed) == 1), "round {round}: every piece once");
+            assert!(
+                done.iter().all(|d| d.load(Ordering::Relaxed) == 1),
+                "round {round}: every piece once"
+            );
             // an everyone-job between shared ones: late workers of a shared job must still run it once
             if round % 3 == 0 {
                 pool.run(&|_| {
@@ -366,7 +376,11 @@ mod tests {
                     *index = i;
                     *visits += 1;
                 });
-                assert!(items.iter().enumerate().all(|(i, &item)| item == (i, 1)), "{n} items, pool {}: {items:?}", pool.is_some());
+                assert!(
+                    items.iter().enumerate().all(|(i, &item)| item == (i, 1)),
+                    "{n} items, pool {}: {items:?}",
+                    pool.is_some()
+                );
             }
         }
     }
@@ -374,7 +388,9 @@ mod tests {
     #[test]
     fn a_panicking_worker_is_reported_to_the_caller() {
         let pool = WorkerPool::new(2);
-        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| pool.run(&|t| assert_eq!(t, 0, "worker fails"))));
+        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            pool.run(&|t| assert_eq!(t, 0, "worker fails"))
+        }));
         assert!(outcome.is_err());
         let ran = AtomicUsize::new(0);
         pool.run(&|_| {

@@ -28,7 +28,8 @@ pub fn read_pth(path: &Path) -> Result<NamedTensors, WeightsError> {
         if info.name.ends_with("num_batches_tracked") {
             continue;
         }
-        let tensor = read_tensor(&mut zip, &info).map_err(|e| err(PthError::Tensor { name: info.name.clone(), source: Box::new(e) }))?;
+        let tensor = read_tensor(&mut zip, &info)
+            .map_err(|e| err(PthError::Tensor { name: info.name.clone(), source: Box::new(e) }))?;
         out.insert(info.name, tensor);
     }
     Ok(out)
@@ -106,7 +107,8 @@ fn read_entry(zip: &mut Zip, name: &str) -> Result<Vec<u8>, PthError> {
 /// Parses data.pkl with candle's unpickler and lists the tensors of the state dict (or of a state
 /// dict nested under a common key of a larger checkpoint dict).
 fn read_tensor_infos(zip: &mut Zip) -> Result<Vec<TensorInfo>, PthError> {
-    let pickle = zip.file_names().find(|n| n.ends_with("/data.pkl") || *n == "data.pkl").map(str::to_owned);
+    let pickle =
+        zip.file_names().find(|n| n.ends_with("/data.pkl") || *n == "data.pkl").map(str::to_owned);
     let pickle = pickle.ok_or(PthError::NoPickle)?;
     let bytes = read_entry(zip, &pickle)?;
     let entries = match unpickle(&bytes)? {
@@ -143,13 +145,18 @@ fn plain(e: candle_core::Error) -> String {
 
 fn nested_state_dict(entries: Vec<(Object, Object)>) -> Option<Vec<(Object, Object)>> {
     entries.into_iter().find_map(|(k, v)| match (k, v) {
-        (Object::Unicode(k), Object::Dict(d)) if NESTED_STATE_DICT_KEYS.contains(&k.as_str()) => Some(d),
+        (Object::Unicode(k), Object::Dict(d)) if NESTED_STATE_DICT_KEYS.contains(&k.as_str()) => {
+            Some(d)
+        }
         _ => None,
     })
 }
 
 /// The tensors among a dict's entries; other values (non-tensor metadata) are passed over.
-fn tensor_infos(entries: Vec<(Object, Object)>, storage_dir: &Path) -> Result<Vec<TensorInfo>, PthError> {
+fn tensor_infos(
+    entries: Vec<(Object, Object)>,
+    storage_dir: &Path,
+) -> Result<Vec<TensorInfo>, PthError> {
     let mut infos = Vec::new();
     for (key, value) in entries {
         let Object::Unicode(name) = &key else { continue };
@@ -180,11 +187,18 @@ fn rebuild_is_well_formed(value: &Object) -> bool {
     };
     match (module_name.as_str(), class_name.as_str(), args.as_ref()) {
         ("torch._tensor", "_rebuild_from_type_v2", Object::Tuple(t)) => {
-            t.len() >= 3 && rebuild_is_well_formed(&Object::Reduce { callable: Box::new(t[0].clone()), args: Box::new(t[2].clone()) })
+            t.len() >= 3
+                && rebuild_is_well_formed(&Object::Reduce {
+                    callable: Box::new(t[0].clone()),
+                    args: Box::new(t[2].clone()),
+                })
         }
-        ("torch._utils", "_rebuild_parameter", Object::Tuple(t)) => t.first().is_some_and(rebuild_is_well_formed),
+        ("torch._utils", "_rebuild_parameter", Object::Tuple(t)) => {
+            t.first().is_some_and(rebuild_is_well_formed)
+        }
         ("torch._utils", "_rebuild_tensor_v2", Object::Tuple(t)) => {
-            t.len() >= 4 && matches!(&t[0], Object::PersistentLoad(storage) if tuple(storage).is_some_and(|n| n >= 5))
+            t.len() >= 4
+                && matches!(&t[0], Object::PersistentLoad(storage) if tuple(storage).is_some_and(|n| n >= 5))
         }
         _ => true,
     }
@@ -194,8 +208,13 @@ fn rebuild_is_well_formed(value: &Object) -> bool {
 fn read_tensor(zip: &mut Zip, info: &TensorInfo) -> Result<HostTensor, PthError> {
     let element_bytes = float_element_bytes(info.dtype)?;
     let path = info.path.clone();
-    let mut entry = zip.by_name(&info.path).map_err(|reason| PthError::StorageMissing { path: path.clone(), reason })?;
-    let expected_bytes = info.storage_size.checked_mul(element_bytes).ok_or(PthError::StorageOverflow(info.storage_size))?;
+    let mut entry = zip
+        .by_name(&info.path)
+        .map_err(|reason| PthError::StorageMissing { path: path.clone(), reason })?;
+    let expected_bytes = info
+        .storage_size
+        .checked_mul(element_bytes)
+        .ok_or(PthError::StorageOverflow(info.storage_size))?;
     if entry.size() != expected_bytes as u64 {
         return Err(PthError::StorageSize { path, found: entry.size(), expected: expected_bytes });
     }
@@ -220,19 +239,33 @@ fn float_element_bytes(dtype: DType) -> Result<usize, NotFloat> {
 /// Little-endian storage bytes to float32.
 fn decode_floats(bytes: &[u8], dtype: DType) -> Vec<f32> {
     match dtype {
-        DType::F64 => bytes.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap()) as f32).collect(),
-        DType::F16 => bytes.chunks_exact(2).map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
-        DType::BF16 => bytes.chunks_exact(2).map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
+        DType::F64 => bytes
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap()) as f32)
+            .collect(),
+        DType::F16 => {
+            bytes.chunks_exact(2).map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32()).collect()
+        }
+        DType::BF16 => bytes
+            .chunks_exact(2)
+            .map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32())
+            .collect(),
         _ => bytes.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect(),
     }
 }
 
 /// Elements `offset + sum(index_d * stride_d)` for every index in row-major order, bounds-checked.
-fn gather_strided(storage: &[f32], shape: &[usize], stride: &[usize], offset: usize) -> Result<Vec<f32>, PthError> {
+fn gather_strided(
+    storage: &[f32],
+    shape: &[usize],
+    stride: &[usize],
+    offset: usize,
+) -> Result<Vec<f32>, PthError> {
     if shape.len() != stride.len() {
         return Err(PthError::Rank { shape: shape.to_vec(), stride: stride.to_vec() });
     }
-    let count = shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d)).ok_or(PthError::CountOverflow)?;
+    let count =
+        shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d)).ok_or(PthError::CountOverflow)?;
     if count == 0 {
         return Ok(Vec::new());
     }
@@ -242,7 +275,13 @@ fn gather_strided(storage: &[f32], shape: &[usize], stride: &[usize], offset: us
         .try_fold(offset, |acc, (&d, &s)| (d - 1).checked_mul(s).and_then(|x| acc.checked_add(x)))
         .ok_or(PthError::StrideOverflow)?;
     if last >= storage.len() {
-        return Err(PthError::BeyondStorage { shape: shape.to_vec(), stride: stride.to_vec(), offset, last, len: storage.len() });
+        return Err(PthError::BeyondStorage {
+            shape: shape.to_vec(),
+            stride: stride.to_vec(),
+            offset,
+            last,
+            len: storage.len(),
+        });
     }
     let mut data = Vec::with_capacity(count);
     let mut index = vec![0usize; shape.len()];
@@ -268,9 +307,15 @@ mod tests {
     #[test]
     fn contiguous_and_transposed_layouts_gather_row_major() {
         let storage: Vec<f32> = (0..10).map(|v| v as f32).collect();
-        assert_eq!(gather_strided(&storage, &[2, 3], &[3, 1], 1).unwrap(), vec![1., 2., 3., 4., 5., 6.]);
+        assert_eq!(
+            gather_strided(&storage, &[2, 3], &[3, 1], 1).unwrap(),
+            vec![1., 2., 3., 4., 5., 6.]
+        );
         // a [2, 3] view of a transposed [3, 2] storage
-        assert_eq!(gather_strided(&storage, &[2, 3], &[1, 2], 0).unwrap(), vec![0., 2., 4., 1., 3., 5.]);
+        assert_eq!(
+            gather_strided(&storage, &[2, 3], &[1, 2], 0).unwrap(),
+            vec![0., 2., 4., 1., 3., 5.]
+        );
         assert_eq!(gather_strided(&storage, &[], &[], 4).unwrap(), vec![4.0]);
         assert!(gather_strided(&storage, &[0, 3], &[3, 1], 0).unwrap().is_empty());
     }
@@ -284,7 +329,10 @@ mod tests {
 
     #[test]
     fn integer_storages_are_refused_by_name() {
-        assert!(float_element_bytes(DType::I64).unwrap_err().to_string().contains("not a floating-point"));
+        assert!(float_element_bytes(DType::I64)
+            .unwrap_err()
+            .to_string()
+            .contains("not a floating-point"));
         assert_eq!(float_element_bytes(DType::BF16), Ok(2));
     }
 }

@@ -18,7 +18,11 @@ pub struct HostTensor {
 
 impl HostTensor {
     pub fn new(shape: Vec<usize>, data: Vec<f32>) -> Self {
-        assert_eq!(shape.iter().product::<usize>(), data.len(), "tensor data does not fill its shape");
+        assert_eq!(
+            shape.iter().product::<usize>(),
+            data.len(),
+            "tensor data does not fill its shape"
+        );
         Self { shape, data }
     }
 }
@@ -45,7 +49,8 @@ pub enum WeightsError {
 /// The tensors an architecture needs, with their shapes, in PyTorch naming.
 pub fn expected_shapes(arch: &ArchSpec) -> BTreeMap<String, Vec<usize>> {
     let mut out = BTreeMap::new();
-    for (net, linears) in [("encoder", arch.encoder_linears()), ("decoder", arch.decoder_linears())] {
+    for (net, linears) in [("encoder", arch.encoder_linears()), ("decoder", arch.decoder_linears())]
+    {
         let hidden = linears.len() - 1;
         for (k, (inp, outp)) in linears.into_iter().enumerate() {
             let i = arch.linear_index(k);
@@ -70,13 +75,19 @@ pub fn check_against(arch: &ArchSpec, tensors: &NamedTensors) -> Result<(), Weig
     for (name, shape) in &expected {
         let t = tensors.get(name).ok_or_else(|| WeightsError::Missing { name: name.clone() })?;
         if &t.shape != shape {
-            return Err(WeightsError::Shape { name: name.clone(), expected: shape.clone(), found: t.shape.clone() });
+            return Err(WeightsError::Shape {
+                name: name.clone(),
+                expected: shape.clone(),
+                found: t.shape.clone(),
+            });
         }
         if t.data.iter().any(|v| !v.is_finite()) {
             return Err(WeightsError::NonFinite { name: name.clone() });
         }
     }
-    if let Some(extra) = tensors.keys().find(|k| !expected.contains_key(*k) && !k.ends_with("num_batches_tracked")) {
+    if let Some(extra) =
+        tensors.keys().find(|k| !expected.contains_key(*k) && !k.ends_with("num_batches_tracked"))
+    {
         return Err(WeightsError::Unexpected { name: extra.clone(), arch: arch.name.clone() });
     }
     Ok(())
@@ -87,14 +98,17 @@ pub fn save_safetensors(tensors: &NamedTensors, path: &Path) -> Result<(), Weigh
     let file = path.display().to_string();
     let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
         .iter()
-        .map(|(n, t)| (n.clone(), t.data.iter().flat_map(|v| v.to_le_bytes()).collect(), t.shape.clone()))
+        .map(|(n, t)| {
+            (n.clone(), t.data.iter().flat_map(|v| v.to_le_bytes()).collect(), t.shape.clone())
+        })
         .collect();
     let views = bytes
         .iter()
         .map(|(n, b, s)| TensorView::new(Dtype::F32, s.clone(), b).map(|v| (n.clone(), v)))
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| WeightsError::File { file: file.clone(), reason: e.to_string() })?;
-    safetensors::serialize_to_file(views, None, path).map_err(|e| WeightsError::File { file, reason: e.to_string() })
+    safetensors::serialize_to_file(views, None, path)
+        .map_err(|e| WeightsError::File { file, reason: e.to_string() })
 }
 
 /// Reads every tensor of a safetensors file as float32 (F32, F64, F16 and BF16 are converted).
@@ -102,7 +116,8 @@ pub fn load_safetensors(path: &Path) -> Result<NamedTensors, WeightsError> {
     let file = path.display().to_string();
     let err = |reason: String| WeightsError::File { file: file.clone(), reason };
     let bytes = std::fs::read(path).map_err(|e| err(e.to_string()))?;
-    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| err(format!("not a safetensors file: {e}")))?;
+    let st = safetensors::SafeTensors::deserialize(&bytes)
+        .map_err(|e| err(format!("not a safetensors file: {e}")))?;
     let mut out = NamedTensors::new();
     for (name, view) in st.tensors() {
         let data = view_to_f32(&view).map_err(|e| err(format!("tensor {name}: {e}")))?;
@@ -120,10 +135,18 @@ pub struct NotFloat(pub String);
 fn view_to_f32(view: &TensorView) -> Result<Vec<f32>, NotFloat> {
     let b = view.data();
     Ok(match view.dtype() {
-        Dtype::F32 => b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect(),
-        Dtype::F64 => b.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap()) as f32).collect(),
-        Dtype::F16 => b.chunks_exact(2).map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
-        Dtype::BF16 => b.chunks_exact(2).map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
+        Dtype::F32 => {
+            b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()
+        }
+        Dtype::F64 => {
+            b.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap()) as f32).collect()
+        }
+        Dtype::F16 => {
+            b.chunks_exact(2).map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32()).collect()
+        }
+        Dtype::BF16 => {
+            b.chunks_exact(2).map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32()).collect()
+        }
         other => return Err(NotFloat(format!("{other:?}"))),
     })
 }
@@ -155,7 +178,12 @@ mod tests {
         assert!(check_against(&arch, &w).is_ok());
         w.insert("decoder.2.weight".into(), HostTensor::new(vec![3, 2], vec![0.0; 6]));
         let msg = check_against(&arch, &w).unwrap_err().to_string();
-        assert!(msg.contains("decoder.2.weight") && msg.contains("[512, 256]") && msg.contains("[3, 2]"), "{msg}");
+        assert!(
+            msg.contains("decoder.2.weight")
+                && msg.contains("[512, 256]")
+                && msg.contains("[3, 2]"),
+            "{msg}"
+        );
     }
 
     #[test]

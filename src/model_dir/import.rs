@@ -6,9 +6,9 @@ use std::path::Path;
 
 use sha2::{Digest, Sha256};
 
-use crate::model::arch::{ArchSpec, ARCH_NAMES};
-use crate::data::features::FeatureFrame;
 use super::{FeatureSpec, ModelBundle, ModelConfig, Provenance, FORMAT};
+use crate::data::features::FeatureFrame;
+use crate::model::arch::{ArchSpec, ARCH_NAMES};
 use crate::model::pth::read_pth;
 use crate::model::weights::{check_against, NamedTensors, WeightsError};
 
@@ -27,12 +27,17 @@ pub enum ImportError {
 }
 
 /// The Linear layers of one `nn.Sequential`, by index: (index, out, in).
-fn linears_of(tensors: &NamedTensors, net: &str) -> Result<Vec<(usize, usize, usize)>, ImportError> {
+fn linears_of(
+    tensors: &NamedTensors,
+    net: &str,
+) -> Result<Vec<(usize, usize, usize)>, ImportError> {
     let mut found = BTreeMap::new();
     let prefix = format!("{net}.");
     for (name, t) in tensors {
         let Some(rest) = name.strip_prefix(&prefix) else { continue };
-        let Some(index) = rest.strip_suffix(".weight").and_then(|i| i.parse::<usize>().ok()) else { continue };
+        let Some(index) = rest.strip_suffix(".weight").and_then(|i| i.parse::<usize>().ok()) else {
+            continue;
+        };
         // Linear weights are [out, in]; BatchNorm weights (1-D) share the name pattern.
         if let [out, inp] = t.shape[..] {
             found.insert(index, (out, inp));
@@ -45,7 +50,11 @@ fn linears_of(tensors: &NamedTensors, net: &str) -> Result<Vec<(usize, usize, us
 }
 
 /// Checks consecutive Linear layers chain and sit at the `nn.Sequential` indices the layout implies.
-fn check_chain(net: &str, linears: &[(usize, usize, usize)], slots: usize) -> Result<(), ImportError> {
+fn check_chain(
+    net: &str,
+    linears: &[(usize, usize, usize)],
+    slots: usize,
+) -> Result<(), ImportError> {
     for (k, &(index, _, _)) in linears.iter().enumerate() {
         if index != k * slots {
             return Err(ImportError::Infer(format!(
@@ -57,7 +66,9 @@ fn check_chain(net: &str, linears: &[(usize, usize, usize)], slots: usize) -> Re
     for pair in linears.windows(2) {
         let ((i0, out0, _), (i1, _, in1)) = (pair[0], pair[1]);
         if out0 != in1 {
-            return Err(ImportError::Infer(format!("{net}.{i0}.weight has {out0} outputs but {net}.{i1}.weight takes {in1} inputs")));
+            return Err(ImportError::Infer(format!(
+                "{net}.{i0}.weight has {out0} outputs but {net}.{i1}.weight takes {in1} inputs"
+            )));
         }
     }
     Ok(())
@@ -96,7 +107,9 @@ pub fn infer_arch(tensors: &NamedTensors) -> Result<ArchSpec, ImportError> {
             hand_dim + condition_dim
         )));
     };
-    let hidden = |l: &[(usize, usize, usize)]| l[..l.len() - 1].iter().map(|&(_, out, _)| out).collect::<Vec<_>>();
+    let hidden = |l: &[(usize, usize, usize)]| {
+        l[..l.len() - 1].iter().map(|&(_, out, _)| out).collect::<Vec<_>>()
+    };
     let mut arch = ArchSpec {
         name: "custom".into(),
         hand_dim,
@@ -109,7 +122,10 @@ pub fn infer_arch(tensors: &NamedTensors) -> Result<ArchSpec, ImportError> {
         // not recorded in a state dict; the dissertation's only BatchNorm variant used 0.5
         dropout: if batch_norm { 0.5 } else { 0.0 },
     };
-    if let Some(name) = ARCH_NAMES.iter().find(|n| ArchSpec::named(n, latent_dim).is_some_and(|named| same_network(&named, &arch))) {
+    if let Some(name) = ARCH_NAMES
+        .iter()
+        .find(|n| ArchSpec::named(n, latent_dim).is_some_and(|named| same_network(&named, &arch)))
+    {
         arch.name = name.to_string();
     }
     check_against(&arch, tensors)?;
@@ -130,10 +146,16 @@ pub fn arch_as_named(tensors: &NamedTensors, name: &str) -> Result<ArchSpec, Imp
     let encoder = linears_of(tensors, "encoder")?;
     let (index, out, _) = *encoder.last().unwrap();
     if out % 2 != 0 {
-        return Err(ImportError::Infer(format!("encoder.{index}.weight has {out} outputs; mean | log-variance needs an even number")));
+        return Err(ImportError::Infer(format!(
+            "encoder.{index}.weight has {out} outputs; mean | log-variance needs an even number"
+        )));
     }
     let arch = ArchSpec::named(name, out / 2).ok_or_else(unknown)?;
-    check_against(&arch, tensors).map_err(|mismatch| ImportError::ArchMismatch { arch: name.into(), latent: out / 2, mismatch })?;
+    check_against(&arch, tensors).map_err(|mismatch| ImportError::ArchMismatch {
+        arch: name.into(),
+        latent: out / 2,
+        mismatch,
+    })?;
     Ok(arch)
 }
 
@@ -151,11 +173,16 @@ pub fn read_checkpoint(path: &Path, arch: Option<&str>) -> Result<Checkpoint, Im
     let arch = match arch {
         Some(name) => arch_as_named(&weights, name)?,
         None => infer_arch(&weights).map_err(|e| match e {
-            ImportError::Infer(reason) => ImportError::Infer(format!("{}: {reason}", path.display())),
+            ImportError::Infer(reason) => {
+                ImportError::Infer(format!("{}: {reason}", path.display()))
+            }
             other => other,
         })?,
     };
-    let bytes = std::fs::read(path).map_err(|e| WeightsError::File { file: path.display().to_string(), reason: e.to_string() })?;
+    let bytes = std::fs::read(path).map_err(|e| WeightsError::File {
+        file: path.display().to_string(),
+        reason: e.to_string(),
+    })?;
     Ok(Checkpoint { arch, weights, sha256: hex(&Sha256::digest(&bytes)) })
 }
 
@@ -168,7 +195,8 @@ impl Checkpoint {
     /// features (as the dissertation trained), and no scalers (the author never published them),
     /// so decoding in standardised units works and generating in metres is refused.
     pub fn into_bundle(self, source_file: &Path) -> ModelBundle {
-        let file_name = source_file.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let file_name =
+            source_file.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let training = serde_json::json!({
             "checkpoint": file_name,
             "checkpoint_sha256": self.sha256,
@@ -245,7 +273,11 @@ mod tests {
         for name in ARCH_NAMES {
             for latent in [32, 64] {
                 let arch = ArchSpec::named(name, latent).unwrap();
-                assert_eq!(infer_arch(&weights_for(&arch)).unwrap(), arch, "{name} latent {latent}");
+                assert_eq!(
+                    infer_arch(&weights_for(&arch)).unwrap(),
+                    arch,
+                    "{name} latent {latent}"
+                );
             }
         }
     }
@@ -263,7 +295,10 @@ mod tests {
     fn a_named_arch_that_does_not_fit_names_tensor_and_shapes() {
         let w = weights_for(&ArchSpec::named("cvae_02", 64).unwrap());
         let msg = arch_as_named(&w, "cvae_02_3").unwrap_err().to_string();
-        assert!(msg.contains("decoder.0.bias") && msg.contains("[128]") && msg.contains("[256]"), "{msg}");
+        assert!(
+            msg.contains("decoder.0.bias") && msg.contains("[128]") && msg.contains("[256]"),
+            "{msg}"
+        );
         assert!(arch_as_named(&w, "cvae_99").unwrap_err().to_string().contains("cvae_02_3"));
     }
 

@@ -11,13 +11,15 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::model::arch::ArchSpec;
-use crate::model::latent_bank::{LatentBank, LATENT_BANK_FILE};
-use crate::model::weights::{self, NamedTensors};
 use crate::data::features::FeatureFrame;
 use crate::data::scaler::{LayoutScaler, ScalerError};
 use crate::layout::{condition, hand, FeatureGroup};
-use quality_calibration::{read_quality_calibration, write_quality_calibration, QualityCalibration};
+use crate::model::arch::ArchSpec;
+use crate::model::latent_bank::{LatentBank, LATENT_BANK_FILE};
+use crate::model::weights::{self, NamedTensors};
+use quality_calibration::{
+    read_quality_calibration, write_quality_calibration, QualityCalibration,
+};
 
 pub const CONFIG_FILE: &str = "config.json";
 pub const WEIGHTS_FILE: &str = "model.safetensors";
@@ -45,7 +47,11 @@ pub struct FeatureSpec {
 
 impl FeatureSpec {
     pub fn new(frame: FeatureFrame) -> Self {
-        Self { frame, hand_layout: records(&hand::GROUPS), condition_layout: records(&condition::GROUPS) }
+        Self {
+            frame,
+            hand_layout: records(&hand::GROUPS),
+            condition_layout: records(&condition::GROUPS),
+        }
     }
 }
 
@@ -148,28 +154,42 @@ impl ModelBundle {
 
     /// A bundle of weights without a latent bank (it samples N(0, I)) or a quality calibration.
     pub fn new(config: ModelConfig, weights: NamedTensors) -> ModelBundle {
-        ModelBundle { config: ModelConfig { latent_bank: None, ..config }, weights, latent_bank: None, quality_calibration: None }
+        ModelBundle {
+            config: ModelConfig { latent_bank: None, ..config },
+            weights,
+            latent_bank: None,
+            quality_calibration: None,
+        }
     }
 
     /// Adds (or replaces) the latent bank, and says so in the config.
     pub fn with_latent_bank(mut self, bank: LatentBank, frames: String) -> ModelBundle {
-        self.config.latent_bank = Some(LatentBankRecord { file: LATENT_BANK_FILE.into(), entries: bank.entries(), frames });
+        self.config.latent_bank = Some(LatentBankRecord {
+            file: LATENT_BANK_FILE.into(),
+            entries: bank.entries(),
+            frames,
+        });
         self.latent_bank = Some(bank);
         self
     }
 
     pub fn save(&self, dir: &Path) -> Result<(), ModelError> {
-        std::fs::create_dir_all(dir).map_err(|e| ModelError::File { file: dir.to_path_buf(), reason: e.to_string() })?;
+        std::fs::create_dir_all(dir)
+            .map_err(|e| ModelError::File { file: dir.to_path_buf(), reason: e.to_string() })?;
         let config_path = dir.join(CONFIG_FILE);
         let text = serde_json::to_string_pretty(&self.config).expect("a config always serialises");
-        std::fs::write(&config_path, text + "\n").map_err(|e| ModelError::File { file: config_path, reason: e.to_string() })?;
+        std::fs::write(&config_path, text + "\n")
+            .map_err(|e| ModelError::File { file: config_path, reason: e.to_string() })?;
         let weights_path = dir.join(WEIGHTS_FILE);
-        weights::save_safetensors(&self.weights, &weights_path).map_err(|problem| ModelError::Weights { file: weights_path, problem })?;
+        weights::save_safetensors(&self.weights, &weights_path)
+            .map_err(|problem| ModelError::Weights { file: weights_path, problem })?;
         let bank_path = dir.join(LATENT_BANK_FILE);
         match &self.latent_bank {
-            Some(bank) => weights::save_safetensors(&bank.to_tensors(), &bank_path).map_err(|problem| ModelError::Weights { file: bank_path, problem })?,
+            Some(bank) => weights::save_safetensors(&bank.to_tensors(), &bank_path)
+                .map_err(|problem| ModelError::Weights { file: bank_path, problem })?,
             // a bank left from an earlier model in this directory would not be read, but would mislead
-            None if bank_path.exists() => std::fs::remove_file(&bank_path).map_err(|e| ModelError::File { file: bank_path, reason: e.to_string() })?,
+            None if bank_path.exists() => std::fs::remove_file(&bank_path)
+                .map_err(|e| ModelError::File { file: bank_path, reason: e.to_string() })?,
             None => {}
         }
         // a stale calibration would be read, and score this model's grasps by another's training hands
@@ -177,24 +197,40 @@ impl ModelBundle {
     }
 }
 
-fn load_latent_bank(dir: &Path, record: &LatentBankRecord, latent_dim: usize) -> Result<LatentBank, ModelError> {
+fn load_latent_bank(
+    dir: &Path,
+    record: &LatentBankRecord,
+    latent_dim: usize,
+) -> Result<LatentBank, ModelError> {
     // the file name is ours, not the config's: a config cannot point outside its directory
     let path = dir.join(LATENT_BANK_FILE);
     if record.file != LATENT_BANK_FILE {
-        return Err(ModelError::File { file: dir.join(CONFIG_FILE), reason: format!("latent_bank.file is {:?}, this build reads {LATENT_BANK_FILE:?}", record.file) });
+        return Err(ModelError::File {
+            file: dir.join(CONFIG_FILE),
+            reason: format!(
+                "latent_bank.file is {:?}, this build reads {LATENT_BANK_FILE:?}",
+                record.file
+            ),
+        });
     }
     if !path.is_file() {
-        return Err(ModelError::File { file: path, reason: "missing (config.json's latent_bank names it)".into() });
+        return Err(ModelError::File {
+            file: path,
+            reason: "missing (config.json's latent_bank names it)".into(),
+        });
     }
-    let tensors = weights::load_safetensors(&path).map_err(|problem| ModelError::Weights { file: path.clone(), problem })?;
-    LatentBank::from_tensors(&tensors, latent_dim, record.entries).map_err(|e| ModelError::File { file: path, reason: e.to_string() })
+    let tensors = weights::load_safetensors(&path)
+        .map_err(|problem| ModelError::Weights { file: path.clone(), problem })?;
+    LatentBank::from_tensors(&tensors, latent_dim, record.entries)
+        .map_err(|e| ModelError::File { file: path, reason: e.to_string() })
 }
 
 /// Reads and checks a `config.json` (the errors name the file).
 pub fn read_config(path: &Path) -> Result<ModelConfig, ModelError> {
     let err = |reason: String| ModelError::File { file: path.to_path_buf(), reason };
     let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
-    let config: ModelConfig = serde_json::from_str(&text).map_err(|e| err(format!("not a model config: {e}")))?;
+    let config: ModelConfig =
+        serde_json::from_str(&text).map_err(|e| err(format!("not a model config: {e}")))?;
     if config.format != FORMAT {
         return Err(err(format!("format is {:?}, this build reads {FORMAT:?}", config.format)));
     }
@@ -219,14 +255,26 @@ fn check_config(c: &ModelConfig) -> Result<(), ConfigFault> {
         return Err(ConfigFault::FeatureLayout);
     }
     if c.arch.hand_dim != hand::DIM {
-        return Err(ConfigFault::Dim { field: "hand_dim", found: c.arch.hand_dim, expected: hand::DIM });
+        return Err(ConfigFault::Dim {
+            field: "hand_dim",
+            found: c.arch.hand_dim,
+            expected: hand::DIM,
+        });
     }
     if let Some(s) = &c.scalers {
         if c.arch.condition_dim != condition::DIM {
-            return Err(ConfigFault::Dim { field: "condition_dim", found: c.arch.condition_dim, expected: condition::DIM });
+            return Err(ConfigFault::Dim {
+                field: "condition_dim",
+                found: c.arch.condition_dim,
+                expected: condition::DIM,
+            });
         }
-        s.hand.check_layout(&hand::GROUPS).map_err(|reason| ConfigFault::Scaler { which: "hand", reason })?;
-        s.condition.check_layout(&condition::GROUPS).map_err(|reason| ConfigFault::Scaler { which: "condition", reason })?;
+        s.hand
+            .check_layout(&hand::GROUPS)
+            .map_err(|reason| ConfigFault::Scaler { which: "hand", reason })?;
+        s.condition
+            .check_layout(&condition::GROUPS)
+            .map_err(|reason| ConfigFault::Scaler { which: "condition", reason })?;
     }
     Ok(())
 }
@@ -239,11 +287,15 @@ mod tests {
     fn a_bank_is_saved_beside_the_weights_and_read_back_and_a_stale_one_removed() {
         let dir = std::env::temp_dir().join(format!("gpg_bundle_bank_{}", std::process::id()));
         let bank = LatentBank::from_encoder_output(&vec![0.25; 2 * 64 * 5], 64);
-        let with = crate::model_dir::synthetic::synthetic_bundle(1).with_latent_bank(bank.clone(), "five frames".into());
+        let with = crate::model_dir::synthetic::synthetic_bundle(1)
+            .with_latent_bank(bank.clone(), "five frames".into());
         with.save(&dir).unwrap();
         let loaded = ModelBundle::load(&dir).unwrap();
         assert_eq!(loaded.latent_bank.as_ref(), Some(&bank));
-        assert_eq!(loaded.config.latent_bank.as_ref().map(|r| (r.entries, r.frames.as_str())), Some((5, "five frames")));
+        assert_eq!(
+            loaded.config.latent_bank.as_ref().map(|r| (r.entries, r.frames.as_str())),
+            Some((5, "five frames"))
+        );
         // the same directory rewritten with a bank-less model: no bank file is left to mislead
         crate::model_dir::synthetic::synthetic_bundle(1).save(&dir).unwrap();
         assert!(!dir.join(LATENT_BANK_FILE).exists());

@@ -121,7 +121,10 @@ impl QualityCalibration {
         }
         check_intervals("bone_length_m", &self.bone_length_m, CALIBRATED_BONES)?;
         check_intervals("flexion_deg", &self.flexion_deg, CALIBRATED_FLEXIONS)?;
-        for (field, value) in [("bone_length_margin_m", self.bone_length_margin_m), ("flexion_margin_deg", self.flexion_margin_deg)] {
+        for (field, value) in [
+            ("bone_length_margin_m", self.bone_length_margin_m),
+            ("flexion_margin_deg", self.flexion_margin_deg),
+        ] {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(CalibrationFault::Margin { field, value });
             }
@@ -138,24 +141,51 @@ impl QualityCalibration {
             if o.frames == 0 {
                 return Err(CalibrationFault::NoFrames { field: at("frames") });
             }
-            if o.half_extents_m.iter().any(|h| !(h.is_finite() && *h > 0.0)) || o.half_extents_m.windows(2).any(|w| w[0] < w[1]) {
-                return Err(CalibrationFault::HalfExtents { field: at("half_extents_m"), values: o.half_extents_m });
+            if o.half_extents_m.iter().any(|h| !(h.is_finite() && *h > 0.0))
+                || o.half_extents_m.windows(2).any(|w| w[0] < w[1])
+            {
+                return Err(CalibrationFault::HalfExtents {
+                    field: at("half_extents_m"),
+                    values: o.half_extents_m,
+                });
             }
-            check_quantiles(at("penetration_mm_quantiles"), &o.penetration_mm_quantiles, quantiles, (0.0, f64::INFINITY))?;
-            check_quantiles(at("typicality_quantiles"), &o.typicality_quantiles, quantiles, (0.0, 1.0))?;
+            check_quantiles(
+                at("penetration_mm_quantiles"),
+                &o.penetration_mm_quantiles,
+                quantiles,
+                (0.0, f64::INFINITY),
+            )?;
+            check_quantiles(
+                at("typicality_quantiles"),
+                &o.typicality_quantiles,
+                quantiles,
+                (0.0, 1.0),
+            )?;
             let sum = o.contact_count_frames.iter().sum::<usize>();
             if sum != o.frames {
-                return Err(CalibrationFault::ContactCounts { field: at("contact_count_frames"), sum, frames: o.frames });
+                return Err(CalibrationFault::ContactCounts {
+                    field: at("contact_count_frames"),
+                    sum,
+                    frames: o.frames,
+                });
             }
             if o.thumb_opposed_frames > o.frames {
-                return Err(CalibrationFault::ThumbOpposed { field: at("thumb_opposed_frames"), value: o.thumb_opposed_frames, frames: o.frames });
+                return Err(CalibrationFault::ThumbOpposed {
+                    field: at("thumb_opposed_frames"),
+                    value: o.thumb_opposed_frames,
+                    frames: o.frames,
+                });
             }
         }
         Ok(())
     }
 }
 
-fn check_intervals(field: &'static str, v: &[Interval], expected: usize) -> Result<(), CalibrationFault> {
+fn check_intervals(
+    field: &'static str,
+    v: &[Interval],
+    expected: usize,
+) -> Result<(), CalibrationFault> {
     if v.len() != expected {
         return Err(CalibrationFault::IntervalCount { field, found: v.len(), expected });
     }
@@ -165,7 +195,12 @@ fn check_intervals(field: &'static str, v: &[Interval], expected: usize) -> Resu
     }
 }
 
-fn check_quantiles(field: String, q: &[f64], expected: usize, (lo, hi): (f64, f64)) -> Result<(), CalibrationFault> {
+fn check_quantiles(
+    field: String,
+    q: &[f64],
+    expected: usize,
+    (lo, hi): (f64, f64),
+) -> Result<(), CalibrationFault> {
     if q.len() < 2 || q.len() != expected {
         return Err(CalibrationFault::QuantileCount { field, found: q.len(), expected });
     }
@@ -186,17 +221,25 @@ pub fn read_quality_calibration(dir: &Path) -> Result<Option<QualityCalibration>
     }
     let err = |reason: String| ModelError::File { file: path.clone(), reason };
     let text = std::fs::read_to_string(&path).map_err(|e| err(e.to_string()))?;
-    let calibration: QualityCalibration = serde_json::from_str(&text).map_err(|e| err(format!("not a quality calibration: {e}")))?;
+    let calibration: QualityCalibration =
+        serde_json::from_str(&text).map_err(|e| err(format!("not a quality calibration: {e}")))?;
     calibration.check().map_err(|fault| err(fault.to_string()))?;
     Ok(Some(calibration))
 }
 
 /// Writes `dir/quality_calibration.json`, or removes a stale one when `calibration` is `None`.
-pub fn write_quality_calibration(dir: &Path, calibration: Option<&QualityCalibration>) -> Result<(), ModelError> {
+pub fn write_quality_calibration(
+    dir: &Path,
+    calibration: Option<&QualityCalibration>,
+) -> Result<(), ModelError> {
     let path = dir.join(QUALITY_CALIBRATION_FILE);
     let err = |e: std::io::Error| ModelError::File { file: path.clone(), reason: e.to_string() };
     match calibration {
-        Some(c) => std::fs::write(&path, serde_json::to_string_pretty(c).expect("a calibration always serialises") + "\n").map_err(err),
+        Some(c) => std::fs::write(
+            &path,
+            serde_json::to_string_pretty(c).expect("a calibration always serialises") + "\n",
+        )
+        .map_err(err),
         None if path.exists() => std::fs::remove_file(&path).map_err(err),
         None => Ok(()),
     }
@@ -210,7 +253,12 @@ pub(crate) mod tests {
     pub(crate) fn example() -> QualityCalibration {
         QualityCalibration {
             format: QUALITY_CALIBRATION_FORMAT.into(),
-            fitted_on: FittedOn { data_file: "x.safetensors".into(), data_sha256: "00".into(), train_frames: 4, validation_frames: 2 },
+            fitted_on: FittedOn {
+                data_file: "x.safetensors".into(),
+                data_sha256: "00".into(),
+                train_frames: 4,
+                validation_frames: 2,
+            },
             bone_length_m: vec![Interval { min: 0.01, max: 0.05 }; CALIBRATED_BONES],
             flexion_deg: vec![Interval { min: -20.0, max: 100.0 }; CALIBRATED_FLEXIONS],
             bone_length_margin_m: 0.002,
@@ -230,7 +278,8 @@ pub(crate) mod tests {
 
     #[test]
     fn a_calibration_round_trips_and_a_damaged_one_names_its_file_and_field() {
-        let dir = std::env::temp_dir().join(format!("gpg_quality_calibration_{}", std::process::id()));
+        let dir =
+            std::env::temp_dir().join(format!("gpg_quality_calibration_{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         assert_eq!(read_quality_calibration(&dir).unwrap(), None, "no file: no calibration");
         let c = example();
@@ -238,11 +287,19 @@ pub(crate) mod tests {
         assert_eq!(read_quality_calibration(&dir).unwrap(), Some(c.clone()));
         let mut bad = c.clone();
         bad.objects[0].contact_count_frames = [0, 0, 1, 1, 1, 0];
-        std::fs::write(dir.join(QUALITY_CALIBRATION_FILE), serde_json::to_string(&bad).unwrap()).unwrap();
+        std::fs::write(dir.join(QUALITY_CALIBRATION_FILE), serde_json::to_string(&bad).unwrap())
+            .unwrap();
         let e = read_quality_calibration(&dir).unwrap_err().to_string();
-        assert!(e.contains(QUALITY_CALIBRATION_FILE) && e.contains("objects[0] (box).contact_count_frames"), "{e}");
+        assert!(
+            e.contains(QUALITY_CALIBRATION_FILE)
+                && e.contains("objects[0] (box).contact_count_frames"),
+            "{e}"
+        );
         std::fs::write(dir.join(QUALITY_CALIBRATION_FILE), "{\"format\": 3}").unwrap();
-        assert!(read_quality_calibration(&dir).unwrap_err().to_string().contains("not a quality calibration"));
+        assert!(read_quality_calibration(&dir)
+            .unwrap_err()
+            .to_string()
+            .contains("not a quality calibration"));
         // removing: a model saved without one leaves none behind
         write_quality_calibration(&dir, None).unwrap();
         assert!(!dir.join(QUALITY_CALIBRATION_FILE).exists());
@@ -251,11 +308,15 @@ pub(crate) mod tests {
 
     #[test]
     fn a_bundle_saves_its_calibration_and_a_bundle_without_one_leaves_none_behind() {
-        let dir = std::env::temp_dir().join(format!("gpg_bundle_calibration_{}", std::process::id()));
+        let dir =
+            std::env::temp_dir().join(format!("gpg_bundle_calibration_{}", std::process::id()));
         let mut with = crate::model_dir::synthetic::synthetic_bundle(1);
         with.quality_calibration = Some(example());
         with.save(&dir).unwrap();
-        assert_eq!(crate::model_dir::ModelBundle::load(&dir).unwrap().quality_calibration, Some(example()));
+        assert_eq!(
+            crate::model_dir::ModelBundle::load(&dir).unwrap().quality_calibration,
+            Some(example())
+        );
         crate::model_dir::synthetic::synthetic_bundle(1).save(&dir).unwrap();
         assert!(!dir.join(QUALITY_CALIBRATION_FILE).exists());
         assert_eq!(crate::model_dir::ModelBundle::load(&dir).unwrap().quality_calibration, None);

@@ -7,11 +7,13 @@ use std::path::Path;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::data::features::FeatureFrame;
 use crate::data::scaler::LayoutScaler;
 use crate::layout::{condition, hand};
 use crate::model::arch::{ArchSpec, DEFAULT_ARCH};
-use crate::data::features::FeatureFrame;
-use crate::model_dir::{FeatureSpec, ModelBundle, ModelConfig, ModelError, Provenance, Scalers, FORMAT};
+use crate::model_dir::{
+    FeatureSpec, ModelBundle, ModelConfig, ModelError, Provenance, Scalers, FORMAT,
+};
 
 const LATENT: usize = 64;
 const SCALER_ROWS: usize = 64;
@@ -28,7 +30,11 @@ pub fn synthetic_bundle(seed: u64) -> ModelBundle {
         features: FeatureSpec::new(FeatureFrame::Object),
         scalers: Some(random_scalers(&mut rng)),
         latent_bank: None,
-        provenance: Provenance { source: "synthetic".into(), created_by: "grasp_pose_gen ros::synthetic".into(), ..Default::default() },
+        provenance: Provenance {
+            source: "synthetic".into(),
+            created_by: "grasp_pose_gen ros::synthetic".into(),
+            ..Default::default()
+        },
     };
     ModelBundle::new(config, weights)
 }
@@ -49,7 +55,8 @@ fn random_scalers(rng: &mut ChaCha8Rng) -> Scalers {
             rng.gen_range(-spread..spread)
         })
         .collect();
-    let conds: Vec<f32> = (0..SCALER_ROWS * condition::DIM).map(|_| rng.gen_range(-0.1..0.1)).collect();
+    let conds: Vec<f32> =
+        (0..SCALER_ROWS * condition::DIM).map(|_| rng.gen_range(-0.1..0.1)).collect();
     Scalers {
         hand: LayoutScaler::fit(&hand::GROUPS, &hands, hand::DIM, &rows),
         condition: LayoutScaler::fit(&condition::GROUPS, &conds, condition::DIM, &rows),

@@ -47,7 +47,12 @@ impl HandInBox {
         let capsules = bones().into_iter().map(|bone| {
             let (a, b) = (self.joints[bone.parent], self.joints[bone.child]);
             let (t, distance) = segment_min_signed_distance(&a, &b, self.half_extents);
-            Solid { kind: SolidKind::Bone { parent: bone.parent, child: bone.child, at: t }, nearest: a + t * (b - a), distance, radius: bone.radius }
+            Solid {
+                kind: SolidKind::Bone { parent: bone.parent, child: bone.child, at: t },
+                nearest: a + t * (b - a),
+                distance,
+                radius: bone.radius,
+            }
         });
         spheres.chain(capsules)
     }
@@ -71,7 +76,10 @@ impl HandInBox {
             return false;
         }
         let thumb = outward_normal(&self.joints[FINGERTIPS[0]], self.half_extents);
-        (1..5).any(|f| contact[f] && outward_normal(&self.joints[FINGERTIPS[f]], self.half_extents).dot(&thumb) < 0.0)
+        (1..5).any(|f| {
+            contact[f]
+                && outward_normal(&self.joints[FINGERTIPS[f]], self.half_extents).dot(&thumb) < 0.0
+        })
     }
 }
 
@@ -80,7 +88,11 @@ impl HandInBox {
 pub enum SolidKind {
     Joint(usize),
     /// The capsule of the bone between two joints; `at` in [0, 1] places its nearest point.
-    Bone { parent: usize, child: usize, at: f64 },
+    Bone {
+        parent: usize,
+        child: usize,
+        at: f64,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -106,7 +118,11 @@ pub struct Solid {
 ///
 /// Where a whole stretch of the segment is equally near (a bone parallel to a face), the middle of
 /// that stretch is returned, so that the answer is symmetric in `a` and `b`.
-pub fn segment_min_signed_distance(a: &Vector3<f64>, b: &Vector3<f64>, h: HalfExtents) -> (f64, f64) {
+pub fn segment_min_signed_distance(
+    a: &Vector3<f64>,
+    b: &Vector3<f64>,
+    h: HalfExtents,
+) -> (f64, f64) {
     let d = b - a;
     let (fa, fb) = (signed_distance(a, h), signed_distance(b, h));
     let ends = if fa <= fb { (0.0, fa) } else { (1.0, fb) };
@@ -121,7 +137,11 @@ pub fn segment_min_signed_distance(a: &Vector3<f64>, b: &Vector3<f64>, h: HalfEx
     let at_t = signed_distance(&(a + t * d), h);
     // an end is as near only within rounding when the least value stretches to it (a bone lying
     // along a face): keep the middle then, so that the answer does not depend on the direction
-    if at_t <= ends.1 + ROUNDING { (t, at_t) } else { ends }
+    if at_t <= ends.1 + ROUNDING {
+        (t, at_t)
+    } else {
+        ends
+    }
 }
 
 /// Distances (m) closer than this are the same distance computed by different roundings.
@@ -155,10 +175,18 @@ fn least_outside_distance(a: &Vector3<f64>, d: &Vector3<f64>, h: HalfExtents) ->
     let (mut at_or_below, mut above) = ((f64::NEG_INFINITY, 0.0), (f64::INFINITY, 0.0));
     let mut visit = |t: f64, on_face: usize| {
         let s = slope(t, on_face);
-        if s < 0.0 && t > below.0 { below = (t, s) }
-        if s >= 0.0 && t < at_or_above.0 { at_or_above = (t, s) }
-        if s <= 0.0 && t > at_or_below.0 { at_or_below = (t, s) }
-        if s > 0.0 && t < above.0 { above = (t, s) }
+        if s < 0.0 && t > below.0 {
+            below = (t, s)
+        }
+        if s >= 0.0 && t < at_or_above.0 {
+            at_or_above = (t, s)
+        }
+        if s <= 0.0 && t > at_or_below.0 {
+            at_or_below = (t, s)
+        }
+        if s > 0.0 && t < above.0 {
+            above = (t, s)
+        }
     };
     visit(0.0, NO_AXIS);
     visit(1.0, NO_AXIS);
@@ -173,8 +201,20 @@ fn least_outside_distance(a: &Vector3<f64>, d: &Vector3<f64>, h: HalfExtents) ->
         }
     }
     let zero_between = |(t0, s0): (f64, f64), (t1, s1): (f64, f64)| t0 - s0 * (t1 - t0) / (s1 - s0);
-    let lo = if below.0 == f64::NEG_INFINITY { 0.0 } else if at_or_above.0 == f64::INFINITY { 1.0 } else { zero_between(below, at_or_above) };
-    let hi = if above.0 == f64::INFINITY { 1.0 } else if at_or_below.0 == f64::NEG_INFINITY { 0.0 } else { zero_between(at_or_below, above) };
+    let lo = if below.0 == f64::NEG_INFINITY {
+        0.0
+    } else if at_or_above.0 == f64::INFINITY {
+        1.0
+    } else {
+        zero_between(below, at_or_above)
+    };
+    let hi = if above.0 == f64::INFINITY {
+        1.0
+    } else if at_or_below.0 == f64::NEG_INFINITY {
+        0.0
+    } else {
+        zero_between(at_or_below, above)
+    };
     let t = (0.5 * (lo + hi)).clamp(0.0, 1.0);
     let outside = (0..3).any(|i| (a[i] + t * d[i]).abs() > h[i]);
     outside.then_some(t)
@@ -187,7 +227,8 @@ fn least_outside_distance(a: &Vector3<f64>, d: &Vector3<f64>, h: HalfExtents) ->
 /// at an end or where two of those lines cross. Returns the middle of the candidates within
 /// rounding of the least value.
 fn deepest_inside(a: &Vector3<f64>, d: &Vector3<f64>, h: HalfExtents) -> f64 {
-    let g = |t: f64| (0..3).map(|i| (a[i] + t * d[i]).abs() - h[i]).fold(f64::NEG_INFINITY, f64::max);
+    let g =
+        |t: f64| (0..3).map(|i| (a[i] + t * d[i]).abs() - h[i]).fold(f64::NEG_INFINITY, f64::max);
     // each line as offset + t * rate
     let lines: [(f64, f64); 6] = std::array::from_fn(|k| {
         let (i, sign) = (k / 2, if k % 2 == 0 { 1.0 } else { -1.0 });
@@ -244,15 +285,25 @@ mod tests {
     fn the_deepest_point_of_a_segment_matches_brute_force() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         for case in 0..400 {
-            let h = [rng.gen_range(0.005..0.1), rng.gen_range(0.005..0.1), rng.gen_range(0.005..0.1)];
-            let point = |rng: &mut ChaCha8Rng| Vector3::from_fn(|i, _| rng.gen_range(-2.0..2.0) * h[i] + rng.gen_range(-0.02..0.02));
+            let h =
+                [rng.gen_range(0.005..0.1), rng.gen_range(0.005..0.1), rng.gen_range(0.005..0.1)];
+            let point = |rng: &mut ChaCha8Rng| {
+                Vector3::from_fn(|i, _| {
+                    rng.gen_range(-2.0..2.0) * h[i] + rng.gen_range(-0.02..0.02)
+                })
+            };
             let (a, b) = (point(&mut rng), point(&mut rng));
             let (t, d) = segment_min_signed_distance(&a, &b, h);
-            let brute = (0..=100_000).map(|k| signed_distance(&(a + (k as f64 / 1e5) * (b - a)), h)).fold(f64::INFINITY, f64::min);
+            let brute = (0..=100_000)
+                .map(|k| signed_distance(&(a + (k as f64 / 1e5) * (b - a)), h))
+                .fold(f64::INFINITY, f64::min);
             // never below the truth (it is a value at a point), nor above any sampled point's
             // (brute force itself lies above the truth by up to its sampling step)
             assert!(d <= brute + 1e-12, "case {case}: {d} above brute force {brute}");
-            assert!(d >= brute - (b - a).norm() * 1e-5 - 1e-9, "case {case}: {d} far below {brute}");
+            assert!(
+                d >= brute - (b - a).norm() * 1e-5 - 1e-9,
+                "case {case}: {d} far below {brute}"
+            );
             assert!((signed_distance(&(a + t * (b - a)), h) - d).abs() < 1e-12);
         }
     }
@@ -261,14 +312,26 @@ mod tests {
     fn a_bone_through_the_box_is_as_deep_as_the_box_is_half_thick() {
         let h = [0.05, 0.03, 0.02];
         // a segment through the centre along y: its deepest point is 2 cm inside (the z faces)
-        let (t, d) = segment_min_signed_distance(&Vector3::new(0.0, -0.1, 0.0), &Vector3::new(0.0, 0.1, 0.0), h);
+        let (t, d) = segment_min_signed_distance(
+            &Vector3::new(0.0, -0.1, 0.0),
+            &Vector3::new(0.0, 0.1, 0.0),
+            h,
+        );
         assert!((d + 0.02).abs() < 1e-9 && (0.45..=0.55).contains(&t), "{t} {d}");
         // one passing 1 cm off the +x face: 1 cm all along, so the middle of the segment
-        let (t, d) = segment_min_signed_distance(&Vector3::new(0.06, -0.02, 0.0), &Vector3::new(0.06, 0.02, 0.0), h);
+        let (t, d) = segment_min_signed_distance(
+            &Vector3::new(0.06, -0.02, 0.0),
+            &Vector3::new(0.06, 0.02, 0.0),
+            h,
+        );
         assert!((d - 0.01).abs() < 1e-15 && t == 0.5, "{t} {d}");
         // one 5 mm under the +y face, from inside the box out through the +x face: 5 mm deep
         // from its start to x = 4.5 cm (t = 0.65), so the middle of that stretch
-        let (t, d) = segment_min_signed_distance(&Vector3::new(-0.02, 0.025, 0.0), &Vector3::new(0.08, 0.025, 0.0), h);
+        let (t, d) = segment_min_signed_distance(
+            &Vector3::new(-0.02, 0.025, 0.0),
+            &Vector3::new(0.08, 0.025, 0.0),
+            h,
+        );
         assert!((d + 0.005).abs() < 1e-15 && (t - 0.325).abs() < 1e-12, "{t} {d}");
     }
 
@@ -276,7 +339,8 @@ mod tests {
     fn a_segment_and_its_reverse_are_nearest_the_box_at_the_same_point() {
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         for case in 0..2000 {
-            let h = [rng.gen_range(0.005..0.1), rng.gen_range(0.005..0.1), rng.gen_range(0.005..0.1)];
+            let h =
+                [rng.gen_range(0.005..0.1), rng.gen_range(0.005..0.1), rng.gen_range(0.005..0.1)];
             let a = Vector3::from_fn(|i, _| rng.gen_range(-1.5..1.5) * h[i]);
             // some along a box axis, as a bone lying on a face is
             let mut d = Vector3::from_fn(|_, _| rng.gen_range(-0.05..0.05));
@@ -284,9 +348,13 @@ mod tests {
                 d[case % 3] = 0.0;
             }
             let b = a + d;
-            let ((t, dist), (u, back)) = (segment_min_signed_distance(&a, &b, h), segment_min_signed_distance(&b, &a, h));
+            let ((t, dist), (u, back)) =
+                (segment_min_signed_distance(&a, &b, h), segment_min_signed_distance(&b, &a, h));
             assert!((dist - back).abs() < 1e-15, "case {case}: {dist} against {back}");
-            assert!((a + t * d - (b - u * d)).norm() < 1e-9, "case {case}: t {t}, reversed {u}, {a:?} {b:?} {h:?} {dist} {back}");
+            assert!(
+                (a + t * d - (b - u * d)).norm() < 1e-9,
+                "case {case}: t {t}, reversed {u}, {a:?} {b:?} {h:?} {dist} {back}"
+            );
         }
     }
 
@@ -294,7 +362,10 @@ mod tests {
     fn normals_point_out_of_the_nearest_face_or_from_the_nearest_point() {
         let h = [0.05, 0.03, 0.02];
         assert_eq!(outward_normal(&Vector3::new(0.0, 0.0, 0.019), h), Vector3::new(0.0, 0.0, 1.0));
-        assert_eq!(outward_normal(&Vector3::new(-0.049, 0.0, 0.0), h), Vector3::new(-1.0, 0.0, 0.0));
+        assert_eq!(
+            outward_normal(&Vector3::new(-0.049, 0.0, 0.0), h),
+            Vector3::new(-1.0, 0.0, 0.0)
+        );
         let corner = outward_normal(&Vector3::new(0.06, 0.04, 0.0), h);
         assert!((corner - Vector3::new(1.0, 1.0, 0.0).normalize()).norm() < 1e-12);
         // the gradient of the signed distance, by finite differences
@@ -314,15 +385,26 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         let h = [0.04, 0.03, 0.05];
         for case in 0..100 {
-            let joints: [Vector3<f64>; NUM_JOINTS] = std::array::from_fn(|_| Vector3::from_fn(|i, _| rng.gen_range(-1.5..1.5) * h[i]));
+            let joints: [Vector3<f64>; NUM_JOINTS] =
+                std::array::from_fn(|_| Vector3::from_fn(|i, _| rng.gen_range(-1.5..1.5) * h[i]));
             let hand = HandInBox { joints, half_extents: h };
             let spheres = (0..NUM_JOINTS).map(|j| joint_radius(j) - signed_distance(&joints[j], h));
             let capsules = bones().into_iter().flat_map(|b| {
-                (0..=2000).map(move |k| b.radius - signed_distance(&(joints[b.parent] + (k as f64 / 2000.0) * (joints[b.child] - joints[b.parent])), h))
+                (0..=2000).map(move |k| {
+                    b.radius
+                        - signed_distance(
+                            &(joints[b.parent]
+                                + (k as f64 / 2000.0) * (joints[b.child] - joints[b.parent])),
+                            h,
+                        )
+                })
             });
             let brute = spheres.chain(capsules).fold(0.0, f64::max);
             let depth = hand.deepest_penetration();
-            assert!(depth >= brute - 1e-7 && depth <= brute + 1e-4, "case {case}: {depth} against {brute}");
+            assert!(
+                depth >= brute - 1e-7 && depth <= brute + 1e-4,
+                "case {case}: {depth} against {brute}"
+            );
         }
     }
 
@@ -334,9 +416,13 @@ mod tests {
         let mut joints = [Vector3::new(0.0, 0.3, 0.0); NUM_JOINTS];
         let thumb_r = joint_radius(FINGERTIPS[0]);
         let finger_r = joint_radius(FINGERTIPS[1]);
-        let place = |joints: &mut [Vector3<f64>; NUM_JOINTS], thumb_gap: f64, index_x: f64, index_gap: f64| {
+        let place = |joints: &mut [Vector3<f64>; NUM_JOINTS],
+                     thumb_gap: f64,
+                     index_x: f64,
+                     index_gap: f64| {
             joints[FINGERTIPS[0]] = Vector3::new(h[0] + thumb_r + thumb_gap, 0.0, 0.0);
-            joints[FINGERTIPS[1]] = Vector3::new(index_x * (h[0] + finger_r + index_gap), 0.01, 0.0);
+            joints[FINGERTIPS[1]] =
+                Vector3::new(index_x * (h[0] + finger_r + index_gap), 0.01, 0.0);
             joints[15] = joints[FINGERTIPS[0]] + Vector3::new(0.03, 0.0, 0.0);
             joints[3] = joints[FINGERTIPS[1]] + Vector3::new(0.03 * index_x, 0.0, 0.0);
         };
@@ -368,7 +454,9 @@ mod tests {
         // the same hand-made hand and box, both rotated and moved: the same figures
         let frame = RigidTransform::from_axis_angle([0.4, -1.1, 0.7], [0.1, 0.05, -0.6]);
         let b = OrientedBox { frame, half_extents: [0.04, 0.06, 0.03] };
-        let local: [Vector3<f64>; NUM_JOINTS] = std::array::from_fn(|j| Vector3::new(0.05 - 0.004 * j as f64, 0.01 * (j % 5) as f64, 0.035));
+        let local: [Vector3<f64>; NUM_JOINTS] = std::array::from_fn(|j| {
+            Vector3::new(0.05 - 0.004 * j as f64, 0.01 * (j % 5) as f64, 0.035)
+        });
         let world = local.map(|p| frame.rotation * p + frame.translation);
         let moved = HandInBox::new(&world, &b);
         let direct = HandInBox { joints: local, half_extents: b.half_extents };

@@ -29,7 +29,8 @@ use crate::data::split::Split;
 use crate::geometry::OrientedBox;
 use crate::layout::{condition, hand, NUM_JOINTS};
 use crate::model_dir::quality_calibration::{
-    FittedOn, Interval, ObjectReference, QualityCalibration, CALIBRATED_BONES, CALIBRATED_FLEXIONS, CONTACT_COUNTS, QUALITY_CALIBRATION_FORMAT,
+    FittedOn, Interval, ObjectReference, QualityCalibration, CALIBRATED_BONES, CALIBRATED_FLEXIONS,
+    CONTACT_COUNTS, QUALITY_CALIBRATION_FORMAT,
 };
 
 use super::hand_shape::{bone_lengths, flexion_angles, joint_vectors, NUM_BONES, NUM_FLEXIONS};
@@ -66,27 +67,43 @@ struct Measured {
 /// [`MIN_BONE_LENGTH_MARGIN_M`] and [`MIN_FLEXION_MARGIN_DEG`]: every validation hand then passes,
 /// so a new subject's real grasps are not judged implausible because the training subjects never
 /// curled a finger quite so far.
-pub fn fit<'a>(grasps: impl IntoIterator<Item = TrainingGrasp<'a>>, validation: impl IntoIterator<Item = [[f32; 3]; NUM_JOINTS]>, fitted_on: FittedOn) -> Result<QualityCalibration, QualityError> {
-    let mut bone_length_m = vec![Interval { min: f64::INFINITY, max: f64::NEG_INFINITY }; NUM_BONES];
-    let mut flexion_deg = vec![Interval { min: f64::INFINITY, max: f64::NEG_INFINITY }; NUM_FLEXIONS];
+pub fn fit<'a>(
+    grasps: impl IntoIterator<Item = TrainingGrasp<'a>>,
+    validation: impl IntoIterator<Item = [[f32; 3]; NUM_JOINTS]>,
+    fitted_on: FittedOn,
+) -> Result<QualityCalibration, QualityError> {
+    let mut bone_length_m =
+        vec![Interval { min: f64::INFINITY, max: f64::NEG_INFINITY }; NUM_BONES];
+    let mut flexion_deg =
+        vec![Interval { min: f64::INFINITY, max: f64::NEG_INFINITY }; NUM_FLEXIONS];
     let mut by_object: BTreeMap<&str, Vec<Measured>> = BTreeMap::new();
     for g in grasps {
         let b = OrientedBox::from_condition(g.cond_cam);
         let joints = joint_vectors(&g.joints);
         widen(&mut bone_length_m, &bone_lengths(&joints));
         widen(&mut flexion_deg, &flexion_angles(&joints));
-        by_object.entry(g.object).or_default().push(Measured { quality: assess(&g.joints, &b, None), half_extents: sorted_half_extents(&b) });
+        by_object.entry(g.object).or_default().push(Measured {
+            quality: assess(&g.joints, &b, None),
+            half_extents: sorted_half_extents(&b),
+        });
     }
     if by_object.is_empty() {
-        return Err(QualityError::BadParameter { name: "training grasps", value: "none".into(), expected: "a calibration needs at least one" });
+        return Err(QualityError::BadParameter {
+            name: "training grasps",
+            value: "none".into(),
+            expected: "a calibration needs at least one",
+        });
     }
-    let (mut bone_length_margin_m, mut flexion_margin_deg) = (MIN_BONE_LENGTH_MARGIN_M, MIN_FLEXION_MARGIN_DEG);
+    let (mut bone_length_margin_m, mut flexion_margin_deg) =
+        (MIN_BONE_LENGTH_MARGIN_M, MIN_FLEXION_MARGIN_DEG);
     for joints in validation {
         let joints = joint_vectors(&joints);
-        bone_length_margin_m = bone_length_margin_m.max(excess(&bone_length_m, &bone_lengths(&joints)));
+        bone_length_margin_m =
+            bone_length_margin_m.max(excess(&bone_length_m, &bone_lengths(&joints)));
         flexion_margin_deg = flexion_margin_deg.max(excess(&flexion_deg, &flexion_angles(&joints)));
     }
-    let objects = by_object.into_iter().map(|(object, grasps)| object_reference(object, &grasps)).collect();
+    let objects =
+        by_object.into_iter().map(|(object, grasps)| object_reference(object, &grasps)).collect();
     Ok(QualityCalibration {
         format: QUALITY_CALIBRATION_FORMAT.into(),
         fitted_on,
@@ -106,9 +123,20 @@ fn excess(ranges: &[Interval], values: &[f64]) -> f64 {
 
 /// Fits a calibration on rows of raw camera-frame hand (114) and condition (30) matrices: the
 /// training part of a split (with the object of every row) and its validation part ([`fit`]).
-pub fn fit_on_rows(hands_cam: &[f32], conds_cam: &[f32], objects: &[&str], split: &Split, fitted_on: FittedOn) -> Result<QualityCalibration, QualityError> {
-    let joints = |r: usize| HandSample::from_vector(&hands_cam[r * hand::DIM..(r + 1) * hand::DIM]).joints;
-    let grasps = split.train.iter().map(|&r| TrainingGrasp { joints: joints(r), cond_cam: &conds_cam[r * condition::DIM..(r + 1) * condition::DIM], object: objects[r] });
+pub fn fit_on_rows(
+    hands_cam: &[f32],
+    conds_cam: &[f32],
+    objects: &[&str],
+    split: &Split,
+    fitted_on: FittedOn,
+) -> Result<QualityCalibration, QualityError> {
+    let joints =
+        |r: usize| HandSample::from_vector(&hands_cam[r * hand::DIM..(r + 1) * hand::DIM]).joints;
+    let grasps = split.train.iter().map(|&r| TrainingGrasp {
+        joints: joints(r),
+        cond_cam: &conds_cam[r * condition::DIM..(r + 1) * condition::DIM],
+        object: objects[r],
+    });
     fit(grasps, split.val.iter().map(|&r| joints(r)), fitted_on)
 }
 
@@ -126,19 +154,23 @@ fn sorted_half_extents(b: &OrientedBox) -> [f64; 3] {
 }
 
 fn object_reference(object: &str, grasps: &[Measured]) -> ObjectReference {
-    let half_extents_m = std::array::from_fn(|i| median(grasps.iter().map(|g| g.half_extents[i]).collect()));
+    let half_extents_m =
+        std::array::from_fn(|i| median(grasps.iter().map(|g| g.half_extents[i]).collect()));
     let mut contact_count_frames = [0; CONTACT_COUNTS];
     grasps.iter().for_each(|g| contact_count_frames[g.quality.contacts()] += 1);
     let mut reference = ObjectReference {
         object: object.to_string(),
         frames: grasps.len(),
         half_extents_m,
-        penetration_mm_quantiles: quantiles(grasps.iter().map(|g| 1000.0 * g.quality.penetration_depth_m).collect()),
+        penetration_mm_quantiles: quantiles(
+            grasps.iter().map(|g| 1000.0 * g.quality.penetration_depth_m).collect(),
+        ),
         contact_count_frames,
         thumb_opposed_frames: grasps.iter().filter(|g| g.quality.thumb_opposed).count(),
         typicality_quantiles: Vec::new(),
     };
-    reference.typicality_quantiles = quantiles(grasps.iter().map(|g| typicality(&reference, &g.quality)).collect());
+    reference.typicality_quantiles =
+        quantiles(grasps.iter().map(|g| typicality(&reference, &g.quality)).collect());
     reference
 }
 
@@ -164,7 +196,13 @@ pub fn mid_cdf(q: &[f64], x: f64) -> f64 {
     if x > q[n] {
         return 1.0;
     }
-    let position = |i: usize| if q[i] == x { i as f64 } else { (i - 1) as f64 + (x - q[i - 1]) / (q[i] - q[i - 1]) };
+    let position = |i: usize| {
+        if q[i] == x {
+            i as f64
+        } else {
+            (i - 1) as f64 + (x - q[i - 1]) / (q[i] - q[i - 1])
+        }
+    };
     // the first order statistic at or above x, and the last at or below it
     let first = q.partition_point(|v| *v < x);
     let last = q.partition_point(|v| *v <= x) - 1;
@@ -178,7 +216,9 @@ fn typicality(o: &ObjectReference, q: &GraspQuality) -> f64 {
     let frames = o.frames as f64;
     let penetration = 1.0 - mid_cdf(&o.penetration_mm_quantiles, 1000.0 * q.penetration_depth_m);
     let c = q.contacts();
-    let contact = (o.contact_count_frames[..c].iter().sum::<usize>() as f64 + 0.5 * o.contact_count_frames[c] as f64) / frames;
+    let contact = (o.contact_count_frames[..c].iter().sum::<usize>() as f64
+        + 0.5 * o.contact_count_frames[c] as f64)
+        / frames;
     let opposed = o.thumb_opposed_frames as f64;
     let opposition = match q.thumb_opposed {
         true => (frames - opposed + 0.5 * opposed) / frames,
@@ -196,10 +236,15 @@ pub struct Scorer<'a> {
 impl<'a> Scorer<'a> {
     pub fn new(calibration: &'a QualityCalibration, b: &OrientedBox) -> Scorer<'a> {
         let h = sorted_half_extents(b);
-        let d: Vec<f64> = calibration.objects.iter().map(|o| (0..3).map(|i| (h[i] / o.half_extents_m[i]).ln().abs()).sum()).collect();
+        let d: Vec<f64> = calibration
+            .objects
+            .iter()
+            .map(|o| (0..3).map(|i| (h[i] / o.half_extents_m[i]).ln().abs()).sum())
+            .collect();
         let nearest = d.iter().copied().fold(f64::INFINITY, f64::min);
         // relative to the nearest object, so that a box unlike all of them still weighs them
-        let raw: Vec<f64> = d.iter().map(|d| (-(d - nearest) / calibration.size_similarity).exp()).collect();
+        let raw: Vec<f64> =
+            d.iter().map(|d| (-(d - nearest) / calibration.size_similarity).exp()).collect();
         let total: f64 = raw.iter().sum();
         Scorer { calibration, weights: raw.into_iter().map(|w| w / total).collect() }
     }
@@ -211,14 +256,25 @@ impl<'a> Scorer<'a> {
             return 0.0;
         }
         let objects = &self.calibration.objects;
-        objects.iter().zip(&self.weights).map(|(o, w)| w * mid_cdf(&o.typicality_quantiles, typicality(o, q))).sum::<f64>().clamp(0.0, 1.0)
+        objects
+            .iter()
+            .zip(&self.weights)
+            .map(|(o, w)| w * mid_cdf(&o.typicality_quantiles, typicality(o, q)))
+            .sum::<f64>()
+            .clamp(0.0, 1.0)
     }
 
     /// The penetration depth (m) that a share `p` of the training grasps of such boxes stay within
     /// (weighted over the objects as the score weighs them).
     pub fn typical_penetration_m(&self, p: f64) -> f64 {
         let index = |q: &[f64]| q[((q.len() - 1) as f64 * p.clamp(0.0, 1.0)).round() as usize];
-        self.calibration.objects.iter().zip(&self.weights).map(|(o, w)| w * index(&o.penetration_mm_quantiles)).sum::<f64>() / 1000.0
+        self.calibration
+            .objects
+            .iter()
+            .zip(&self.weights)
+            .map(|(o, w)| w * index(&o.penetration_mm_quantiles))
+            .sum::<f64>()
+            / 1000.0
     }
 }
 
@@ -241,17 +297,30 @@ mod tests {
     /// touching height, shifted by `slide` along x.
     fn hand_on(b: &OrientedBox, lift: f64, slide: f64) -> [[f32; 3]; NUM_JOINTS] {
         let y = b.half_extents[1] + DISTAL_RADIUS + lift;
-        flat_hand(0.0).map(|p| from_vec3(b.frame.rotation * Vector3::new(p.x + slide, y, p.z) + b.frame.translation))
+        flat_hand(0.0).map(|p| {
+            from_vec3(b.frame.rotation * Vector3::new(p.x + slide, y, p.z) + b.frame.translation)
+        })
     }
 
     #[test]
     fn a_hand_sunk_into_the_box_scores_worse_than_the_same_hand_on_it() {
-        let b = OrientedBox { frame: RigidTransform::from_axis_angle([0.2, -0.6, 0.4], [0.05, 0.0, -0.5]), half_extents: [0.09, 0.05, 0.07] };
+        let b = OrientedBox {
+            frame: RigidTransform::from_axis_angle([0.2, -0.6, 0.4], [0.05, 0.0, -0.5]),
+            half_extents: [0.09, 0.05, 0.07],
+        };
         let cond = condition_of(&b);
         // training grasps: the hand resting on the face, a millimetre or two either way
-        let training: Vec<[[f32; 3]; NUM_JOINTS]> = (0..40).map(|i| hand_on(&b, 0.0005 * ((i % 9) as f64 - 4.0), 0.001 * (i % 5) as f64)).collect();
-        let fitted_on = FittedOn { data_file: "hand-made".into(), data_sha256: String::new(), train_frames: training.len(), validation_frames: 0 };
-        let grasps = training.iter().map(|&joints| TrainingGrasp { joints, cond_cam: &cond, object: "box" });
+        let training: Vec<[[f32; 3]; NUM_JOINTS]> = (0..40)
+            .map(|i| hand_on(&b, 0.0005 * ((i % 9) as f64 - 4.0), 0.001 * (i % 5) as f64))
+            .collect();
+        let fitted_on = FittedOn {
+            data_file: "hand-made".into(),
+            data_sha256: String::new(),
+            train_frames: training.len(),
+            validation_frames: 0,
+        };
+        let grasps =
+            training.iter().map(|&joints| TrainingGrasp { joints, cond_cam: &cond, object: "box" });
         let c = fit(grasps, std::iter::empty(), fitted_on).unwrap();
         c.check().unwrap();
         let scorer = Scorer::new(&c, &b);
@@ -264,11 +333,19 @@ mod tests {
         assert!(sunk < 0.05, "deeper than every training grasp: {sunk}");
         // a hand of other proportions is not anatomical, and scores 0
         let mut stretched = hand_on(&b, 0.0, 0.002);
-        stretched[17] = from_vec3(crate::geometry::to_vec3(stretched[17]) + b.frame.rotation * Vector3::new(-0.03, 0.0, 0.0));
+        stretched[17] = from_vec3(
+            crate::geometry::to_vec3(stretched[17])
+                + b.frame.rotation * Vector3::new(-0.03, 0.0, 0.0),
+        );
         assert_eq!(assess(&stretched, &b, Some(&c)).anatomical, Some(false));
         assert_eq!(score(stretched), 0.0);
         // the box's size picks the reference: one object here, so any box weighs it fully
-        assert!((Scorer::new(&c, &OrientedBox { half_extents: [0.2, 0.01, 0.01], ..b }).weights[0] - 1.0).abs() < 1e-12);
+        assert!(
+            (Scorer::new(&c, &OrientedBox { half_extents: [0.2, 0.01, 0.01], ..b }).weights[0]
+                - 1.0)
+                .abs()
+                < 1e-12
+        );
     }
 
     #[test]

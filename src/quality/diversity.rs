@@ -34,8 +34,14 @@ pub fn diversity(rows: &[Vec<f64>], seed: u64) -> Diversity {
     let mut sizes = vec![0usize; centres.len()];
     assignment.iter().for_each(|&c| sizes[c] += 1);
     let n = rows.len() as f64;
-    let entropy = sizes.iter().filter(|&&s| s > 0).map(|&s| -(s as f64 / n) * (s as f64 / n).ln()).sum();
-    let cluster_size = rows.iter().zip(&assignment).map(|(r, &c)| squared_distance(r, &centres[c]).sqrt()).sum::<f64>() / n;
+    let entropy =
+        sizes.iter().filter(|&&s| s > 0).map(|&s| -(s as f64 / n) * (s as f64 / n).ln()).sum();
+    let cluster_size = rows
+        .iter()
+        .zip(&assignment)
+        .map(|(r, &c)| squared_distance(r, &centres[c]).sqrt())
+        .sum::<f64>()
+        / n;
     Diversity { entropy, cluster_size }
 }
 
@@ -44,7 +50,11 @@ fn squared_distance(a: &[f64], b: &[f64]) -> f64 {
 }
 
 fn nearest(row: &[f64], centres: &[Vec<f64>]) -> usize {
-    (0..centres.len()).min_by(|&a, &b| squared_distance(row, &centres[a]).total_cmp(&squared_distance(row, &centres[b]))).expect("at least one centre")
+    (0..centres.len())
+        .min_by(|&a, &b| {
+            squared_distance(row, &centres[a]).total_cmp(&squared_distance(row, &centres[b]))
+        })
+        .expect("at least one centre")
 }
 
 /// Lloyd's k-means from k-means++ starts: each row's cluster and the centres.
@@ -100,12 +110,18 @@ mod tests {
     #[test]
     fn diversity_grows_with_the_ways_of_holding_and_repeats_exactly() {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let around = |rng: &mut ChaCha8Rng, centre: f64| vec![centre + rng.gen_range(-0.01..0.01), -centre + rng.gen_range(-0.01..0.01)];
+        let around = |rng: &mut ChaCha8Rng, centre: f64| {
+            vec![centre + rng.gen_range(-0.01..0.01), -centre + rng.gen_range(-0.01..0.01)]
+        };
         // one tight way of holding, 400 times; then 20 distinct ways, 20 grasps each
         let one: Vec<Vec<f64>> = (0..400).map(|_| around(&mut rng, 0.0)).collect();
         let many: Vec<Vec<f64>> = (0..400).map(|i| around(&mut rng, (i % 20) as f64)).collect();
         let (d1, d20) = (diversity(&one, 0), diversity(&many, 0));
-        assert!((d20.entropy - 20f64.ln()).abs() < 0.05, "20 equal clusters: ln 20, got {}", d20.entropy);
+        assert!(
+            (d20.entropy - 20f64.ln()).abs() < 0.05,
+            "20 equal clusters: ln 20, got {}",
+            d20.entropy
+        );
         assert!(d20.cluster_size < 0.01, "clusters 2 cm wide: {}", d20.cluster_size);
         // one way of holding cut into 20 cells: nearly as entropic, but tight cells
         assert!(d1.entropy > 2.5 && d1.cluster_size < d20.cluster_size, "{d1:?} {d20:?}");

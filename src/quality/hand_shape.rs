@@ -115,12 +115,17 @@ pub(crate) mod tests {
         for (b, bone) in bones.iter().enumerate() {
             assert_eq!(bone.child, b + 1);
             assert_eq!(Some(bone.parent), JOINT_PARENTS[bone.child]);
-            assert!(bone.radius <= joint_radius(bone.parent) && bone.radius <= joint_radius(bone.child));
+            assert!(
+                bone.radius <= joint_radius(bone.parent) && bone.radius <= joint_radius(bone.child)
+            );
         }
         // finger tips are distal joints, the thumb's the thickest
         assert_eq!(joint_radius(17), DISTAL_RADIUS);
         assert_eq!(joint_radius(16), THUMB_RADIUS);
-        assert_eq!(FINGERTIPS.map(|t| crate::layout::JOINT_NAMES[t]), ["thumb_tip", "index_tip", "middle_tip", "ring_tip", "little_tip"]);
+        assert_eq!(
+            FINGERTIPS.map(|t| crate::layout::JOINT_NAMES[t]),
+            ["thumb_tip", "index_tip", "middle_tip", "ring_tip", "little_tip"]
+        );
     }
 
     /// A flat right hand: fingers along -x from knuckles at x = 0, the index knuckle at +z, the

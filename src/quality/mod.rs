@@ -74,7 +74,11 @@ pub enum QualityError {
 }
 
 /// Measures one hand (joints in the frame of `b`) against the box.
-pub fn assess(joints: &[[f32; 3]; NUM_JOINTS], b: &OrientedBox, calibration: Option<&QualityCalibration>) -> GraspQuality {
+pub fn assess(
+    joints: &[[f32; 3]; NUM_JOINTS],
+    b: &OrientedBox,
+    calibration: Option<&QualityCalibration>,
+) -> GraspQuality {
     let joints = joint_vectors(joints);
     let in_box = HandInBox::new(&joints, b);
     let fingertip_contact = in_box.fingertip_contact();
@@ -88,10 +92,22 @@ pub fn assess(joints: &[[f32; 3]; NUM_JOINTS], b: &OrientedBox, calibration: Opt
 
 /// Whether every bone length and flexion angle lies within the calibration's training ranges,
 /// widened by its margins.
-pub fn is_anatomical(joints: &[nalgebra::Vector3<f64>; NUM_JOINTS], c: &QualityCalibration) -> bool {
-    let within = |v: f64, r: &crate::model_dir::quality_calibration::Interval, margin: f64| v >= r.min - margin && v <= r.max + margin;
-    let lengths_ok = bone_lengths(joints).iter().zip(&c.bone_length_m).all(|(&l, r)| within(l, r, c.bone_length_margin_m));
-    lengths_ok && flexion_angles(joints).iter().zip(&c.flexion_deg).all(|(&a, r)| within(a, r, c.flexion_margin_deg))
+pub fn is_anatomical(
+    joints: &[nalgebra::Vector3<f64>; NUM_JOINTS],
+    c: &QualityCalibration,
+) -> bool {
+    let within = |v: f64, r: &crate::model_dir::quality_calibration::Interval, margin: f64| {
+        v >= r.min - margin && v <= r.max + margin
+    };
+    let lengths_ok = bone_lengths(joints)
+        .iter()
+        .zip(&c.bone_length_m)
+        .all(|(&l, r)| within(l, r, c.bone_length_margin_m));
+    lengths_ok
+        && flexion_angles(joints)
+            .iter()
+            .zip(&c.flexion_deg)
+            .all(|(&a, r)| within(a, r, c.flexion_margin_deg))
 }
 
 /// One grasp as a request publishes it: the hand (refined, when asked), what was measured of it
@@ -107,14 +123,20 @@ pub struct JudgedGrasp {
 /// [`refine::refine`] (0: none), with the depth real grasps of such boxes reach left alone (the
 /// calibration's [`refine::ALLOWED_SHARE`] quantile; 0 without a calibration), then [`assess`] and
 /// the score. `cond_cam` is the raw condition of the frame the hands are in.
-pub fn judge(hands: Vec<HandSample>, cond_cam: &[f32], calibration: Option<&QualityCalibration>, refine_steps: usize) -> Vec<JudgedGrasp> {
+pub fn judge(
+    hands: Vec<HandSample>,
+    cond_cam: &[f32],
+    calibration: Option<&QualityCalibration>,
+    refine_steps: usize,
+) -> Vec<JudgedGrasp> {
     let b = OrientedBox::from_condition(cond_cam);
     let scorer = calibration.map(|c| calibration::Scorer::new(c, &b));
     let allowed = scorer.as_ref().map_or(0.0, |s| s.typical_penetration_m(refine::ALLOWED_SHARE));
     hands
         .into_iter()
         .map(|h| {
-            let hand = if refine_steps > 0 { refine::refine(&h, &b, allowed, refine_steps) } else { h };
+            let hand =
+                if refine_steps > 0 { refine::refine(&h, &b, allowed, refine_steps) } else { h };
             let quality = assess(&hand.joints, &b, calibration);
             let score = scorer.as_ref().map(|s| s.score(&quality));
             JudgedGrasp { hand, quality, score }

@@ -54,7 +54,10 @@ impl Correction {
 
     fn stepped(&self, step: &Vector6<f64>) -> Correction {
         let turn = Rotation3::new(Vector3::new(step[3], step[4], step[5]));
-        Correction { rotation: turn * self.rotation, translation: self.translation + Vector3::new(step[0], step[1], step[2]) }
+        Correction {
+            rotation: turn * self.rotation,
+            translation: self.translation + Vector3::new(step[0], step[1], step[2]),
+        }
     }
 
     fn parameters(&self) -> Vector6<f64> {
@@ -89,7 +92,10 @@ fn residuals(hand: &HandInBox, centre: &Vector3<f64>, allowed: f64) -> Vec<Resid
         let p = hand.joints[tip];
         let gap = hand.signed_distance(&p) - joint_radius(tip);
         if gap.abs() <= PULL_RANGE {
-            out.push(Residual { value: w * gap, gradient: along(&p, &outward_normal(&p, hand.half_extents), w) });
+            out.push(Residual {
+                value: w * gap,
+                gradient: along(&p, &outward_normal(&p, hand.half_extents), w),
+            });
         }
     }
     out
@@ -102,16 +108,25 @@ fn regulariser() -> Vector6<f64> {
 
 fn energy(hand: &HandInBox, centre: &Vector3<f64>, allowed: f64, c: &Correction) -> f64 {
     let x = c.parameters();
-    residuals(hand, centre, allowed).iter().map(|r| r.value * r.value).sum::<f64>() + x.component_mul(&x).dot(&regulariser())
+    residuals(hand, centre, allowed).iter().map(|r| r.value * r.value).sum::<f64>()
+        + x.component_mul(&x).dot(&regulariser())
 }
 
 /// The rigid correction (in the frame of `b`, that of the joints) that `steps` steps of the module
 /// comment's descent give, for a grasp whose excess over `allowed_depth_m` of penetration is
 /// penalised. The identity when nothing is to mend.
-pub fn refine_correction(joints: &[[f32; 3]; NUM_JOINTS], b: &OrientedBox, allowed_depth_m: f64, steps: usize) -> RigidTransform {
+pub fn refine_correction(
+    joints: &[[f32; 3]; NUM_JOINTS],
+    b: &OrientedBox,
+    allowed_depth_m: f64,
+    steps: usize,
+) -> RigidTransform {
     let start = HandInBox::new(&joint_vectors(joints), b);
     let centre = palm_centre(&start.joints);
-    let moved = |c: &Correction| HandInBox { joints: start.joints.map(|p| c.apply(&p, &centre)), half_extents: start.half_extents };
+    let moved = |c: &Correction| HandInBox {
+        joints: start.joints.map(|p| c.apply(&p, &centre)),
+        half_extents: start.half_extents,
+    };
     let lambda = Matrix6::from_diagonal(&regulariser());
     let mut c = Correction { rotation: Rotation3::identity(), translation: Vector3::zeros() };
     let mut e = energy(&start, &centre, allowed_depth_m, &c);
@@ -132,7 +147,8 @@ pub fn refine_correction(joints: &[[f32; 3]; NUM_JOINTS], b: &OrientedBox, allow
         let mut scale = 1.0;
         let accepted = (0..=HALVINGS).find_map(|_| {
             let next = c.stepped(&(step * scale));
-            let next_e = energy(&moved(&next), &(centre + next.translation), allowed_depth_m, &next);
+            let next_e =
+                energy(&moved(&next), &(centre + next.translation), allowed_depth_m, &next);
             scale *= 0.5;
             (next_e < e).then_some((next, next_e))
         });
@@ -147,7 +163,10 @@ pub fn refine_correction(joints: &[[f32; 3]; NUM_JOINTS], b: &OrientedBox, allow
 /// The box-frame correction as a transform of the frame the box is given in.
 fn in_camera_frame(c: &Correction, centre: &Vector3<f64>, b: &OrientedBox) -> RigidTransform {
     // local: x -> R x + (centre + t - R centre); camera: F o local o F^-1
-    let local = RigidTransform { rotation: c.rotation, translation: centre + c.translation - c.rotation * centre };
+    let local = RigidTransform {
+        rotation: c.rotation,
+        translation: centre + c.translation - c.rotation * centre,
+    };
     b.frame.compose(&local).compose(&b.frame.inverse())
 }
 
@@ -157,7 +176,12 @@ pub fn corrected(hand: &HandSample, correction: &RigidTransform) -> HandSample {
 }
 
 /// `hand` refined against `b` (see [`refine_correction`]).
-pub fn refine(hand: &HandSample, b: &OrientedBox, allowed_depth_m: f64, steps: usize) -> HandSample {
+pub fn refine(
+    hand: &HandSample,
+    b: &OrientedBox,
+    allowed_depth_m: f64,
+    steps: usize,
+) -> HandSample {
     corrected(hand, &refine_correction(&hand.joints, b, allowed_depth_m, steps))
 }
 
@@ -182,21 +206,33 @@ mod tests {
 
     #[test]
     fn refinement_lifts_a_sunk_hand_out_by_a_small_move() {
-        let b = OrientedBox { frame: RigidTransform::from_axis_angle([0.3, 0.5, -0.2], [0.02, -0.01, -0.5]), half_extents: [0.08, 0.04, 0.06] };
+        let b = OrientedBox {
+            frame: RigidTransform::from_axis_angle([0.3, 0.5, -0.2], [0.02, -0.01, -0.5]),
+            half_extents: [0.08, 0.04, 0.06],
+        };
         let sunk = hand_on_top(&b, 0.006);
         let before = assess(&sunk.joints, &b, None);
         assert!((before.penetration_depth_m - 0.006).abs() < 1e-6, "{before:?}");
         let refined = refine(&sunk, &b, 0.0, 5);
         let after = assess(&refined.joints, &b, None);
-        assert!(after.penetration_depth_m < 0.001, "{:.4} -> {:.4} m", before.penetration_depth_m, after.penetration_depth_m);
+        assert!(
+            after.penetration_depth_m < 0.001,
+            "{:.4} -> {:.4} m",
+            before.penetration_depth_m,
+            after.penetration_depth_m
+        );
         // the move is about the sinking, not a flight: the wrist moved some 6 mm
-        let shift = (crate::geometry::to_vec3(refined.joints[0]) - crate::geometry::to_vec3(sunk.joints[0])).norm();
+        let shift = (crate::geometry::to_vec3(refined.joints[0])
+            - crate::geometry::to_vec3(sunk.joints[0]))
+        .norm();
         assert!(shift > 0.004 && shift < 0.009, "wrist moved {shift} m");
         // penetration real grasps show is left alone: only the fingertips' pull lifts the hand then
         let allowed = assess(&refine(&sunk, &b, 0.007, 5).joints, &b, None);
         assert!(allowed.penetration_depth_m > after.penetration_depth_m + 0.001, "{allowed:?}");
         // MANO translation follows the wrist
-        let offset = |h: &HandSample| crate::geometry::to_vec3(h.joints[0]) - crate::geometry::to_vec3(h.mano_trans);
+        let offset = |h: &HandSample| {
+            crate::geometry::to_vec3(h.joints[0]) - crate::geometry::to_vec3(h.mano_trans)
+        };
         assert!((offset(&refined) - offset(&sunk)).norm() < 1e-6);
     }
 

@@ -10,8 +10,11 @@
 use std::time::{Duration, Instant};
 
 use super::detections::DetectionBatch;
-use super::markers::{gripper_markers, gripper_poses, grasp_markers};
-use super::msgs::{self, DetectionGrasps, HandGrasp, HandGraspArray, Header, MarkerArray, ObjectBox, Point, PoseArray, Quaternion, Time, Vector3};
+use super::markers::{grasp_markers, gripper_markers, gripper_poses};
+use super::msgs::{
+    self, DetectionGrasps, HandGrasp, HandGraspArray, Header, MarkerArray, ObjectBox, Point,
+    PoseArray, Quaternion, Time, Vector3,
+};
 use super::params::InputConvention;
 use crate::geometry::{opengl_from_optical, transform_hand, RigidTransform};
 use crate::gripper::{gripper_grasp, GripperParams};
@@ -21,7 +24,9 @@ use crate::model::pool::{for_each_item, WorkerPool};
 use crate::model_dir::quality_calibration::QualityCalibration;
 use crate::quality::ranking::{select, select_in_cone, ApproachCone};
 use crate::quality::{judge, scores, GraspQuality, JudgedGrasp, QualityError};
-use crate::sampler::{effective_oversample, keep_representatives, GraspModel, HandSample, ObjectCondition};
+use crate::sampler::{
+    effective_oversample, keep_representatives, GraspModel, HandSample, ObjectCondition,
+};
 
 /// With an approach cone, each object draws this many times more hands than without, and the
 /// published ones are the best of those inside the cone (about half the draws of a
@@ -51,7 +56,12 @@ pub struct Request {
 impl Request {
     /// The request of a checked pose + box pair: the pose's header, the box's name and corners.
     pub fn pair(header: Header, object: &ObjectBox, condition: ObjectCondition) -> Request {
-        let input = ObjectInput { detection_id: String::new(), object_name: object.object_name.clone(), condition, corners: object.corners };
+        let input = ObjectInput {
+            detection_id: String::new(),
+            object_name: object.object_name.clone(),
+            condition,
+            corners: object.corners,
+        };
         Request { header, objects: vec![input] }
     }
 
@@ -60,7 +70,12 @@ impl Request {
         let objects = batch
             .objects
             .iter()
-            .map(|o| ObjectInput { detection_id: o.detection_id.clone(), object_name: o.object_name.clone(), condition: o.condition.clone(), corners: o.corners })
+            .map(|o| ObjectInput {
+                detection_id: o.detection_id.clone(),
+                object_name: o.object_name.clone(),
+                condition: o.condition.clone(),
+                corners: o.corners,
+            })
             .collect();
         Request { header, objects }
     }
@@ -121,7 +136,8 @@ impl AnswerSettings {
 
     /// Whether these settings can answer with this model: a positive `min_score` needs scores.
     pub fn check(&self, model: &GraspModel) -> Result<(), QualityError> {
-        select(model.quality_calibration().map(|_| &[][..]), self.rank, self.min_score, 0).map(|_| ())
+        select(model.quality_calibration().map(|_| &[][..]), self.rank, self.min_score, 0)
+            .map(|_| ())
     }
 }
 
@@ -149,10 +165,17 @@ pub struct Answered {
 
 /// Answers every object of `req` with one decoder batch. The grasps depend on (seed, stamp,
 /// object index, condition) and the settings alone.
-pub fn answer_objects(model: &GraspModel, settings: &AnswerSettings, req: &Request, placement: &Placement, scratch: &mut Scratch) -> Result<Answered, QualityError> {
+pub fn answer_objects(
+    model: &GraspModel,
+    settings: &AnswerSettings,
+    req: &Request,
+    placement: &Placement,
+    scratch: &mut Scratch,
+) -> Result<Answered, QualityError> {
     let started = Instant::now();
     let k = settings.num_samples;
-    let per_grasp = effective_oversample(k, settings.oversample) * if settings.cone.is_some() { CONE_DRAWS } else { 1 };
+    let per_grasp = effective_oversample(k, settings.oversample)
+        * if settings.cone.is_some() { CONE_DRAWS } else { 1 };
     let conds: Vec<Vec<f32>> = req.objects.iter().map(|o| o.condition.to_vector()).collect();
     let cond_refs: Vec<&[f32]> = conds.iter().map(Vec::as_slice).collect();
     let stamp = (req.header.stamp.sec, req.header.stamp.nanosec);
@@ -162,7 +185,9 @@ pub fn answer_objects(model: &GraspModel, settings: &AnswerSettings, req: &Reque
     };
     let decoded = Instant::now();
     let output_from_gl = output_from_model_frame(settings.convention, placement);
-    let cone_gl = settings.cone.map(|c| ApproachCone { direction: output_from_gl.rotation.inverse() * c.direction, ..c });
+    let cone_gl = settings
+        .cone
+        .map(|c| ApproachCone { direction: output_from_gl.rotation.inverse() * c.direction, ..c });
     let chosen = choose_each(model, settings, draws, &conds, cone_gl.as_ref(), scratch.pool())?;
     let judged = Instant::now();
     let header = Header { stamp: req.header.stamp, frame_id: placement.frame_id.clone() };
@@ -170,13 +195,29 @@ pub fn answer_objects(model: &GraspModel, settings: &AnswerSettings, req: &Reque
         Some(t) => Point::from_f32(t.apply([p.x as f32, p.y as f32, p.z as f32])),
         None => p,
     };
-    let mut answered = Answered { objects: Vec::new(), corners: Vec::new(), cone_short: 0, times: StageTimes::default() };
+    let mut answered = Answered {
+        objects: Vec::new(),
+        corners: Vec::new(),
+        cone_short: 0,
+        times: StageTimes::default(),
+    };
     for (object, choice) in req.objects.iter().zip(chosen) {
         answered.cone_short += usize::from(choice.cone_short);
-        answered.objects.push(object_answer(model, settings, &header, object, choice, &output_from_gl));
+        answered.objects.push(object_answer(
+            model,
+            settings,
+            &header,
+            object,
+            choice,
+            &output_from_gl,
+        ));
         answered.corners.push(object.corners.map(to_output));
     }
-    answered.times = StageTimes { decode: decoded - started, quality: judged - decoded, gripper: judged.elapsed() };
+    answered.times = StageTimes {
+        decode: decoded - started,
+        quality: judged - decoded,
+        gripper: judged.elapsed(),
+    };
     Ok(answered)
 }
 
@@ -192,42 +233,79 @@ type ChoiceResult = Result<Choice, QualityError>;
 /// [`choose`] for every object. With a pool the objects are shared between its threads, or, for
 /// one object alone, the judging of its grasps is: each object's choice depends on its own draws
 /// alone, and each grasp's judgement on that grasp alone, so the answer is the same on any number.
-fn choose_each(model: &GraspModel, settings: &AnswerSettings, draws: Vec<Vec<HandSample>>, conds: &[Vec<f32>], cone: Option<&ApproachCone>, pool: Option<&WorkerPool>) -> Result<Vec<Choice>, QualityError> {
+fn choose_each(
+    model: &GraspModel,
+    settings: &AnswerSettings,
+    draws: Vec<Vec<HandSample>>,
+    conds: &[Vec<f32>],
+    cone: Option<&ApproachCone>,
+    pool: Option<&WorkerPool>,
+) -> Result<Vec<Choice>, QualityError> {
     if draws.len() == 1 {
         let object = draws.into_iter().next().expect("one object");
         return Ok(vec![choose(model, settings, object, &conds[0], cone, pool)?]);
     }
-    let mut objects: Vec<(Vec<HandSample>, Option<ChoiceResult>)> = draws.into_iter().map(|d| (d, None)).collect();
-    for_each_item(pool, &mut objects, &|i, (draws, choice)| *choice = Some(choose(model, settings, std::mem::take(draws), &conds[i], cone, None)));
+    let mut objects: Vec<(Vec<HandSample>, Option<ChoiceResult>)> =
+        draws.into_iter().map(|d| (d, None)).collect();
+    for_each_item(pool, &mut objects, &|i, (draws, choice)| {
+        *choice = Some(choose(model, settings, std::mem::take(draws), &conds[i], cone, None))
+    });
     objects.into_iter().map(|(_, choice)| choice.expect("every object is chosen")).collect()
 }
 
 /// [`judge`] of `hands`, cut into one contiguous part per thread of `pool` (where there is one):
 /// refinement and judging take most of an answer's time after the decode, and a single object's
 /// grasps are independent of each other.
-fn judge_shared(pool: Option<&WorkerPool>, hands: Vec<HandSample>, cond: &[f32], calibration: Option<&QualityCalibration>, refine_steps: usize) -> Vec<JudgedGrasp> {
+fn judge_shared(
+    pool: Option<&WorkerPool>,
+    hands: Vec<HandSample>,
+    cond: &[f32],
+    calibration: Option<&QualityCalibration>,
+    refine_steps: usize,
+) -> Vec<JudgedGrasp> {
     let parts = pool.map_or(1, WorkerPool::threads).min(hands.len());
     if parts < 2 {
         return judge(hands, cond, calibration, refine_steps);
     }
     let size = hands.len().div_ceil(parts);
     let mut rest = hands.into_iter();
-    let mut pieces: Vec<(Vec<HandSample>, Vec<JudgedGrasp>)> = (0..parts).map(|_| (rest.by_ref().take(size).collect(), Vec::new())).collect();
-    for_each_item(pool, &mut pieces, &|_, (hands, judged)| *judged = judge(std::mem::take(hands), cond, calibration, refine_steps));
+    let mut pieces: Vec<(Vec<HandSample>, Vec<JudgedGrasp>)> =
+        (0..parts).map(|_| (rest.by_ref().take(size).collect(), Vec::new())).collect();
+    for_each_item(pool, &mut pieces, &|_, (hands, judged)| {
+        *judged = judge(std::mem::take(hands), cond, calibration, refine_steps)
+    });
     pieces.into_iter().flat_map(|(_, judged)| judged).collect()
 }
 
 /// Judges an object's draws (on the threads of `pool`, where there is one) and picks those to
 /// publish: without a cone, `k` representatives ranked and floored by `min_score`; with one, the
 /// best `k` of the draws inside it.
-fn choose(model: &GraspModel, settings: &AnswerSettings, draws: Vec<HandSample>, cond: &[f32], cone: Option<&ApproachCone>, pool: Option<&WorkerPool>) -> Result<Choice, QualityError> {
+fn choose(
+    model: &GraspModel,
+    settings: &AnswerSettings,
+    draws: Vec<HandSample>,
+    cond: &[f32],
+    cone: Option<&ApproachCone>,
+    pool: Option<&WorkerPool>,
+) -> Result<Choice, QualityError> {
     let k = settings.num_samples;
     let calibration = model.quality_calibration();
     let mut notes = Vec::new();
     let (judged, order, cone_short) = match cone {
         None => {
-            let judged = judge_shared(pool, keep_representatives(draws, k), cond, calibration, settings.refine_steps);
-            let order = select(scores(&judged).as_deref(), settings.rank, settings.min_score, judged.len())?;
+            let judged = judge_shared(
+                pool,
+                keep_representatives(draws, k),
+                cond,
+                calibration,
+                settings.refine_steps,
+            );
+            let order = select(
+                scores(&judged).as_deref(),
+                settings.rank,
+                settings.min_score,
+                judged.len(),
+            )?;
             (judged, order, false)
         }
         Some(cone) => {
@@ -236,7 +314,8 @@ fn choose(model: &GraspModel, settings: &AnswerSettings, draws: Vec<HandSample>,
             let all_scores = scores(&judged);
             // the floor first (it checks min_score against the calibration), then the cone
             let floor = select(all_scores.as_deref(), false, settings.min_score, judged.len())?;
-            let joints: Vec<[[f32; 3]; NUM_JOINTS]> = judged.iter().map(|g| g.hand.joints).collect();
+            let joints: Vec<[[f32; 3]; NUM_JOINTS]> =
+                judged.iter().map(|g| g.hand.joints).collect();
             let ranked_by = if settings.rank { all_scores.as_deref() } else { None };
             let inside = select_in_cone(&joints, ranked_by, cone, drawn);
             if inside.inside < k {
@@ -245,7 +324,8 @@ fn choose(model: &GraspModel, settings: &AnswerSettings, draws: Vec<HandSample>,
                     inside.inside, cone.max_angle_deg
                 ));
             }
-            let order: Vec<usize> = inside.chosen.into_iter().filter(|i| floor.contains(i)).take(k).collect();
+            let order: Vec<usize> =
+                inside.chosen.into_iter().filter(|i| floor.contains(i)).take(k).collect();
             (judged, order, inside.inside < k)
         }
     };
@@ -254,7 +334,11 @@ fn choose(model: &GraspModel, settings: &AnswerSettings, draws: Vec<HandSample>,
         Some(_) => 0,
     };
     if below > 0 {
-        notes.push(format!("{below} of {} grasps scored below min_score {}", judged.len(), settings.min_score));
+        notes.push(format!(
+            "{below} of {} grasps scored below min_score {}",
+            judged.len(),
+            settings.min_score
+        ));
     }
     let mut slots: Vec<Option<JudgedGrasp>> = judged.into_iter().map(Some).collect();
     let grasps = order.into_iter().filter_map(|i| slots[i].take().map(|g| (i as u32, g))).collect();
@@ -275,7 +359,14 @@ fn output_from_model_frame(convention: InputConvention, placement: &Placement) -
     }
 }
 
-fn object_answer(model: &GraspModel, settings: &AnswerSettings, header: &Header, object: &ObjectInput, choice: Choice, output_from_gl: &RigidTransform) -> HandGraspArray {
+fn object_answer(
+    model: &GraspModel,
+    settings: &AnswerSettings,
+    header: &Header,
+    object: &ObjectInput,
+    choice: Choice,
+    output_from_gl: &RigidTransform,
+) -> HandGraspArray {
     let moves = *output_from_gl != RigidTransform::identity();
     let mut grasps = Vec::with_capacity(choice.grasps.len());
     let mut infeasible = 0;
@@ -289,11 +380,21 @@ fn object_answer(model: &GraspModel, settings: &AnswerSettings, header: &Header,
             infeasible += 1;
             continue;
         }
-        grasps.push(to_grasp(&hand, &settings.mano_betas, sample_index, g.score, &g.quality, &gripper));
+        grasps.push(to_grasp(
+            &hand,
+            &settings.mano_betas,
+            sample_index,
+            g.score,
+            &g.quality,
+            &gripper,
+        ));
     }
     let mut notes = choice.notes;
     if infeasible > 0 {
-        notes.push(format!("{infeasible} grasps wider than gripper_max_width {} m were left out", settings.gripper.max_width));
+        notes.push(format!(
+            "{infeasible} grasps wider than gripper_max_width {} m were left out",
+            settings.gripper.max_width
+        ));
     }
     HandGraspArray {
         header: header.clone(),
@@ -308,7 +409,14 @@ fn object_answer(model: &GraspModel, settings: &AnswerSettings, header: &Header,
 
 /// A published HandGrasp: the hand in the output frame, its score (-1 without one), its quality
 /// and its gripper grasp.
-pub fn to_grasp(s: &HandSample, betas: &[f32; MANO_BETAS_DIM], sample_index: u32, score: Option<f64>, q: &GraspQuality, g: &crate::gripper::GripperGrasp) -> HandGrasp {
+pub fn to_grasp(
+    s: &HandSample,
+    betas: &[f32; MANO_BETAS_DIM],
+    sample_index: u32,
+    score: Option<f64>,
+    q: &GraspQuality,
+    g: &crate::gripper::GripperGrasp,
+) -> HandGrasp {
     let t = s.mano_trans;
     HandGrasp {
         joints: s.joints.map(Point::from_f32),
@@ -338,7 +446,10 @@ fn quality_msg(q: &GraspQuality) -> msgs::GraspQuality {
 fn gripper_msg(g: &crate::gripper::GripperGrasp) -> msgs::GripperGrasp {
     let pose = |p: &crate::gripper::Pose| {
         let [x, y, z, w] = p.orientation;
-        msgs::Pose { position: Point { x: p.position[0], y: p.position[1], z: p.position[2] }, orientation: Quaternion { x, y, z, w } }
+        msgs::Pose {
+            position: Point { x: p.position[0], y: p.position[1], z: p.position[2] },
+            orientation: Quaternion { x, y, z, w },
+        }
     };
     let [x, y, z] = g.approach;
     msgs::GripperGrasp {
@@ -357,8 +468,18 @@ pub fn pair_answer(answered: &Answered) -> HandGraspArray {
 }
 
 /// The answer to one detection array (grasp/detection_grasps, the service's grasps).
-pub fn detection_answer(model: &GraspModel, answered: &Answered, header: &Header, skipped: u32) -> DetectionGrasps {
-    DetectionGrasps { header: header.clone(), model_id: model.model_id().to_string(), objects: answered.objects.clone(), skipped }
+pub fn detection_answer(
+    model: &GraspModel,
+    answered: &Answered,
+    header: &Header,
+    skipped: u32,
+) -> DetectionGrasps {
+    DetectionGrasps {
+        header: header.clone(),
+        model_id: model.model_id().to_string(),
+        objects: answered.objects.clone(),
+        skipped,
+    }
 }
 
 /// The markers of an answer: every object's hands, gripper outlines and box. A detection array's
@@ -367,9 +488,14 @@ pub fn detection_answer(model: &GraspModel, answered: &Answered, header: &Header
 pub fn markers(answered: &Answered, tcp_offset: f64, prefixed: bool) -> MarkerArray {
     let mut all = Vec::new();
     for (i, (hands, corners)) in answered.objects.iter().zip(&answered.corners).enumerate() {
-        let object = ObjectBox { header: hands.header.clone(), object_name: hands.object_name.clone(), corners: *corners };
+        let object = ObjectBox {
+            header: hands.header.clone(),
+            object_name: hands.object_name.clone(),
+            corners: *corners,
+        };
         let mut m = grasp_markers(&hands.header, &hands.grasps, Some(&object)).markers;
-        let grippers: Vec<Option<msgs::GripperGrasp>> = hands.grasps.iter().map(|g| Some(g.gripper)).collect();
+        let grippers: Vec<Option<msgs::GripperGrasp>> =
+            hands.grasps.iter().map(|g| Some(g.gripper)).collect();
         m.extend(gripper_markers(&hands.header, &hands.grasps, &grippers, tcp_offset));
         if prefixed {
             m.iter_mut().for_each(|marker| marker.ns = format!("object_{i}/{}", marker.ns));

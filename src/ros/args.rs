@@ -55,9 +55,12 @@ pub fn parse_ros_args(args: &[String]) -> Result<RosArgs> {
             continue;
         }
         if !in_ros {
-            return Err(usage(format!("unexpected argument {a:?}: the node takes only ROS arguments, after --ros-args")));
+            return Err(usage(format!(
+                "unexpected argument {a:?}: the node takes only ROS arguments, after --ros-args"
+            )));
         }
-        let mut value = |flag: &str| it.next().cloned().ok_or_else(|| usage(format!("{flag} needs a value")));
+        let mut value =
+            |flag: &str| it.next().cloned().ok_or_else(|| usage(format!("{flag} needs a value")));
         match a.as_str() {
             "--" => in_ros = false,
             "--params-file" => out.params_files.push(PathBuf::from(value(a)?)),
@@ -107,13 +110,20 @@ impl RosArgs {
         };
         let applies = |name: &str| target.as_deref().is_none_or(|t| t == name);
         match from.as_str() {
-            "__node" | "__name" if applies(self.node_name.as_deref().unwrap_or(DEFAULT_NODE_NAME)) => {
+            "__node" | "__name"
+                if applies(self.node_name.as_deref().unwrap_or(DEFAULT_NODE_NAME)) =>
+            {
                 self.node_name = Some(to)
             }
-            "__ns" if applies(self.node_name.as_deref().unwrap_or(DEFAULT_NODE_NAME)) => self.namespace = Some(to),
+            "__ns" if applies(self.node_name.as_deref().unwrap_or(DEFAULT_NODE_NAME)) => {
+                self.namespace = Some(to)
+            }
             "__node" | "__name" | "__ns" => {}
             _ => {
-                if target.as_deref().is_none_or(|t| t == self.node_name.as_deref().unwrap_or(DEFAULT_NODE_NAME)) {
+                if target
+                    .as_deref()
+                    .is_none_or(|t| t == self.node_name.as_deref().unwrap_or(DEFAULT_NODE_NAME))
+                {
                     self.remaps.push((from, to))
                 }
             }
@@ -173,7 +183,11 @@ impl RosArgs {
 }
 
 fn join(ns: &str, name: &str) -> String {
-    if ns == "/" { format!("/{name}") } else { format!("{ns}/{name}") }
+    if ns == "/" {
+        format!("/{name}")
+    } else {
+        format!("{ns}/{name}")
+    }
 }
 
 /// A topic name made absolute: `~` is the node's own name, relative names sit in the namespace.
@@ -183,7 +197,12 @@ fn expand(name: &str, ns: &str, node: &str) -> Result<String> {
         match rest.strip_prefix('/') {
             Some(r) => join(&base, r),
             None if rest.is_empty() => base,
-            None => return Err(name_error(format!("topic name {name:?}"), "`~` must be followed by `/`")),
+            None => {
+                return Err(name_error(
+                    format!("topic name {name:?}"),
+                    "`~` must be followed by `/`",
+                ))
+            }
         }
     } else if name.starts_with('/') {
         name.to_string()
@@ -245,7 +264,10 @@ mod tests {
 
     #[test]
     fn remaps_resolve_both_sides_in_the_namespace() {
-        let a = parse_ros_args(&args("--ros-args -r __ns:=/r -r grasp/hands:=out/hands -r /r/object/box:=box")).unwrap();
+        let a = parse_ros_args(&args(
+            "--ros-args -r __ns:=/r -r grasp/hands:=out/hands -r /r/object/box:=box",
+        ))
+        .unwrap();
         assert_eq!(a.resolve_topic("grasp/hands").unwrap(), "/r/out/hands");
         assert_eq!(a.resolve_topic("object/box").unwrap(), "/r/box");
         assert_eq!(a.resolve_topic("~/debug").unwrap(), "/r/grasp_pose_gen/debug");
@@ -253,8 +275,10 @@ mod tests {
 
     #[test]
     fn node_specific_remaps() {
-        let a = parse_ros_args(&args("--ros-args -r other:__ns:=/x -r grasp_pose_gen:object/pose:=p -r other:object/box:=b"))
-            .unwrap();
+        let a = parse_ros_args(&args(
+            "--ros-args -r other:__ns:=/x -r grasp_pose_gen:object/pose:=p -r other:object/box:=b",
+        ))
+        .unwrap();
         assert_eq!(a.node_fqn().unwrap(), "/grasp_pose_gen");
         assert_eq!(a.resolve_topic("object/pose").unwrap(), "/p");
         assert_eq!(a.resolve_topic("object/box").unwrap(), "/object/box");
@@ -286,11 +310,20 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("gpg_args_{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let f = dir.join("p.yaml");
-        std::fs::write(&f, "grasp_pose_gen:\n  ros__parameters:\n    num_samples: 4\n    seed: 9\n").unwrap();
-        let a = parse_ros_args(&args(&format!("--ros-args -p num_samples:=2 --params-file {}", f.display()))).unwrap();
+        std::fs::write(
+            &f,
+            "grasp_pose_gen:\n  ros__parameters:\n    num_samples: 4\n    seed: 9\n",
+        )
+        .unwrap();
+        let a = parse_ros_args(&args(&format!(
+            "--ros-args -p num_samples:=2 --params-file {}",
+            f.display()
+        )))
+        .unwrap();
         let p = a.node_params().unwrap();
         assert_eq!((p.num_samples, p.seed), (2, 9));
-        let missing = parse_ros_args(&args("--ros-args --params-file /nonexistent/p.yaml")).unwrap();
+        let missing =
+            parse_ros_args(&args("--ros-args --params-file /nonexistent/p.yaml")).unwrap();
         let e = format!("{:#}", missing.node_params().unwrap_err());
         assert!(e.contains("/nonexistent/p.yaml"), "{e}");
         std::fs::remove_dir_all(&dir).ok();

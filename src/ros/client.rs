@@ -7,9 +7,15 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use ros2_client::qos::{History, WhenFull};
-use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, QosProfile, Subscription};
+use ros2_client::{
+    Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, QosProfile,
+    Subscription,
+};
 
-use super::msgs::{type_names, Header, HandGraspArray, MarkerArray, ObjectBox, Point, Pose, PoseStamped, Quaternion, Time};
+use super::msgs::{
+    type_names, HandGraspArray, Header, MarkerArray, ObjectBox, Point, Pose, PoseStamped,
+    Quaternion, Time,
+};
 use super::node::dds_context;
 use crate::geometry::{axis_angle_to_quaternion, corner_sign};
 
@@ -50,13 +56,20 @@ impl ClientTopics {
 
 /// rclpy's default profile: reliable, volatile, keep last `depth`.
 pub fn reliable(depth: usize) -> QosProfile {
-    QosProfile::publisher_default().reliability_reliable(WhenFull::DEFAULT).history(History::KeepLast { depth })
+    QosProfile::publisher_default()
+        .reliability_reliable(WhenFull::DEFAULT)
+        .history(History::KeepLast { depth })
 }
 
 /// The example object every benchmark and test pair shows: a 10 x 6 x 4 cm box at `centre`,
 /// axis-aligned, with its pose turned by `axis_angle` (the box does not turn with it: the model
 /// reads the two apart), corners in HO-3D order.
-pub fn example_pair(centre: [f64; 3], axis_angle: [f32; 3], stamp: Time, frame: &str) -> (PoseStamped, ObjectBox) {
+pub fn example_pair(
+    centre: [f64; 3],
+    axis_angle: [f32; 3],
+    stamp: Time,
+    frame: &str,
+) -> (PoseStamped, ObjectBox) {
     let q = axis_angle_to_quaternion(axis_angle);
     let header = Header { stamp, frame_id: frame.into() };
     let pose = PoseStamped {
@@ -68,7 +81,8 @@ pub fn example_pair(centre: [f64; 3], axis_angle: [f32; 3], stamp: Time, frame: 
     };
     const HALF: [f64; 3] = [0.05, 0.03, 0.02];
     let corner = |k: usize, i: usize| centre[i] + corner_sign(k, i) * HALF[i];
-    let corners = std::array::from_fn(|k| Point { x: corner(k, 0), y: corner(k, 1), z: corner(k, 2) });
+    let corners =
+        std::array::from_fn(|k| Point { x: corner(k, 0), y: corner(k, 1), z: corner(k, 2) });
     (pose, ObjectBox { header, object_name: "006_mustard_bottle".into(), corners })
 }
 
@@ -79,7 +93,12 @@ fn client_node(domain: u16, name: &str) -> Result<(Context, Node), ClientError> 
     Ok((context, node))
 }
 
-fn topic(node: &Node, name: &str, t: MessageTypeName, qos: &QosProfile) -> Result<rustdds::Topic, ClientError> {
+fn topic(
+    node: &Node,
+    name: &str,
+    t: MessageTypeName,
+    qos: &QosProfile,
+) -> Result<rustdds::Topic, ClientError> {
     node.create_topic(&Name::parse(name).map_err(dds)?, t, qos).map_err(dds)
 }
 
@@ -99,7 +118,13 @@ pub struct NodeClient {
 impl NodeClient {
     /// A client on `domain`, loopback only. Inputs are published with `input_qos`; the outputs
     /// are read with `output_qos`; grasp/markers only when `markers`.
-    pub fn new(domain: u16, topics: &ClientTopics, input_qos: QosProfile, output_qos: QosProfile, markers: bool) -> Result<NodeClient, ClientError> {
+    pub fn new(
+        domain: u16,
+        topics: &ClientTopics,
+        input_qos: QosProfile,
+        output_qos: QosProfile,
+        markers: bool,
+    ) -> Result<NodeClient, ClientError> {
         let (context, mut node) = client_node(domain, "grasp_client")?;
         let pose_t = topic(&node, &topics.pose, type_names::pose_stamped(), &input_qos)?;
         let box_t = topic(&node, &topics.boxes, type_names::object_box(), &input_qos)?;
@@ -151,13 +176,18 @@ impl NodeClient {
 
     /// The MarkerArray drawn for `stamp`, skipping others, or None after `timeout` (or without markers).
     pub fn wait_for_markers(&self, stamp: Time, timeout: Duration) -> Option<MarkerArray> {
-        take_answer(self.markers.as_ref()?, timeout, |m| m.markers.first().is_some_and(|k| k.header.stamp == stamp))
+        take_answer(self.markers.as_ref()?, timeout, |m| {
+            m.markers.first().is_some_and(|k| k.header.stamp == stamp)
+        })
     }
 
     /// Sends `probe(stamp)` pairs at stamps 1 s, 2 s, ... until one is answered, so that discovery
     /// is complete both ways; answers to earlier probes still on their way are discarded. Returns
     /// the number of probes sent.
-    pub fn warm_up(&self, probe: impl Fn(Time) -> (PoseStamped, ObjectBox)) -> Result<u32, ClientError> {
+    pub fn warm_up(
+        &self,
+        probe: impl Fn(Time) -> (PoseStamped, ObjectBox),
+    ) -> Result<u32, ClientError> {
         for k in 1..=PROBE_LIMIT {
             let t = Time::new(k as i32, 0);
             let (pose, b) = probe(t);
@@ -172,7 +202,11 @@ impl NodeClient {
 }
 
 /// Takes samples of `sub` until one is `wanted` (the others are dropped), or None after `timeout`.
-pub fn take_answer<M: serde::de::DeserializeOwned + 'static>(sub: &Subscription<M>, timeout: Duration, wanted: impl Fn(&M) -> bool) -> Option<M> {
+pub fn take_answer<M: serde::de::DeserializeOwned + 'static>(
+    sub: &Subscription<M>,
+    timeout: Duration,
+    wanted: impl Fn(&M) -> bool,
+) -> Option<M> {
     let start = Instant::now();
     while start.elapsed() < timeout {
         match sub.take() {
@@ -240,12 +274,23 @@ pub struct OutputWatcher {
 }
 
 impl OutputWatcher {
-    pub fn new(domain: u16, topics: &ClientTopics, qos: QosProfile) -> Result<OutputWatcher, ClientError> {
+    pub fn new(
+        domain: u16,
+        topics: &ClientTopics,
+        qos: QosProfile,
+    ) -> Result<OutputWatcher, ClientError> {
         let (context, mut node) = client_node(domain, "grasp_watcher")?;
         let hands_t = topic(&node, &topics.hands, type_names::hand_grasp_array(), &qos)?;
         let markers_t = topic(&node, &topics.markers, type_names::marker_array(), &qos)?;
-        let hands: Subscription<HandGraspArray> = node.create_subscription(&hands_t, Some(qos.clone())).map_err(dds)?;
-        let markers: Subscription<MarkerArray> = node.create_subscription(&markers_t, Some(qos)).map_err(dds)?;
-        Ok(OutputWatcher { hands: Drain::start(hands), markers: Drain::start(markers), _node: node, _context: context })
+        let hands: Subscription<HandGraspArray> =
+            node.create_subscription(&hands_t, Some(qos.clone())).map_err(dds)?;
+        let markers: Subscription<MarkerArray> =
+            node.create_subscription(&markers_t, Some(qos)).map_err(dds)?;
+        Ok(OutputWatcher {
+            hands: Drain::start(hands),
+            markers: Drain::start(markers),
+            _node: node,
+            _context: context,
+        })
     }
 }

@@ -11,7 +11,10 @@ use nalgebra::{Quaternion as NQuaternion, UnitQuaternion, Vector3 as NVector3};
 
 use super::msgs::{Detection3D, Detection3DArray, ObjectHypothesis, Point};
 use super::params::InputConvention;
-use super::validate::{check_pose_values, check_stamp, condition_in_model_frame, finite, invalid, Invalid, Reason, MIN_BOX_EXTENT};
+use super::validate::{
+    check_pose_values, check_stamp, condition_in_model_frame, finite, invalid, Invalid, Reason,
+    MIN_BOX_EXTENT,
+};
 use crate::geometry::{OrientedBox, RigidTransform};
 use crate::layout::NUM_CORNERS;
 use crate::sampler::ObjectCondition;
@@ -59,13 +62,20 @@ pub fn detection_requests(
     for (index, d) in msg.detections.iter().enumerate() {
         match object_request(index, d, convention, max_object_size) {
             Ok(object) => batch.objects.push(object),
-            Err(invalid) => batch.skipped.push(SkippedDetection { index, detection_id: d.id.clone(), invalid }),
+            Err(invalid) => {
+                batch.skipped.push(SkippedDetection { index, detection_id: d.id.clone(), invalid })
+            }
         }
     }
     Ok(batch)
 }
 
-fn object_request(index: usize, d: &Detection3D, convention: InputConvention, max_object_size: f64) -> Result<ObjectRequest, Invalid> {
+fn object_request(
+    index: usize,
+    d: &Detection3D,
+    convention: InputConvention,
+    max_object_size: f64,
+) -> Result<ObjectRequest, Invalid> {
     let pose = &d.bbox.center;
     let normalised = check_pose_values(pose)?.normalised;
     let size = d.bbox.size.to_array();
@@ -87,10 +97,18 @@ fn check_size(size: [f64; 3], max_object_size: f64) -> Result<(), Invalid> {
         return Err(invalid(Reason::NonFinite, format!("bbox.size ({x}, {y}, {z}) is not finite")));
     }
     if size.iter().any(|&s| s <= 0.0) {
-        return Err(invalid(Reason::NonPositiveSize, format!("bbox.size ({x}, {y}, {z}) has a zero or negative extent")));
+        return Err(invalid(
+            Reason::NonPositiveSize,
+            format!("bbox.size ({x}, {y}, {z}) has a zero or negative extent"),
+        ));
     }
     if size.iter().any(|&s| s < MIN_BOX_EXTENT) {
-        return Err(invalid(Reason::DegenerateBox, format!("bbox.size ({x}, {y}, {z}) spans no volume (an extent below {MIN_BOX_EXTENT} m)")));
+        return Err(invalid(
+            Reason::DegenerateBox,
+            format!(
+                "bbox.size ({x}, {y}, {z}) spans no volume (an extent below {MIN_BOX_EXTENT} m)"
+            ),
+        ));
     }
     let largest = x.max(y).max(z);
     if largest > max_object_size {
@@ -105,7 +123,9 @@ fn check_size(size: [f64; 3], max_object_size: f64) -> Result<(), Invalid> {
 /// The 8 corners, in HO-3D order, of a box of extents `size` along the axes of the pose
 /// (`centre`, orientation `xyzw`, normalised here; the caller rejects a zero quaternion).
 pub fn box_corners(centre: [f64; 3], xyzw: [f64; 4], size: [f64; 3]) -> [Point; NUM_CORNERS] {
-    let rotation = UnitQuaternion::from_quaternion(NQuaternion::new(xyzw[3], xyzw[0], xyzw[1], xyzw[2])).to_rotation_matrix();
+    let rotation =
+        UnitQuaternion::from_quaternion(NQuaternion::new(xyzw[3], xyzw[0], xyzw[1], xyzw[2]))
+            .to_rotation_matrix();
     let frame = RigidTransform { rotation, translation: NVector3::from(centre) };
     OrientedBox { frame, half_extents: size.map(|s| s / 2.0) }.corners().map(Point::from_f32)
 }
@@ -131,7 +151,10 @@ mod tests {
     use crate::data::ho3d::{annotation_path, read_frame, FrameContent, ListEntry};
     use crate::data::pickle::{self, PyValue};
     use crate::geometry::{axis_angle_to_quaternion, to_vec3};
-    use crate::ros::msgs::{BoundingBox3D, Header, ObjectBox, ObjectHypothesisWithPose, Pose, PoseStamped, Quaternion, Time, Vector3};
+    use crate::ros::msgs::{
+        BoundingBox3D, Header, ObjectBox, ObjectHypothesisWithPose, Pose, PoseStamped, Quaternion,
+        Time, Vector3,
+    };
     use crate::ros::validate::build_condition;
     use std::path::Path;
 
@@ -151,11 +174,17 @@ mod tests {
     }
 
     fn hypothesis(class_id: &str, score: f64) -> ObjectHypothesisWithPose {
-        ObjectHypothesisWithPose { hypothesis: ObjectHypothesis { class_id: class_id.into(), score }, ..Default::default() }
+        ObjectHypothesisWithPose {
+            hypothesis: ObjectHypothesis { class_id: class_id.into(), score },
+            ..Default::default()
+        }
     }
 
     fn array(detections: Vec<Detection3D>) -> Detection3DArray {
-        Detection3DArray { header: Header { stamp: Time::new(2, 0), frame_id: "cam".into() }, detections }
+        Detection3DArray {
+            header: Header { stamp: Time::new(2, 0), frame_id: "cam".into() },
+            detections,
+        }
     }
 
     const Q: [f64; 4] = [0.1, -0.3, 0.2, 0.927_361_849_549_570_4]; // unit: 0.01 + 0.09 + 0.04 + w^2 = 1
@@ -175,7 +204,9 @@ mod tests {
         // frame, not centred on the model's origin) moved by objRot, objTrans.
         let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ho3d_mini");
         let entry = ListEntry { sequence: "MC1".into(), frame: "0001".into(), line: 1 };
-        let FrameContent::Annotated(frame) = read_frame(&root, &entry).unwrap() else { panic!("MC1/0001 is annotated") };
+        let FrameContent::Annotated(frame) = read_frame(&root, &entry).unwrap() else {
+            panic!("MC1/0001 is annotated")
+        };
         let rest = pickle_floats(&annotation_path(&root, &entry), "objCorners3DRest");
         // the box in the object's frame: its centre and extents, read off the rest corners
         let axis = |i: usize| rest.iter().skip(i).step_by(3).copied();
@@ -185,7 +216,10 @@ mod tests {
         let rest_centre = to_vec3([0, 1, 2].map(|i| ((lo[i] + hi[i]) / 2.0) as f32));
         // the box pose in the camera: the object's rotation, its centre moved with the object
         let obj_rot = [frame.obj_rot[0], frame.obj_rot[1], frame.obj_rot[2]];
-        let pose = RigidTransform::from_axis_angle(obj_rot, [frame.obj_trans[0], frame.obj_trans[1], frame.obj_trans[2]]);
+        let pose = RigidTransform::from_axis_angle(
+            obj_rot,
+            [frame.obj_trans[0], frame.obj_trans[1], frame.obj_trans[2]],
+        );
         let centre = pose.rotation * rest_centre + pose.translation;
         let d = detection("d", centre.into(), axis_angle_to_quaternion(obj_rot), size);
         let batch = detection_requests(&array(vec![d]), InputConvention::OpenGl, 0.5).unwrap();
@@ -195,7 +229,11 @@ mod tests {
             let err = (0..3).map(|i| (cond.corners[k][i] - want[i]).abs()).fold(0.0, f32::max);
             assert!(err < 1e-6, "corner {k}: {:?} vs {want:?}", cond.corners[k]);
         }
-        assert!(cond.obj_rot.iter().zip(obj_rot).all(|(a, b)| (a - b).abs() < 1e-6), "{:?}", cond.obj_rot);
+        assert!(
+            cond.obj_rot.iter().zip(obj_rot).all(|(a, b)| (a - b).abs() < 1e-6),
+            "{:?}",
+            cond.obj_rot
+        );
         assert_eq!(cond.obj_trans, [centre.x as f32, centre.y as f32, centre.z as f32]);
     }
 
@@ -219,7 +257,11 @@ mod tests {
         let (centre, size) = ([0.05, 0.02, 0.5], [0.1, 0.06, 0.04]);
         let d = detection("d", centre, Q, size);
         let pose = PoseStamped { header: d.header.clone(), pose: d.bbox.center };
-        let boxed = ObjectBox { header: d.header.clone(), object_name: String::new(), corners: box_corners(centre, Q, size) };
+        let boxed = ObjectBox {
+            header: d.header.clone(),
+            object_name: String::new(),
+            corners: box_corners(centre, Q, size),
+        };
         for convention in [InputConvention::OpenGl, InputConvention::Optical] {
             let want = build_condition(&pose, &boxed, convention, 0.5).unwrap();
             let got = detection_requests(&array(vec![d.clone()]), convention, 0.5).unwrap();
@@ -233,9 +275,20 @@ mod tests {
     #[test]
     fn the_name_is_the_best_hypothesis_else_the_id() {
         let mut d = detection("det_7", [0.0, 0.0, 0.5], Q, [0.1, 0.1, 0.1]);
-        let name = |d: &Detection3D| detection_requests(&array(vec![d.clone()]), InputConvention::OpenGl, 0.5).unwrap().objects[0].object_name.clone();
+        let name = |d: &Detection3D| {
+            detection_requests(&array(vec![d.clone()]), InputConvention::OpenGl, 0.5)
+                .unwrap()
+                .objects[0]
+                .object_name
+                .clone()
+        };
         assert_eq!(name(&d), "det_7");
-        d.results = vec![hypothesis("bowl", 0.3), hypothesis("mug", 0.8), hypothesis("cup", f64::NAN), hypothesis("jar", 0.8)];
+        d.results = vec![
+            hypothesis("bowl", 0.3),
+            hypothesis("mug", 0.8),
+            hypothesis("cup", f64::NAN),
+            hypothesis("jar", 0.8),
+        ];
         assert_eq!(name(&d), "mug");
         d.results = vec![hypothesis("", 0.9), hypothesis("mug", 0.1)];
         assert_eq!(name(&d), "det_7");
@@ -260,11 +313,23 @@ mod tests {
         large.bbox.size.x = 0.9;
         let mut no_rotation = good("no_rotation");
         no_rotation.bbox.center.orientation = Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 0.0 };
-        let msg = array(vec![good("a"), non_finite, inf_size, zero, negative, thin, large, no_rotation, good("b")]);
+        let msg = array(vec![
+            good("a"),
+            non_finite,
+            inf_size,
+            zero,
+            negative,
+            thin,
+            large,
+            no_rotation,
+            good("b"),
+        ]);
         let batch = detection_requests(&msg, InputConvention::OpenGl, 0.5).unwrap();
-        let ids: Vec<(usize, &str)> = batch.objects.iter().map(|o| (o.index, o.detection_id.as_str())).collect();
+        let ids: Vec<(usize, &str)> =
+            batch.objects.iter().map(|o| (o.index, o.detection_id.as_str())).collect();
         assert_eq!(ids, [(0, "a"), (8, "b")]);
-        let reasons: Vec<(&str, Reason)> = batch.skipped.iter().map(|s| (s.detection_id.as_str(), s.invalid.reason)).collect();
+        let reasons: Vec<(&str, Reason)> =
+            batch.skipped.iter().map(|s| (s.detection_id.as_str(), s.invalid.reason)).collect();
         assert_eq!(
             reasons,
             [
@@ -284,16 +349,31 @@ mod tests {
     #[test]
     fn a_scaled_quaternion_is_normalised_and_an_empty_array_is_empty() {
         let s = Q.map(|v| 3.0 * v);
-        let batch = detection_requests(&array(vec![detection("d", [0.0, 0.0, 0.5], s, [0.1, 0.06, 0.04])]), InputConvention::OpenGl, 0.5).unwrap();
+        let batch = detection_requests(
+            &array(vec![detection("d", [0.0, 0.0, 0.5], s, [0.1, 0.06, 0.04])]),
+            InputConvention::OpenGl,
+            0.5,
+        )
+        .unwrap();
         assert!(batch.objects[0].normalised);
-        assert_eq!(batch.objects[0].condition.corners, box_corners([0.0, 0.0, 0.5], Q, [0.1, 0.06, 0.04]).map(|p| [p.x as f32, p.y as f32, p.z as f32]));
-        assert_eq!(detection_requests(&array(vec![]), InputConvention::OpenGl, 0.5).unwrap(), DetectionBatch::default());
+        assert_eq!(
+            batch.objects[0].condition.corners,
+            box_corners([0.0, 0.0, 0.5], Q, [0.1, 0.06, 0.04])
+                .map(|p| [p.x as f32, p.y as f32, p.z as f32])
+        );
+        assert_eq!(
+            detection_requests(&array(vec![]), InputConvention::OpenGl, 0.5).unwrap(),
+            DetectionBatch::default()
+        );
     }
 
     #[test]
     fn a_bad_array_stamp_rejects_the_message() {
         let mut msg = array(vec![detection("d", [0.0, 0.0, 0.5], Q, [0.1, 0.06, 0.04])]);
         msg.header.stamp.nanosec = 1_000_000_000;
-        assert_eq!(detection_requests(&msg, InputConvention::OpenGl, 0.5).unwrap_err().reason, Reason::BadStamp);
+        assert_eq!(
+            detection_requests(&msg, InputConvention::OpenGl, 0.5).unwrap_err().reason,
+            Reason::BadStamp
+        );
     }
 }

@@ -14,14 +14,17 @@ use tracing::warn;
 
 use super::answer::{AnswerSettings, Placement, Request};
 use super::detections::{detection_requests, DetectionBatch};
-use super::msgs::{Detection3DArray, DetectionGrasps, GenerateGraspsRequest, GenerateGraspsResponse, Header, ObjectBox, PoseStamped, TFMessage, Time};
+use super::logging::WarnLimiter;
+use super::msgs::{
+    Detection3DArray, DetectionGrasps, GenerateGraspsRequest, GenerateGraspsResponse, Header,
+    ObjectBox, PoseStamped, TFMessage, Time,
+};
 use super::node::{lock, NodeSetup, SharedStats, WARN_INTERVAL};
 use super::params::{InputConvention, MAX_NUM_SAMPLES};
 use super::stats::Source;
 use super::sync::{DropReason, Dropped, Pairer, TimeJump, Timeline};
 use super::tf::{LookupError, TfBuffer, TfTopic};
 use super::validate::{build_condition, check_box, check_pose, Invalid, Reason};
-use super::logging::WarnLimiter;
 use crate::quality::ranking::ApproachCone;
 use crate::quality::QualityError;
 
@@ -62,7 +65,15 @@ pub type Responses = UnboundedSender<(RmwRequestId, GenerateGraspsResponse)>;
 
 /// A refused or unanswerable service request's response.
 pub fn failure(header: &Header, model_id: &str, message: String) -> GenerateGraspsResponse {
-    GenerateGraspsResponse { success: false, message, grasps: DetectionGrasps { header: header.clone(), model_id: model_id.to_string(), ..Default::default() } }
+    GenerateGraspsResponse {
+        success: false,
+        message,
+        grasps: DetectionGrasps {
+            header: header.clone(),
+            model_id: model_id.to_string(),
+            ..Default::default()
+        },
+    }
 }
 
 /// An input waiting for its transform.
@@ -96,7 +107,14 @@ pub(crate) struct Intake {
 }
 
 impl Intake {
-    pub(crate) fn new(setup: &NodeSetup, settings: Arc<AnswerSettings>, queue: Arc<JobQueue>, stats: SharedStats, responses: Responses, model_id: &str) -> Self {
+    pub(crate) fn new(
+        setup: &NodeSetup,
+        settings: Arc<AnswerSettings>,
+        queue: Arc<JobQueue>,
+        stats: SharedStats,
+        responses: Responses,
+        model_id: &str,
+    ) -> Self {
         let p = &setup.params;
         Self {
             pairer: Pairer::new(p.sync_slop, Duration::from_secs_f64(p.sync_timeout), p.queue_size),
@@ -137,13 +155,26 @@ impl Intake {
         lock(&self.stats).counters.count_invalid(source, inv.reason);
         let topic = self.source_name(source);
         if let Some(held) = self.warnings.allow(&format!("{topic}/{}", inv.reason.name()), now) {
-            warn!("{topic}: {}: {}; no answer for it{}", inv.reason.name(), inv.detail, held_back(held));
+            warn!(
+                "{topic}: {}: {}; no answer for it{}",
+                inv.reason.name(),
+                inv.detail,
+                held_back(held)
+            );
         }
     }
 
     /// The message, or `None` when it could not be decoded (rejected and counted).
-    fn decoded<T>(&mut self, msg: Result<T, Undecodable>, source: Source, now: Instant) -> Option<T> {
-        msg.map_err(|e| self.reject(source, &Invalid { reason: Reason::Undecodable, detail: e.0 }, now)).ok()
+    fn decoded<T>(
+        &mut self,
+        msg: Result<T, Undecodable>,
+        source: Source,
+        now: Instant,
+    ) -> Option<T> {
+        msg.map_err(|e| {
+            self.reject(source, &Invalid { reason: Reason::Undecodable, detail: e.0 }, now)
+        })
+        .ok()
     }
 
     pub fn pose(&mut self, msg: Result<PoseStamped, Undecodable>, now: Instant) {
@@ -182,16 +213,32 @@ impl Intake {
         };
         self.observe_time(Source::Detections, msg.header.stamp);
         let reply = Reply::Detections { skipped: batch.skipped.len() as u32 };
-        let job = Job { request: Request::detections(msg.header, &batch), placement: Placement::default(), settings: Arc::clone(&self.settings), reply };
+        let job = Job {
+            request: Request::detections(msg.header, &batch),
+            placement: Placement::default(),
+            settings: Arc::clone(&self.settings),
+            reply,
+        };
         let target = self.target_frame.clone();
         self.submit(job, target, now);
     }
 
     /// Splits an array into good objects and skipped ones, counting and warning each skipped one.
-    fn checked_detections(&mut self, msg: &Detection3DArray, source: Source, now: Instant) -> Result<DetectionBatch, Invalid> {
+    fn checked_detections(
+        &mut self,
+        msg: &Detection3DArray,
+        source: Source,
+        now: Instant,
+    ) -> Result<DetectionBatch, Invalid> {
         let batch = detection_requests(msg, self.convention, self.max_object_size)?;
         for s in &batch.skipped {
-            let inv = Invalid { reason: s.invalid.reason, detail: format!("detection {} (id {:?}): {}", s.index, s.detection_id, s.invalid.detail) };
+            let inv = Invalid {
+                reason: s.invalid.reason,
+                detail: format!(
+                    "detection {} (id {:?}): {}",
+                    s.index, s.detection_id, s.invalid.detail
+                ),
+            };
             self.reject(source, &inv, now);
         }
         if batch.objects.iter().any(|o| o.normalised) {
@@ -211,15 +258,30 @@ impl Intake {
         };
         let batch = match self.checked_detections(&req.detections, Source::Service, now) {
             Ok(b) => b,
-            Err(inv) => return self.fail(id, &header, format!("detections: {}: {}", inv.reason.name(), inv.detail)),
+            Err(inv) => {
+                return self.fail(
+                    id,
+                    &header,
+                    format!("detections: {}: {}", inv.reason.name(), inv.detail),
+                )
+            }
         };
         let reply = Reply::Service { id, skipped: batch.skipped.len() as u32 };
-        let job = Job { request: Request::detections(header, &batch), placement: Placement::default(), settings: Arc::new(settings), reply };
-        let target = if req.target_frame.is_empty() { self.target_frame.clone() } else { req.target_frame };
+        let job = Job {
+            request: Request::detections(header, &batch),
+            placement: Placement::default(),
+            settings: Arc::new(settings),
+            reply,
+        };
+        let target =
+            if req.target_frame.is_empty() { self.target_frame.clone() } else { req.target_frame };
         self.submit(job, target, now);
     }
 
-    fn service_settings(&self, req: &GenerateGraspsRequest) -> Result<AnswerSettings, RequestError> {
+    fn service_settings(
+        &self,
+        req: &GenerateGraspsRequest,
+    ) -> Result<AnswerSettings, RequestError> {
         let mut s = (*self.settings).clone();
         match req.num_samples as i64 {
             0 => {}
@@ -231,11 +293,16 @@ impl Intake {
         }
         let d = req.approach_direction;
         if [d.x, d.y, d.z] != [0.0; 3] {
-            let angle = if req.approach_max_angle == 0.0 { s.cone.map_or(60.0, |c| c.max_angle_deg) } else { req.approach_max_angle };
+            let angle = if req.approach_max_angle == 0.0 {
+                s.cone.map_or(60.0, |c| c.max_angle_deg)
+            } else {
+                req.approach_max_angle
+            };
             s.cone = ApproachCone::new([d.x, d.y, d.z], angle)?;
         } else if req.approach_max_angle != 0.0 {
             if let Some(c) = s.cone {
-                s.cone = ApproachCone::new(c.direction.into_inner().into(), req.approach_max_angle)?;
+                s.cone =
+                    ApproachCone::new(c.direction.into_inner().into(), req.approach_max_angle)?;
             }
         }
         Ok(s)
@@ -255,7 +322,11 @@ impl Intake {
         let Some(msg) = self.decoded(msg, Source::Tf, now) else { return };
         for e in self.tf.insert(&msg, topic) {
             if let Some(held) = self.warnings.allow("tf/refused", now) {
-                warn!("{}: {e}; the transform is ignored{}", if topic == TfTopic::Static { "/tf_static" } else { "/tf" }, held_back(held));
+                warn!(
+                    "{}: {e}; the transform is ignored{}",
+                    if topic == TfTopic::Static { "/tf_static" } else { "/tf" },
+                    held_back(held)
+                );
             }
         }
         self.retry_waiting(now);
@@ -264,7 +335,14 @@ impl Intake {
     /// Places the job in its output frame and queues it, or lets it wait for its transform.
     fn submit(&mut self, mut job: Job, target: String, now: Instant) {
         if target.is_empty() || same_frame(&target, &job.request.header.frame_id) {
-            job.placement = Placement { frame_id: if target.is_empty() { job.request.header.frame_id.clone() } else { target }, output_from_input: None };
+            job.placement = Placement {
+                frame_id: if target.is_empty() {
+                    job.request.header.frame_id.clone()
+                } else {
+                    target
+                },
+                output_from_input: None,
+            };
             return self.enqueue(job, now);
         }
         let waiting = Waiting { job, target, deadline: now + self.transform_timeout };
@@ -307,7 +385,10 @@ impl Intake {
 
     fn no_transform(&mut self, job: Job, e: &LookupError, now: Instant) {
         let source = source_of(&job.reply);
-        let inv = Invalid { reason: Reason::NoTransform, detail: format!("stamp {}: {e}", job.request.header.stamp) };
+        let inv = Invalid {
+            reason: Reason::NoTransform,
+            detail: format!("stamp {}: {e}", job.request.header.stamp),
+        };
         self.reject(source, &inv, now);
         if let Reply::Service { id, .. } = job.reply {
             self.fail(id, &job.request.header, e.to_string());
@@ -325,7 +406,11 @@ impl Intake {
         let name = self.source_name(source_of(&job.reply));
         self.dropped(&name, reason, &what, now);
         if let Reply::Service { id, .. } = job.reply {
-            self.fail(id, &job.request.header, format!("dropped: {} (the node is busy)", reason.name()));
+            self.fail(
+                id,
+                &job.request.header,
+                format!("dropped: {} (the node is busy)", reason.name()),
+            );
         }
     }
 
@@ -361,7 +446,12 @@ impl Intake {
     }
 
     /// After a pose or box went to the pairer: what it dropped, and the pair it completed.
-    fn pushed(&mut self, pair: Option<(PoseStamped, ObjectBox)>, dropped: Vec<Dropped>, now: Instant) {
+    fn pushed(
+        &mut self,
+        pair: Option<(PoseStamped, ObjectBox)>,
+        dropped: Vec<Dropped>,
+        now: Instant,
+    ) {
         self.sync_dropped(dropped, now);
         if let Some((pose, boxed)) = pair {
             self.pair(pose, boxed, now);
@@ -387,7 +477,12 @@ impl Intake {
         match build_condition(&pose, &boxed, self.convention, self.max_box_offset) {
             Err(inv) => self.reject(Source::Pair, &inv, now),
             Ok(condition) => {
-                let job = Job { request: Request::pair(pose.header, &boxed, condition), placement: Placement::default(), settings: Arc::clone(&self.settings), reply: Reply::Pair };
+                let job = Job {
+                    request: Request::pair(pose.header, &boxed, condition),
+                    placement: Placement::default(),
+                    settings: Arc::clone(&self.settings),
+                    reply: Reply::Pair,
+                };
                 let target = self.target_frame.clone();
                 self.submit(job, target, now);
             }
@@ -409,7 +504,11 @@ fn same_frame(a: &str, b: &str) -> bool {
 }
 
 pub fn held_back(n: u64) -> String {
-    if n == 0 { String::new() } else { format!(" ({n} more like it held back)") }
+    if n == 0 {
+        String::new()
+    } else {
+        format!(" ({n} more like it held back)")
+    }
 }
 
 /// A bounded queue that makes room by dropping its oldest job, so the freshest input is served.
@@ -421,7 +520,11 @@ pub struct JobQueue {
 
 impl JobQueue {
     pub fn new(capacity: usize) -> Self {
-        Self { state: Mutex::new((VecDeque::with_capacity(capacity), false)), ready: Condvar::new(), capacity }
+        Self {
+            state: Mutex::new((VecDeque::with_capacity(capacity), false)),
+            ready: Condvar::new(),
+            capacity,
+        }
     }
 
     /// Queues a job; returns the one dropped to make room, if any.
@@ -468,7 +571,12 @@ mod tests {
         let object = box_at([0.0, 0.0, -0.5], Time::new(sec, 0), "c");
         let condition = build_condition(&pose, &object, InputConvention::OpenGl, 0.5).unwrap();
         let settings = Arc::new(AnswerSettings::new(2, 0));
-        Job { request: Request::pair(pose.header, &object, condition), placement: Placement::default(), settings, reply: Reply::Pair }
+        Job {
+            request: Request::pair(pose.header, &object, condition),
+            placement: Placement::default(),
+            settings,
+            reply: Reply::Pair,
+        }
     }
 
     #[test]

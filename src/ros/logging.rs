@@ -36,7 +36,8 @@ const fn level_rank(l: Level) -> u8 {
 }
 
 fn own_event_enabled(meta: &Metadata<'_>) -> bool {
-    meta.target().starts_with(OWN_TARGET) && level_rank(*meta.level()) >= LEVEL.load(Ordering::Relaxed)
+    meta.target().starts_with(OWN_TARGET)
+        && level_rank(*meta.level()) >= LEVEL.load(Ordering::Relaxed)
 }
 
 /// Installs the process-wide subscriber (once) and sets the level of this crate's events.
@@ -45,7 +46,10 @@ pub fn init(level: LogLevel) {
     static INSTALLED: OnceLock<()> = OnceLock::new();
     INSTALLED.get_or_init(|| {
         let colour = std::io::IsTerminal::is_terminal(&std::io::stderr());
-        let stderr = tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_target(false).with_ansi(colour);
+        let stderr = tracing_subscriber::fmt::layer()
+            .with_writer(std::io::stderr)
+            .with_target(false)
+            .with_ansi(colour);
         // filters read the level at each event, not once per call site, so that `init` can change it
         let result = match std::env::var("RUST_LOG") {
             Ok(spec) => tracing_subscriber::registry()
@@ -56,8 +60,10 @@ pub fn init(level: LogLevel) {
                 // RustDDS warns about routine transport events (datagram sizes, peers reachable
                 // only over loopback): its errors are kept, the rest of it is noise in a node's log
                 let filter = dynamic_filter_fn(|m, _| {
-                    let quietest = if m.target().starts_with("rustdds") { Level::ERROR } else { Level::WARN };
-                    own_event_enabled(m) || (!m.target().starts_with(OWN_TARGET) && *m.level() <= quietest)
+                    let quietest =
+                        if m.target().starts_with("rustdds") { Level::ERROR } else { Level::WARN };
+                    own_event_enabled(m)
+                        || (!m.target().starts_with(OWN_TARGET) && *m.level() <= quietest)
                 });
                 tracing_subscriber::registry()
                     .with(stderr.with_filter(filter))

@@ -4,7 +4,10 @@
 
 use nalgebra::{Quaternion as NQuaternion, UnitQuaternion, Vector3 as NVector3};
 
-use super::msgs::{ColorRGBA, GripperGrasp, Header, HandGrasp, Marker, MarkerArray, ObjectBox, Point, Pose, PoseArray, Vector3};
+use super::msgs::{
+    ColorRGBA, GripperGrasp, HandGrasp, Header, Marker, MarkerArray, ObjectBox, Point, Pose,
+    PoseArray, Vector3,
+};
 use crate::layout::{skeleton_edges, NUM_CORNERS};
 
 /// Line width of bones and box edges, metres.
@@ -22,14 +25,26 @@ const FINGER_LENGTH: f64 = 0.04;
 const INFEASIBLE_ALPHA: f32 = 0.3;
 
 /// The markers of one answer, in the frame and at the stamp of `header`.
-pub fn grasp_markers(header: &Header, grasps: &[HandGrasp], object: Option<&ObjectBox>) -> MarkerArray {
+pub fn grasp_markers(
+    header: &Header,
+    grasps: &[HandGrasp],
+    object: Option<&ObjectBox>,
+) -> MarkerArray {
     let mut markers = Vec::with_capacity(2 * grasps.len() + 1);
     for (i, g) in grasps.iter().enumerate() {
         let color = sample_color(i, grasps.len());
         let ns = format!("grasp_{}", g.sample_index);
         let bones = skeleton_edges().flat_map(|(a, b)| [g.joints[a], g.joints[b]]).collect();
         markers.push(marker(header, &ns, SKELETON_ID, Marker::LINE_LIST, LINE_WIDTH, color, bones));
-        markers.push(marker(header, &ns, JOINTS_ID, Marker::SPHERE_LIST, JOINT_DIAMETER, color, g.joints.to_vec()));
+        markers.push(marker(
+            header,
+            &ns,
+            JOINTS_ID,
+            Marker::SPHERE_LIST,
+            JOINT_DIAMETER,
+            color,
+            g.joints.to_vec(),
+        ));
     }
     if let Some(b) = object {
         let grey = ColorRGBA { r: 0.8, g: 0.8, b: 0.8, a: 1.0 };
@@ -38,7 +53,8 @@ pub fn grasp_markers(header: &Header, grasps: &[HandGrasp], object: Option<&Obje
             // not a parallelepiped: show the corners alone
             None => b.corners.to_vec(),
         };
-        let kind = if points.len() == NUM_CORNERS { Marker::SPHERE_LIST } else { Marker::LINE_LIST };
+        let kind =
+            if points.len() == NUM_CORNERS { Marker::SPHERE_LIST } else { Marker::LINE_LIST };
         let width = if kind == Marker::LINE_LIST { LINE_WIDTH } else { JOINT_DIAMETER };
         markers.push(marker(header, "object_box", 0, kind, width, grey, points));
     }
@@ -49,7 +65,12 @@ pub fn grasp_markers(header: &Header, grasps: &[HandGrasp], object: Option<&Obje
 /// from: `grippers[k]` belongs to `hands[k]` (`None`: left out). `tcp_offset` is the distance (m)
 /// from the pose's origin to the fingertip centre along the approach (the node's
 /// `gripper_tcp_offset`).
-pub fn gripper_markers(header: &Header, hands: &[HandGrasp], grippers: &[Option<GripperGrasp>], tcp_offset: f64) -> Vec<Marker> {
+pub fn gripper_markers(
+    header: &Header,
+    hands: &[HandGrasp],
+    grippers: &[Option<GripperGrasp>],
+    tcp_offset: f64,
+) -> Vec<Marker> {
     hands
         .iter()
         .zip(grippers)
@@ -61,7 +82,15 @@ pub fn gripper_markers(header: &Header, hands: &[HandGrasp], grippers: &[Option<
                 color.a = INFEASIBLE_ALPHA;
             }
             let ns = format!("grasp_{}", hand.sample_index);
-            Some(marker(header, &ns, GRIPPER_ID, Marker::LINE_LIST, LINE_WIDTH, color, gripper_outline(g, tcp_offset)))
+            Some(marker(
+                header,
+                &ns,
+                GRIPPER_ID,
+                Marker::LINE_LIST,
+                LINE_WIDTH,
+                color,
+                gripper_outline(g, tcp_offset),
+            ))
         })
         .collect()
 }
@@ -79,17 +108,33 @@ pub fn gripper_outline(g: &GripperGrasp, tcp_offset: f64) -> Vec<Point> {
     let half = 0.5 * g.width * closing;
     let palm = centre - FINGER_LENGTH * approach;
     let stem_end = centre - tcp_offset.max(1.5 * FINGER_LENGTH) * approach;
-    let segments = [(centre + half, palm + half), (centre - half, palm - half), (palm + half, palm - half), (palm, stem_end)];
+    let segments = [
+        (centre + half, palm + half),
+        (centre - half, palm - half),
+        (palm + half, palm - half),
+        (palm, stem_end),
+    ];
     let point = |v: NVector3<f64>| Point { x: v.x, y: v.y, z: v.z };
     segments.iter().flat_map(|&(a, b)| [point(a), point(b)]).collect()
 }
 
 /// The gripper poses for RViz and simple planners (`grasp/gripper_poses`).
-pub fn gripper_poses<'a>(header: &Header, grippers: impl IntoIterator<Item = &'a GripperGrasp>) -> PoseArray {
+pub fn gripper_poses<'a>(
+    header: &Header,
+    grippers: impl IntoIterator<Item = &'a GripperGrasp>,
+) -> PoseArray {
     PoseArray { header: header.clone(), poses: grippers.into_iter().map(|g| g.pose).collect() }
 }
 
-fn marker(header: &Header, ns: &str, id: i32, kind: i32, width: f64, color: ColorRGBA, points: Vec<Point>) -> Marker {
+fn marker(
+    header: &Header,
+    ns: &str,
+    id: i32,
+    kind: i32,
+    width: f64,
+    color: ColorRGBA,
+    points: Vec<Point>,
+) -> Marker {
     Marker {
         header: header.clone(),
         ns: ns.to_string(),
@@ -123,7 +168,8 @@ fn sample_color(i: usize, n: usize) -> ColorRGBA {
 /// parallelepiped every edge vector occurs on 4 corner pairs, a face diagonal on 2, a body diagonal
 /// on 1. `None` when the corners do not form one.
 pub fn box_edges(corners: &[Point; NUM_CORNERS]) -> Option<Vec<(usize, usize)>> {
-    let pairs: Vec<(usize, usize)> = (0..NUM_CORNERS).flat_map(|i| (i + 1..NUM_CORNERS).map(move |j| (i, j))).collect();
+    let pairs: Vec<(usize, usize)> =
+        (0..NUM_CORNERS).flat_map(|i| (i + 1..NUM_CORNERS).map(move |j| (i, j))).collect();
     let diff = |(i, j): (usize, usize)| {
         let (a, b) = (corners[i], corners[j]);
         [b.x - a.x, b.y - a.y, b.z - a.z]
@@ -195,10 +241,17 @@ mod tests {
         corners.swap(0, 5);
         corners.swap(2, 7);
         let edges = box_edges(&corners).expect("a box");
-        let mut lengths: Vec<i64> = edges.iter().map(|&(i, j)| {
-            let d = [corners[j].x - corners[i].x, corners[j].y - corners[i].y, corners[j].z - corners[i].z];
-            (norm(d) * 1000.0).round() as i64
-        }).collect();
+        let mut lengths: Vec<i64> = edges
+            .iter()
+            .map(|&(i, j)| {
+                let d = [
+                    corners[j].x - corners[i].x,
+                    corners[j].y - corners[i].y,
+                    corners[j].z - corners[i].z,
+                ];
+                (norm(d) * 1000.0).round() as i64
+            })
+            .collect();
         lengths.sort();
         assert_eq!(lengths, [40, 40, 40, 40, 60, 60, 60, 60, 100, 100, 100, 100]);
     }
@@ -216,9 +269,20 @@ mod tests {
     fn gripper(width: f64, feasible: bool) -> GripperGrasp {
         // the grasp's axes as columns: x along world y, y (closing) along world z, z (approach) along world x
         let axes = nalgebra::Matrix3::from_columns(&[NVector3::y(), NVector3::z(), NVector3::x()]);
-        let q = UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(axes));
-        let pose = Pose { position: Point { x: 0.2, y: 0.1, z: 0.5 }, orientation: Quaternion { x: q.i, y: q.j, z: q.k, w: q.w } };
-        GripperGrasp { pose, pregrasp_pose: pose, approach: Vector3 { x: 1.0, y: 0.0, z: 0.0 }, width, mode: GripperGrasp::PINCH, feasible }
+        let q =
+            UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(axes));
+        let pose = Pose {
+            position: Point { x: 0.2, y: 0.1, z: 0.5 },
+            orientation: Quaternion { x: q.i, y: q.j, z: q.k, w: q.w },
+        };
+        GripperGrasp {
+            pose,
+            pregrasp_pose: pose,
+            approach: Vector3 { x: 1.0, y: 0.0, z: 0.0 },
+            width,
+            mode: GripperGrasp::PINCH,
+            feasible,
+        }
     }
 
     fn v(p: Point) -> NVector3<f64> {
@@ -231,7 +295,8 @@ mod tests {
         let tcp = 0.1;
         let p = gripper_outline(&g, tcp);
         assert_eq!(p.len(), 8);
-        let (approach, closing, origin): (NVector3<f64>, NVector3<f64>, _) = (NVector3::x(), NVector3::z(), NVector3::new(0.2, 0.1, 0.5));
+        let (approach, closing, origin): (NVector3<f64>, NVector3<f64>, _) =
+            (NVector3::x(), NVector3::z(), NVector3::new(0.2, 0.1, 0.5));
         let tcp_point = origin + tcp * approach;
         // fingertips: width apart along the closing axis, centred on the tool centre point
         assert!((v(p[0]) - v(p[2]) - 0.06 * closing).norm() < 1e-12);
@@ -257,11 +322,17 @@ mod tests {
         let m = gripper_markers(&header, &hands, &grippers, 0.1);
         let hand_markers = grasp_markers(&header, &hands, None);
         assert_eq!(m.len(), 2);
-        assert_eq!((m[0].ns.as_str(), m[0].id, m[0].marker_type), ("grasp_0", GRIPPER_ID, Marker::LINE_LIST));
+        assert_eq!(
+            (m[0].ns.as_str(), m[0].id, m[0].marker_type),
+            ("grasp_0", GRIPPER_ID, Marker::LINE_LIST)
+        );
         assert_eq!(m[0].color, hand_markers.markers[0].color);
         assert_eq!(m[1].ns, "grasp_2");
         let hand = hand_markers.markers[4].color;
-        assert_eq!((m[1].color.r, m[1].color.g, m[1].color.b, m[1].color.a), (hand.r, hand.g, hand.b, INFEASIBLE_ALPHA));
+        assert_eq!(
+            (m[1].color.r, m[1].color.g, m[1].color.b, m[1].color.a),
+            (hand.r, hand.g, hand.b, INFEASIBLE_ALPHA)
+        );
         assert!(m.iter().all(|k| k.header == header && k.points.len() == 8));
         let poses = gripper_poses(&header, grippers.iter().flatten());
         assert_eq!(poses.poses, [grippers[0].unwrap().pose, grippers[2].unwrap().pose]);

@@ -12,15 +12,22 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, Context as _, Result};
 use futures::{FutureExt, StreamExt};
 use ros2_client::qos::{Durability, History, Reliability, WhenFull};
-use ros2_client::{Context, MessageTypeName, Name, NodeName, NodeOptions, Publisher, QosProfile, RmwRequestId, RosoutRaw, ServiceMapping};
+use ros2_client::{
+    Context, MessageTypeName, Name, NodeName, NodeOptions, Publisher, QosProfile, RmwRequestId,
+    RosoutRaw, ServiceMapping,
+};
 use tracing::{error, info, warn};
 
-use super::answer::{all_gripper_poses, answer_objects, detection_answer, markers, pair_answer, AnswerSettings, MarkerThrottle};
+use super::answer::{
+    all_gripper_poses, answer_objects, detection_answer, markers, pair_answer, AnswerSettings,
+    MarkerThrottle,
+};
 use super::args::RosArgs;
 use super::intake::{failure, held_back, Intake, Job, JobQueue, Reply, Responses, Undecodable};
 use super::logging::{self, WarnLimiter};
 use super::msgs::{
-    type_names, Detection3DArray, DetectionGrasps, GenerateGraspsRequest, GenerateGraspsResponse, HandGraspArray, MarkerArray, ObjectBox, PoseArray, PoseStamped, TFMessage,
+    type_names, Detection3DArray, DetectionGrasps, GenerateGraspsRequest, GenerateGraspsResponse,
+    HandGraspArray, MarkerArray, ObjectBox, PoseArray, PoseStamped, TFMessage,
 };
 use super::parameter_services::ParameterServices;
 use super::params::{Choice, NodeParams, QosReliability};
@@ -96,7 +103,11 @@ impl NodeSetup {
     }
 
     pub fn node_fqn(&self) -> String {
-        if self.namespace == "/" { format!("/{}", self.node_name) } else { format!("{}/{}", self.namespace, self.node_name) }
+        if self.namespace == "/" {
+            format!("/{}", self.node_name)
+        } else {
+            format!("{}/{}", self.namespace, self.node_name)
+        }
     }
 }
 
@@ -115,8 +126,11 @@ pub fn dds_context(domain_id: u16, localhost_only: bool) -> Result<Context> {
     if localhost_only {
         builder = builder.with_only_networks([std::net::Ipv4Addr::LOCALHOST]);
     }
-    let participant = builder.build().map_err(|e| anyhow!("cannot create the DDS participant on domain {domain_id}: {e:?}"))?;
-    Context::from_domain_participant(participant).map_err(|e| anyhow!("cannot create the ROS 2 context on domain {domain_id}: {e:?}"))
+    let participant = builder
+        .build()
+        .map_err(|e| anyhow!("cannot create the DDS participant on domain {domain_id}: {e:?}"))?;
+    Context::from_domain_participant(participant)
+        .map_err(|e| anyhow!("cannot create the ROS 2 context on domain {domain_id}: {e:?}"))
 }
 
 /// The domain id from ROS_DOMAIN_ID (0 when unset), as every ROS 2 node reads it.
@@ -150,7 +164,11 @@ pub fn load_model(p: &NodeParams) -> Result<GraspModel> {
 }
 
 /// Runs the node until `shutdown` resolves, and returns its counters.
-pub fn run_node(setup: &NodeSetup, model: GraspModel, shutdown: impl Future<Output = ()>) -> Result<Counters> {
+pub fn run_node(
+    setup: &NodeSetup,
+    model: GraspModel,
+    shutdown: impl Future<Output = ()>,
+) -> Result<Counters> {
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -171,7 +189,11 @@ pub fn answer_settings(p: &NodeParams, model: &GraspModel) -> Result<AnswerSetti
         min_score: p.min_score,
         cone: ApproachCone::new(p.approach_direction, p.approach_max_angle)?,
         refine_steps: p.refine_steps,
-        gripper: GripperParams::new(p.gripper_max_width, p.gripper_tcp_offset, p.pregrasp_distance)?,
+        gripper: GripperParams::new(
+            p.gripper_max_width,
+            p.gripper_tcp_offset,
+            p.pregrasp_distance,
+        )?,
         drop_infeasible: p.drop_infeasible,
     };
     settings.check(model)?;
@@ -192,46 +214,83 @@ pub(crate) fn lock(s: &SharedStats) -> std::sync::MutexGuard<'_, Shared> {
     s.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-async fn serve(setup: &NodeSetup, model: GraspModel, shutdown: impl Future<Output = ()>) -> Result<Counters> {
+async fn serve(
+    setup: &NodeSetup,
+    model: GraspModel,
+    shutdown: impl Future<Output = ()>,
+) -> Result<Counters> {
     let p = &setup.params;
     let settings = Arc::new(answer_settings(p, &model)?);
     let context = dds_context(setup.domain_id, setup.localhost_only)?;
-    let node_name = NodeName::new(&setup.namespace, &setup.node_name).map_err(|e| anyhow!("node name: {e}"))?;
+    let node_name =
+        NodeName::new(&setup.namespace, &setup.node_name).map_err(|e| anyhow!("node name: {e}"))?;
     let mut node = context
         .new_node(node_name.clone(), node_options(setup))
         .map_err(|e| anyhow!("cannot create the node: {e}"))?;
-    let _rosout = setup.rosout.then(|| logging::register_rosout(node.rosout_writer(), logging::logger_name(&setup.node_fqn())));
+    let _rosout = setup.rosout.then(|| {
+        logging::register_rosout(node.rosout_writer(), logging::logger_name(&setup.node_fqn()))
+    });
     let spinner = node.spinner().map_err(|e| anyhow!("cannot start the node's spinner: {e:?}"))?;
     let parameters = ParameterServices::new(&mut node, &setup.node_fqn(), p.to_ros_parameters())?;
 
     let qos = topic_qos(p);
     let dds = |e| anyhow!("DDS: {e:?}");
-    let subscribe = |node: &mut ros2_client::Node, fqn: &str, type_name: MessageTypeName, qos: &QosProfile| -> Result<rustdds::Topic> { node_topic(node, fqn, type_name, qos) };
+    let subscribe = |node: &mut ros2_client::Node,
+                     fqn: &str,
+                     type_name: MessageTypeName,
+                     qos: &QosProfile|
+     -> Result<rustdds::Topic> { node_topic(node, fqn, type_name, qos) };
     let pose_topic = subscribe(&mut node, &setup.pose_topic, type_names::pose_stamped(), &qos)?;
     let box_topic = subscribe(&mut node, &setup.box_topic, type_names::object_box(), &qos)?;
-    let detections_topic = subscribe(&mut node, &setup.detections_topic, type_names::detection_3d_array(), &qos)?;
+    let detections_topic =
+        subscribe(&mut node, &setup.detections_topic, type_names::detection_3d_array(), &qos)?;
     let (tf_qos, tf_static_qos) = tf_qos();
     let tf_topic = subscribe(&mut node, TF_TOPIC, type_names::tf_message(), &tf_qos)?;
-    let tf_static_topic = subscribe(&mut node, TF_STATIC_TOPIC, type_names::tf_message(), &tf_static_qos)?;
-    let output = |fqn: &str, type_name| output_topic(&context, &node_name, fqn, type_name, &qos, p.output_max_samples);
+    let tf_static_topic =
+        subscribe(&mut node, TF_STATIC_TOPIC, type_names::tf_message(), &tf_static_qos)?;
+    let output = |fqn: &str, type_name| {
+        output_topic(&context, &node_name, fqn, type_name, &qos, p.output_max_samples)
+    };
     let hands_topic = output(&setup.hands_topic, type_names::hand_grasp_array())?;
-    let detection_grasps_topic = output(&setup.detection_grasps_topic, type_names::detection_grasps())?;
+    let detection_grasps_topic =
+        output(&setup.detection_grasps_topic, type_names::detection_grasps())?;
     let gripper_poses_topic = output(&setup.gripper_poses_topic, type_names::pose_array())?;
     let markers_topic = output(&setup.markers_topic, type_names::marker_array())?;
-    let pose_sub = node.create_subscription::<PoseStamped>(&pose_topic, Some(qos.clone())).map_err(dds)?;
-    let box_sub = node.create_subscription::<ObjectBox>(&box_topic, Some(qos.clone())).map_err(dds)?;
-    let detections_sub = node.create_subscription::<Detection3DArray>(&detections_topic, Some(qos.clone())).map_err(dds)?;
+    let pose_sub =
+        node.create_subscription::<PoseStamped>(&pose_topic, Some(qos.clone())).map_err(dds)?;
+    let box_sub =
+        node.create_subscription::<ObjectBox>(&box_topic, Some(qos.clone())).map_err(dds)?;
+    let detections_sub = node
+        .create_subscription::<Detection3DArray>(&detections_topic, Some(qos.clone()))
+        .map_err(dds)?;
     let tf_sub = node.create_subscription::<TFMessage>(&tf_topic, Some(tf_qos)).map_err(dds)?;
-    let tf_static_sub = node.create_subscription::<TFMessage>(&tf_static_topic, Some(tf_static_qos)).map_err(dds)?;
-    let service = Name::parse(&setup.service_name).map_err(|e| anyhow!("service {}: {e}", setup.service_name))?;
+    let tf_static_sub = node
+        .create_subscription::<TFMessage>(&tf_static_topic, Some(tf_static_qos))
+        .map_err(dds)?;
+    let service = Name::parse(&setup.service_name)
+        .map_err(|e| anyhow!("service {}: {e}", setup.service_name))?;
     let server = node
-        .create_server::<GenerateGraspsRequest, GenerateGraspsResponse>(ServiceMapping::Enhanced, &service, &type_names::generate_grasps(), service_qos(), service_qos())
+        .create_server::<GenerateGraspsRequest, GenerateGraspsResponse>(
+            ServiceMapping::Enhanced,
+            &service,
+            &type_names::generate_grasps(),
+            service_qos(),
+            service_qos(),
+        )
         .map_err(|e| anyhow!("service {}: {e:?}", setup.service_name))?;
     let outputs = Outputs {
-        hands: node.create_publisher::<HandGraspArray>(&hands_topic, Some(qos.clone())).map_err(dds)?,
-        detection_grasps: node.create_publisher::<DetectionGrasps>(&detection_grasps_topic, Some(qos.clone())).map_err(dds)?,
-        gripper_poses: node.create_publisher::<PoseArray>(&gripper_poses_topic, Some(qos.clone())).map_err(dds)?,
-        markers: node.create_publisher::<MarkerArray>(&markers_topic, Some(qos.clone())).map_err(dds)?,
+        hands: node
+            .create_publisher::<HandGraspArray>(&hands_topic, Some(qos.clone()))
+            .map_err(dds)?,
+        detection_grasps: node
+            .create_publisher::<DetectionGrasps>(&detection_grasps_topic, Some(qos.clone()))
+            .map_err(dds)?,
+        gripper_poses: node
+            .create_publisher::<PoseArray>(&gripper_poses_topic, Some(qos.clone()))
+            .map_err(dds)?,
+        markers: node
+            .create_publisher::<MarkerArray>(&markers_topic, Some(qos.clone()))
+            .map_err(dds)?,
         markers_readers: TopicReaders::new(&setup.markers_topic),
         context: context.clone(),
         hands_topic: setup.hands_topic.clone(),
@@ -241,14 +300,33 @@ async fn serve(setup: &NodeSetup, model: GraspModel, shutdown: impl Future<Outpu
     announce(setup, &model);
     let stats: SharedStats = Arc::default();
     let queue = Arc::new(JobQueue::new(p.queue_size));
-    let (responses, mut response_rx) = tokio::sync::mpsc::unbounded_channel::<(RmwRequestId, GenerateGraspsResponse)>();
+    let (responses, mut response_rx) =
+        tokio::sync::mpsc::unbounded_channel::<(RmwRequestId, GenerateGraspsResponse)>();
     let throttle = MarkerThrottle::new(p.markers_max_rate);
-    let mut intake = Intake::new(setup, settings, Arc::clone(&queue), Arc::clone(&stats), responses.clone(), model.model_id());
+    let mut intake = Intake::new(
+        setup,
+        settings,
+        Arc::clone(&queue),
+        Arc::clone(&stats),
+        responses.clone(),
+        model.model_id(),
+    );
     let worker = {
-        let (queue, stats, decode_threads) = (Arc::clone(&queue), Arc::clone(&stats), p.decode_threads);
+        let (queue, stats, decode_threads) =
+            (Arc::clone(&queue), Arc::clone(&stats), p.decode_threads);
         std::thread::Builder::new()
             .name("grasp_decoder".into())
-            .spawn(move || decode_worker(model, Scratch::with_threads(decode_threads), throttle, queue, outputs, responses, stats))
+            .spawn(move || {
+                decode_worker(
+                    model,
+                    Scratch::with_threads(decode_threads),
+                    throttle,
+                    queue,
+                    outputs,
+                    responses,
+                    stats,
+                )
+            })
             .context("cannot start the decoder thread")?
     };
 
@@ -258,14 +336,30 @@ async fn serve(setup: &NodeSetup, model: GraspModel, shutdown: impl Future<Outpu
     let tf_stream = tf_sub.async_stream();
     let tf_static_stream = tf_static_sub.async_stream();
     let requests = server.receive_request_stream();
-    futures::pin_mut!(pose_stream, box_stream, detections_stream, tf_stream, tf_static_stream, requests, shutdown);
+    futures::pin_mut!(
+        pose_stream,
+        box_stream,
+        detections_stream,
+        tf_stream,
+        tf_static_stream,
+        requests,
+        shutdown
+    );
     let spin = spinner.spin().fuse();
     let parameter_services = parameters.serve().fuse();
     futures::pin_mut!(spin, parameter_services);
     let mut tick = tokio::time::interval(EXPIRY_TICK);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut last_stats = Instant::now();
-    let mut reader_mix = ReaderMix::new([&setup.hands_topic, &setup.detection_grasps_topic, &setup.gripper_poses_topic, &setup.markers_topic].map(String::as_str));
+    let mut reader_mix = ReaderMix::new(
+        [
+            &setup.hands_topic,
+            &setup.detection_grasps_topic,
+            &setup.gripper_poses_topic,
+            &setup.markers_topic,
+        ]
+        .map(String::as_str),
+    );
     let mut last_reader_check = Instant::now();
     let text = |e: ros2_client::ReadError| Undecodable(format!("{e:?}"));
     loop {
@@ -337,7 +431,10 @@ fn discovered_readers(context: &Context) -> Vec<DiscoveredReader> {
         .map(|d| DiscoveredReader {
             dds_topic: d.subscription_topic_data.topic_name().clone(),
             // a reader that announces no reliability is best effort, the DDS default for readers
-            reliable: matches!(d.subscription_topic_data.qos().reliability(), Some(rustdds::policy::Reliability::Reliable { .. })),
+            reliable: matches!(
+                d.subscription_topic_data.qos().reliability(),
+                Some(rustdds::policy::Reliability::Reliable { .. })
+            ),
         })
         .collect()
 }
@@ -345,7 +442,9 @@ fn discovered_readers(context: &Context) -> Vec<DiscoveredReader> {
 /// tf2_ros's listener QoS: `/tf` reliable and volatile, `/tf_static` reliable and transient-local
 /// (late joiners get the static transforms published before they started), both keep last 100.
 fn tf_qos() -> (QosProfile, QosProfile) {
-    let base = QosProfile::publisher_default().reliability(Reliability::Reliable { when_full: WhenFull::DEFAULT }).history(History::KeepLast { depth: TF_DEPTH });
+    let base = QosProfile::publisher_default()
+        .reliability(Reliability::Reliable { when_full: WhenFull::DEFAULT })
+        .history(History::KeepLast { depth: TF_DEPTH });
     (base.clone().durability(Durability::Volatile), base.durability(Durability::TransientLocal))
 }
 
@@ -363,7 +462,12 @@ fn node_options(setup: &NodeSetup) -> NodeOptions {
     NodeOptions::new().enable_rosout(setup.rosout).start_parameter_services(false)
 }
 
-fn node_topic(node: &ros2_client::Node, fqn: &str, type_name: MessageTypeName, qos: &QosProfile) -> Result<rustdds::Topic> {
+fn node_topic(
+    node: &ros2_client::Node,
+    fqn: &str,
+    type_name: MessageTypeName,
+    qos: &QosProfile,
+) -> Result<rustdds::Topic> {
     let name = Name::parse(fqn).map_err(|e| anyhow!("topic {fqn}: {e}"))?;
     node.create_topic(&name, type_name, qos).map_err(|e| anyhow!("topic {fqn}: {e:?}"))
 }
@@ -375,11 +479,22 @@ fn node_topic(node: &ros2_client::Node, fqn: &str, type_name: MessageTypeName, q
 /// of 8192 samples. With the limit on the topic, the writer the node creates on it inherits it
 /// (writer QoS = publisher's, modified by the topic's, modified by the profile, which sets no
 /// resource limits), and it stays one of the node's publishers in the ROS graph.
-fn output_topic(context: &Context, node_name: &NodeName, fqn: &str, type_name: MessageTypeName, qos: &QosProfile, max_samples: usize) -> Result<rustdds::Topic> {
+fn output_topic(
+    context: &Context,
+    node_name: &NodeName,
+    fqn: &str,
+    type_name: MessageTypeName,
+    qos: &QosProfile,
+    max_samples: usize,
+) -> Result<rustdds::Topic> {
     let name = Name::parse(fqn).map_err(|e| anyhow!("topic {fqn}: {e}"))?;
     let max = max_samples.min(i32::MAX as usize) as i32;
     let limits = rustdds::QosPolicyBuilder::new()
-        .resource_limits(rustdds::policy::ResourceLimits { max_samples: max, max_instances: 1, max_samples_per_instance: max })
+        .resource_limits(rustdds::policy::ResourceLimits {
+            max_samples: max,
+            max_instances: 1,
+            max_samples_per_instance: max,
+        })
         .build();
     let policies = rustdds::QosPolicies::from(qos).modify_by(&limits);
     let dds_name = name.to_dds_name("rt", node_name, "");
@@ -391,7 +506,11 @@ fn output_topic(context: &Context, node_name: &NodeName, fqn: &str, type_name: M
 
 fn announce(setup: &NodeSetup, model: &GraspModel) {
     let p = &setup.params;
-    let pairing = if p.sync_slop > 0.0 { format!("stamps within {} s", p.sync_slop) } else { "exact stamps".into() };
+    let pairing = if p.sync_slop > 0.0 {
+        format!("stamps within {} s", p.sync_slop)
+    } else {
+        "exact stamps".into()
+    };
     info!(
         "{} on domain {}: model {} ({}, latent {}, latents from {}, {} kernel on {} threads) from {}; {} samples per input, seed {}, {} convention",
         setup.node_fqn(),
@@ -427,8 +546,15 @@ fn announce(setup: &NodeSetup, model: &GraspModel) {
         Some(_) => "in draw order (rank false)",
         None => "in draw order, unscored (the model has no quality calibration)",
     };
-    let frame = if p.target_frame.is_empty() { "the input's frame".to_string() } else { format!("{} (transform timeout {} s)", p.target_frame, p.transform_timeout) };
-    info!("grasps {ranking}, min_score {}, refine_steps {}; answers in {frame}", p.min_score, p.refine_steps);
+    let frame = if p.target_frame.is_empty() {
+        "the input's frame".to_string()
+    } else {
+        format!("{} (transform timeout {} s)", p.target_frame, p.transform_timeout)
+    };
+    info!(
+        "grasps {ranking}, min_score {}, refine_steps {}; answers in {frame}",
+        p.min_score, p.refine_steps
+    );
 }
 
 fn log_stats(stats: &SharedStats) {
@@ -450,7 +576,15 @@ struct Outputs {
     tcp_offset: f64,
 }
 
-fn decode_worker(model: GraspModel, mut shared: Scratch, mut throttle: MarkerThrottle, queue: Arc<JobQueue>, mut out: Outputs, responses: Responses, stats: SharedStats) {
+fn decode_worker(
+    model: GraspModel,
+    mut shared: Scratch,
+    mut throttle: MarkerThrottle,
+    queue: Arc<JobQueue>,
+    mut out: Outputs,
+    responses: Responses,
+    stats: SharedStats,
+) {
     let mut warnings = WarnLimiter::new(WARN_INTERVAL);
     let mut solo = Scratch::default();
     while let Some(job) = queue.pop() {
@@ -464,19 +598,30 @@ fn decode_worker(model: GraspModel, mut shared: Scratch, mut throttle: MarkerThr
                 // the settings were checked at start-up or with the request: this is a bug
                 error!("no answer for the input at stamp {}: {e}", request.header.stamp);
                 if let Reply::Service { id, .. } = reply {
-                    let _ = responses.send((id, failure(&request.header, model.model_id(), e.to_string())));
+                    let _ = responses
+                        .send((id, failure(&request.header, model.model_id(), e.to_string())));
                 }
                 continue;
             }
         };
-        let header = super::msgs::Header { stamp: request.header.stamp, frame_id: placement.frame_id.clone() };
+        let header = super::msgs::Header {
+            stamp: request.header.stamp,
+            frame_id: placement.frame_id.clone(),
+        };
         let started = Instant::now();
         // the grasps go out first (they are what clients wait for); poses and markers after
         let sent = match reply {
             Reply::Pair => out.hands.publish(pair_answer(&answered)).map_err(|e| format!("{e:?}")),
-            Reply::Detections { skipped } => out.detection_grasps.publish(detection_answer(&model, &answered, &header, skipped)).map_err(|e| format!("{e:?}")),
+            Reply::Detections { skipped } => out
+                .detection_grasps
+                .publish(detection_answer(&model, &answered, &header, skipped))
+                .map_err(|e| format!("{e:?}")),
             Reply::Service { id, skipped } => {
-                let resp = GenerateGraspsResponse { success: true, message: String::new(), grasps: detection_answer(&model, &answered, &header, skipped) };
+                let resp = GenerateGraspsResponse {
+                    success: true,
+                    message: String::new(),
+                    grasps: detection_answer(&model, &answered, &header, skipped),
+                };
                 let _ = responses.send((id, resp));
                 Ok(())
             }
@@ -484,14 +629,26 @@ fn decode_worker(model: GraspModel, mut shared: Scratch, mut throttle: MarkerThr
         let publish = started.elapsed();
         let topics = !matches!(reply, Reply::Service { .. });
         let poses_sent = match topics {
-            true => out.gripper_poses.publish(all_gripper_poses(&answered, &header)).map_err(|e| format!("{e:?}")),
+            true => out
+                .gripper_poses
+                .publish(all_gripper_poses(&answered, &header))
+                .map_err(|e| format!("{e:?}")),
             false => Ok(()),
         };
         // the throttle counts an admitted answer whether or not anyone reads its markers, so that a
         // visualiser that subscribes later is shown the answers a replay would draw
-        let draw = topics && throttle.admit(request.header.stamp) && out.markers_readers.any(Instant::now(), || discovered_readers(&out.context));
+        let draw = topics
+            && throttle.admit(request.header.stamp)
+            && out.markers_readers.any(Instant::now(), || discovered_readers(&out.context));
         let markers_sent = match draw {
-            true => out.markers.publish(markers(&answered, out.tcp_offset, matches!(reply, Reply::Detections { .. }))).map_err(|e| format!("{e:?}")),
+            true => out
+                .markers
+                .publish(markers(
+                    &answered,
+                    out.tcp_offset,
+                    matches!(reply, Reply::Detections { .. }),
+                ))
+                .map_err(|e| format!("{e:?}")),
             false => Ok(()),
         };
         let drawing = started.elapsed() - publish;

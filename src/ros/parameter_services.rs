@@ -6,11 +6,14 @@
 use futures::StreamExt;
 use ros2_client::parameters::raw;
 use ros2_client::rcl_interfaces::{
-    DescribeParametersRequest, DescribeParametersResponse, GetParameterTypesRequest, GetParameterTypesResponse, GetParametersRequest,
-    GetParametersResponse, ListParametersRequest, ListParametersResponse, ListParametersResult, SetParametersAtomicallyResponse,
+    DescribeParametersRequest, DescribeParametersResponse, GetParameterTypesRequest,
+    GetParameterTypesResponse, GetParametersRequest, GetParametersResponse, ListParametersRequest,
+    ListParametersResponse, ListParametersResult, SetParametersAtomicallyResponse,
     SetParametersRequest, SetParametersResponse,
 };
-use ros2_client::{Message, Name, Node, ParameterValue, QosProfile, Server, ServiceMapping, ServiceTypeName};
+use ros2_client::{
+    Message, Name, Node, ParameterValue, QosProfile, Server, ServiceMapping, ServiceTypeName,
+};
 use tracing::warn;
 
 use super::params::{spec, Rule};
@@ -41,22 +44,39 @@ fn server<Req: Message + Clone + 'static, Resp: Message + 'static>(
     service: &str,
     type_name: &str,
 ) -> Result<Server<Req, Resp>, ParameterServicesError> {
-    let error = |problem: String| ParameterServicesError { service: format!("{fqn}/{service}"), problem };
+    let error =
+        |problem: String| ParameterServicesError { service: format!("{fqn}/{service}"), problem };
     // rclcpp's services profile: reliable, volatile, keep last
-    let qos = QosProfile::publisher_default().history(ros2_client::qos::History::KeepLast { depth: 10 });
+    let qos =
+        QosProfile::publisher_default().history(ros2_client::qos::History::KeepLast { depth: 10 });
     let name = Name::new(fqn, service).map_err(|e| error(e.to_string()))?;
-    node.create_server(ServiceMapping::Enhanced, &name, &ServiceTypeName::new("rcl_interfaces", type_name), qos.clone(), qos)
-        .map_err(|e| error(format!("{e:?}")))
+    node.create_server(
+        ServiceMapping::Enhanced,
+        &name,
+        &ServiceTypeName::new("rcl_interfaces", type_name),
+        qos.clone(),
+        qos,
+    )
+    .map_err(|e| error(format!("{e:?}")))
 }
 
 impl ParameterServices {
-    pub fn new(node: &mut Node, fqn: &str, values: Vec<(&'static str, ParameterValue)>) -> Result<Self, ParameterServicesError> {
+    pub fn new(
+        node: &mut Node,
+        fqn: &str,
+        values: Vec<(&'static str, ParameterValue)>,
+    ) -> Result<Self, ParameterServicesError> {
         Ok(Self {
             list: server(node, fqn, "list_parameters", "ListParameters")?,
             get: server(node, fqn, "get_parameters", "GetParameters")?,
             get_types: server(node, fqn, "get_parameter_types", "GetParameterTypes")?,
             set: server(node, fqn, "set_parameters", "SetParameters")?,
-            set_atomically: server(node, fqn, "set_parameters_atomically", "SetParametersAtomically")?,
+            set_atomically: server(
+                node,
+                fqn,
+                "set_parameters_atomically",
+                "SetParametersAtomically",
+            )?,
             describe: server(node, fqn, "describe_parameters", "DescribeParameters")?,
             values,
         })
@@ -103,12 +123,18 @@ impl ParameterServices {
     }
 
     fn value(&self, name: &str) -> ParameterValue {
-        self.values.iter().find(|(n, _)| *n == name).map_or(ParameterValue::NotSet, |(_, v)| v.clone())
+        self.values
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map_or(ParameterValue::NotSet, |(_, v)| v.clone())
     }
 
     /// rclcpp's rule for names without dots: every name, or those equal to a prefix or under it.
     fn list_names(&self, prefixes: &[String]) -> Vec<String> {
-        let wanted = |n: &str| prefixes.is_empty() || prefixes.iter().any(|p| n == p || n.starts_with(&format!("{p}.")));
+        let wanted = |n: &str| {
+            prefixes.is_empty()
+                || prefixes.iter().any(|p| n == p || n.starts_with(&format!("{p}.")))
+        };
         self.values.iter().map(|(n, _)| *n).filter(|n| wanted(n)).map(str::to_string).collect()
     }
 
@@ -116,7 +142,13 @@ impl ParameterServices {
         let asked = ParameterValue::from(p.value);
         let (successful, reason) = match self.values.iter().find(|(n, _)| *n == p.name) {
             Some((_, now)) if *now == asked => (true, String::new()),
-            Some(_) => (false, format!("{} is read at start-up; restart the node with -p {}:=... to change it", p.name, p.name)),
+            Some(_) => (
+                false,
+                format!(
+                    "{} is read at start-up; restart the node with -p {}:=... to change it",
+                    p.name, p.name
+                ),
+            ),
             None => (false, format!("{} is not a parameter of this node", p.name)),
         };
         raw::SetParametersResult { successful, reason }
@@ -137,7 +169,9 @@ impl ParameterServices {
             };
         };
         let integer_range = match spec.rule {
-            Rule::Integer { min, max } => vec![raw::IntegerRange { from_value: min, to_value: max, step: 0 }],
+            Rule::Integer { min, max } => {
+                vec![raw::IntegerRange { from_value: min, to_value: max, step: 0 }]
+            }
             _ => vec![],
         };
         raw::ParameterDescriptor {

@@ -32,7 +32,10 @@ pub fn dds_topic_name(ros_topic: &str) -> String {
 impl ReaderMix {
     /// `output_topics`: fully qualified ROS names of the node's outputs.
     pub fn new<'a>(output_topics: impl IntoIterator<Item = &'a str>) -> ReaderMix {
-        ReaderMix { outputs: output_topics.into_iter().map(dds_topic_name).collect(), mixed: BTreeSet::new() }
+        ReaderMix {
+            outputs: output_topics.into_iter().map(dds_topic_name).collect(),
+            mixed: BTreeSet::new(),
+        }
     }
 
     /// The outputs (ROS names) that have just come to have reliable and best-effort readers at once;
@@ -41,12 +44,17 @@ impl ReaderMix {
         let mut now_mixed = BTreeSet::new();
         for topic in &self.outputs {
             let kinds = readers.iter().filter(|r| &r.dds_topic == topic);
-            let (reliable, best_effort) = kinds.fold((false, false), |(r, b), reader| (r || reader.reliable, b || !reader.reliable));
+            let (reliable, best_effort) = kinds.fold((false, false), |(r, b), reader| {
+                (r || reader.reliable, b || !reader.reliable)
+            });
             if reliable && best_effort {
                 now_mixed.insert(topic.clone());
             }
         }
-        let fresh = now_mixed.difference(&self.mixed).map(|t| format!("/{}", t.trim_start_matches("rt/"))).collect();
+        let fresh = now_mixed
+            .difference(&self.mixed)
+            .map(|t| format!("/{}", t.trim_start_matches("rt/")))
+            .collect();
         self.mixed = now_mixed;
         fresh
     }
@@ -94,11 +102,19 @@ mod tests {
     fn a_topic_is_reported_once_when_both_kinds_read_it_and_again_after_a_pause() {
         let mut mix = ReaderMix::new(["/grasp/hands", "/robot/grasp/markers"]);
         assert_eq!(mix.newly_mixed(&[reader("rt/grasp/hands", true)]), Vec::<String>::new());
-        let both = [reader("rt/grasp/hands", true), reader("rt/grasp/hands", false), reader("rt/other", false)];
+        let both = [
+            reader("rt/grasp/hands", true),
+            reader("rt/grasp/hands", false),
+            reader("rt/other", false),
+        ];
         assert_eq!(mix.newly_mixed(&both), vec!["/grasp/hands".to_string()]);
         assert_eq!(mix.newly_mixed(&both), Vec::<String>::new(), "once while it lasts");
         assert_eq!(mix.newly_mixed(&[reader("rt/grasp/hands", false)]), Vec::<String>::new());
-        assert_eq!(mix.newly_mixed(&both), vec!["/grasp/hands".to_string()], "again after it stopped");
+        assert_eq!(
+            mix.newly_mixed(&both),
+            vec!["/grasp/hands".to_string()],
+            "again after it stopped"
+        );
     }
 
     #[test]
@@ -113,20 +129,39 @@ mod tests {
                 readers
             }
         };
-        assert!(!markers.any(t0, discover(vec![reader("rt/grasp/markers", true), reader("rt/robot/grasp/hands", true)])));
+        assert!(!markers.any(
+            t0,
+            discover(vec![reader("rt/grasp/markers", true), reader("rt/robot/grasp/hands", true)])
+        ));
         assert!(!markers.any(t0, discover(vec![])), "asked again while none is seen");
-        assert!(markers.any(t0, discover(vec![reader("rt/robot/grasp/markers", false)])), "a new reader counts at once");
+        assert!(
+            markers.any(t0, discover(vec![reader("rt/robot/grasp/markers", false)])),
+            "a new reader counts at once"
+        );
         assert_eq!(asked.get(), 3);
-        assert!(markers.any(t0 + READERS_TRUSTED_FOR / 2, discover(vec![])), "a seen reader is trusted for a while");
+        assert!(
+            markers.any(t0 + READERS_TRUSTED_FOR / 2, discover(vec![])),
+            "a seen reader is trusted for a while"
+        );
         assert_eq!(asked.get(), 3, "without asking discovery");
-        assert!(!markers.any(t0 + READERS_TRUSTED_FOR, discover(vec![])), "then discovery is asked again");
+        assert!(
+            !markers.any(t0 + READERS_TRUSTED_FOR, discover(vec![])),
+            "then discovery is asked again"
+        );
     }
 
     #[test]
     fn readers_of_other_topics_do_not_count() {
         let mut mix = ReaderMix::new(["/robot/grasp/markers"]);
-        let readers = [reader("rt/grasp/markers", true), reader("rt/robot/grasp/markers", false), reader("rt/robot/grasp/hands", true)];
+        let readers = [
+            reader("rt/grasp/markers", true),
+            reader("rt/robot/grasp/markers", false),
+            reader("rt/robot/grasp/hands", true),
+        ];
         assert!(mix.newly_mixed(&readers).is_empty());
-        assert_eq!(mix.newly_mixed(&[readers[1].clone(), reader("rt/robot/grasp/markers", true)]), vec!["/robot/grasp/markers".to_string()]);
+        assert_eq!(
+            mix.newly_mixed(&[readers[1].clone(), reader("rt/robot/grasp/markers", true)]),
+            vec!["/robot/grasp/markers".to_string()]
+        );
     }
 }

@@ -226,12 +226,28 @@ mod tests {
 
     #[test]
     fn the_line_names_every_count() {
-        let mut c = Counters { received_pose: 5, received_box: 4, paired: 3, published: 2, ..Default::default() };
+        let mut c = Counters {
+            received_pose: 5,
+            received_box: 4,
+            paired: 3,
+            published: 2,
+            ..Default::default()
+        };
         c.count_invalid(Source::Pose, Reason::ZeroQuaternion);
         c.count_invalid(Source::Box, Reason::NonFinite);
         c.count_dropped(DropReason::UnpairedTimeout);
         let line = stats_line(&c, &PeriodTimings::default());
-        for part in ["pose=5", "box=4", "paired=3", "invalid=2", "pose:zero_quaternion=1", "box:non_finite=1", "dropped=1 (unpaired_timeout=1)", "time_jumps=0", "published=2"] {
+        for part in [
+            "pose=5",
+            "box=4",
+            "paired=3",
+            "invalid=2",
+            "pose:zero_quaternion=1",
+            "box:non_finite=1",
+            "dropped=1 (unpaired_timeout=1)",
+            "time_jumps=0",
+            "published=2",
+        ] {
             assert!(line.contains(part), "{part} missing from {line}");
         }
         assert_eq!(c.invalid_for(Reason::NonFinite), 1);

@@ -41,7 +41,12 @@ pub enum DropReason {
 }
 
 impl DropReason {
-    pub const ALL: [DropReason; 4] = [DropReason::QueueFull, DropReason::UnpairedTimeout, DropReason::DecodeBacklog, DropReason::TimeJump];
+    pub const ALL: [DropReason; 4] = [
+        DropReason::QueueFull,
+        DropReason::UnpairedTimeout,
+        DropReason::DecodeBacklog,
+        DropReason::TimeJump,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -84,7 +89,11 @@ pub struct Timeline<K> {
 
 impl<K: Copy + PartialEq> Timeline<K> {
     pub fn new(threshold: Duration) -> Timeline<K> {
-        Timeline { newest: None, per_topic: Vec::new(), threshold_ns: threshold.as_nanos().min(i64::MAX as u128) as i64 }
+        Timeline {
+            newest: None,
+            per_topic: Vec::new(),
+            threshold_ns: threshold.as_nanos().min(i64::MAX as u128) as i64,
+        }
     }
 
     /// Notes an input stamp of `topic`. A jump back is returned, and the timeline then starts again
@@ -93,11 +102,17 @@ impl<K: Copy + PartialEq> Timeline<K> {
         let behind = |newest: Time| newest.as_nanos() - stamp.as_nanos() > self.threshold_ns;
         let own = self.per_topic.iter().position(|(k, _)| *k == topic);
         let jump = match (self.newest, own.map(|i| self.per_topic[i].1)) {
-            (Some(all), Some(mine)) if behind(all) && behind(mine) => Some(TimeJump { from: all, to: stamp }),
+            (Some(all), Some(mine)) if behind(all) && behind(mine) => {
+                Some(TimeJump { from: all, to: stamp })
+            }
             _ => None,
         };
         match own {
-            Some(i) if jump.is_some() || stamp > self.per_topic[i].1 || behind(self.per_topic[i].1) => self.per_topic[i].1 = stamp,
+            Some(i)
+                if jump.is_some() || stamp > self.per_topic[i].1 || behind(self.per_topic[i].1) =>
+            {
+                self.per_topic[i].1 = stamp
+            }
             Some(_) => {}
             None => self.per_topic.push((topic, stamp)),
         }
@@ -143,10 +158,21 @@ impl<T> Side<T> {
 
     /// Queues a message in stamp order (after any of the same stamp), dropping the oldest stamp
     /// when full.
-    fn enqueue(&mut self, stamp: i64, msg: T, now: Instant, capacity: usize, dropped: &mut Vec<Dropped>) {
+    fn enqueue(
+        &mut self,
+        stamp: i64,
+        msg: T,
+        now: Instant,
+        capacity: usize,
+        dropped: &mut Vec<Dropped>,
+    ) {
         while self.queue.len() >= capacity {
             let old = self.queue.pop_front().expect("a full queue has a front");
-            dropped.push(Dropped { topic: self.topic, stamp: Time::from_nanos(old.stamp), reason: DropReason::QueueFull });
+            dropped.push(Dropped {
+                topic: self.topic,
+                stamp: Time::from_nanos(old.stamp),
+                reason: DropReason::QueueFull,
+            });
         }
         let at = self.queue.partition_point(|w| w.stamp <= stamp);
         self.queue.insert(at, Waiting { stamp, arrived: now, msg });
@@ -157,7 +183,11 @@ impl<T> Side<T> {
         self.queue.retain(|w| {
             let keep = now.duration_since(w.arrived) <= timeout;
             if !keep {
-                dropped.push(Dropped { topic, stamp: Time::from_nanos(w.stamp), reason: DropReason::UnpairedTimeout });
+                dropped.push(Dropped {
+                    topic,
+                    stamp: Time::from_nanos(w.stamp),
+                    reason: DropReason::UnpairedTimeout,
+                });
             }
             keep
         });
@@ -167,7 +197,11 @@ impl<T> Side<T> {
     fn drop_after(&mut self, last: i64, reason: DropReason, dropped: &mut Vec<Dropped>) {
         let topic = self.topic;
         let keep = self.queue.partition_point(|w| w.stamp <= last);
-        dropped.extend(self.queue.drain(keep..).map(|w| Dropped { topic, stamp: Time::from_nanos(w.stamp), reason }));
+        dropped.extend(self.queue.drain(keep..).map(|w| Dropped {
+            topic,
+            stamp: Time::from_nanos(w.stamp),
+            reason,
+        }));
     }
 }
 
@@ -193,7 +227,13 @@ impl<P, B> Pairer<P, B> {
     }
 
     /// A pose arrived; returns the pair it completes, if any.
-    pub fn push_pose(&mut self, stamp: Time, msg: P, now: Instant, dropped: &mut Vec<Dropped>) -> Option<(P, B)> {
+    pub fn push_pose(
+        &mut self,
+        stamp: Time,
+        msg: P,
+        now: Instant,
+        dropped: &mut Vec<Dropped>,
+    ) -> Option<(P, B)> {
         self.expire(now, dropped);
         match self.boxes.take_partner(stamp.as_nanos(), self.slop_ns) {
             Some(b) => Some((msg, b)),
@@ -205,7 +245,13 @@ impl<P, B> Pairer<P, B> {
     }
 
     /// A box arrived; returns the pair it completes, if any.
-    pub fn push_box(&mut self, stamp: Time, msg: B, now: Instant, dropped: &mut Vec<Dropped>) -> Option<(P, B)> {
+    pub fn push_box(
+        &mut self,
+        stamp: Time,
+        msg: B,
+        now: Instant,
+        dropped: &mut Vec<Dropped>,
+    ) -> Option<(P, B)> {
         self.expire(now, dropped);
         match self.poses.take_partner(stamp.as_nanos(), self.slop_ns) {
             Some(p) => Some((p, msg)),
@@ -292,7 +338,8 @@ mod tests {
 
     #[test]
     fn approximate_mode_takes_the_nearest_within_slop() {
-        let (mut s, now, mut ev) = (Pairer::<i64, i64>::new(0.005, Duration::from_secs(1), 8), Instant::now(), Vec::new());
+        let (mut s, now, mut ev) =
+            (Pairer::<i64, i64>::new(0.005, Duration::from_secs(1), 8), Instant::now(), Vec::new());
         s.push_box(t(100), 100, now, &mut ev);
         s.push_box(t(120), 120, now, &mut ev);
         s.push_box(t(104), 104, now, &mut ev); // out of order: queued in stamp order
@@ -307,10 +354,17 @@ mod tests {
         assert_eq!(line.observe(Topic::Pose, t(60_000)), None);
         assert_eq!(line.observe(Topic::Pose, t(59_500)), None, "half a second back is reordering");
         assert_eq!(line.observe(Topic::Pose, t(60_000)), None, "the same stamp again is no jump");
-        assert_eq!(line.observe(Topic::Pose, t(1_000)), Some(TimeJump { from: t(60_000), to: t(1_000) }));
+        assert_eq!(
+            line.observe(Topic::Pose, t(1_000)),
+            Some(TimeJump { from: t(60_000), to: t(1_000) })
+        );
         // the new timeline goes on from the stamp that jumped
         assert_eq!(line.observe(Topic::Pose, t(1_033)), None);
-        assert_eq!(line.observe(Topic::Pose, t(500)), None, "0.53 s before the newest of the new timeline");
+        assert_eq!(
+            line.observe(Topic::Pose, t(500)),
+            None,
+            "0.53 s before the newest of the new timeline"
+        );
         assert_eq!(line.observe(Topic::Pose, t(60_000)), None, "forward is never a jump");
     }
 
@@ -332,8 +386,15 @@ mod tests {
             line.observe(Topic::Pose, t(ms));
             line.observe(Topic::Box, t(ms));
         }
-        assert_eq!(line.observe(Topic::Box, t(1_000)), Some(TimeJump { from: t(9_000), to: t(1_000) }));
-        assert_eq!(line.observe(Topic::Pose, t(1_000)), None, "the pose of the new pass follows the box's jump");
+        assert_eq!(
+            line.observe(Topic::Box, t(1_000)),
+            Some(TimeJump { from: t(9_000), to: t(1_000) })
+        );
+        assert_eq!(
+            line.observe(Topic::Pose, t(1_000)),
+            None,
+            "the pose of the new pass follows the box's jump"
+        );
         assert_eq!(line.observe(Topic::Pose, t(5_000)), None);
         assert_eq!(line.observe(Topic::Box, t(5_000)), None);
     }
@@ -360,19 +421,24 @@ mod tests {
     fn a_box_of_the_new_timeline_that_overtook_its_pose_survives_the_jump() {
         let (mut s, now, mut ev) = (exact(), Instant::now(), Vec::new());
         let mut line = Timeline::new(Duration::from_secs(1));
-        for (topic, stamp) in [(Topic::Pose, t(1_000)), (Topic::Box, t(1_000)), (Topic::Pose, t(101_000))] {
+        for (topic, stamp) in
+            [(Topic::Pose, t(1_000)), (Topic::Box, t(1_000)), (Topic::Pose, t(101_000))]
+        {
             assert_eq!(line.observe(topic, stamp), None);
         }
         s.push_pose(t(1_000), 1, now, &mut ev);
         s.push_box(t(1_000), 1, now, &mut ev);
         s.push_pose(t(101_000), 2, now, &mut ev); // waits for a box that never comes
-        // the replay restarts at 1 s: its box arrives first, behind only the pose topic's newest
+                                                  // the replay restarts at 1 s: its box arrives first, behind only the pose topic's newest
         assert_eq!(line.observe(Topic::Box, t(1_000)), None);
         assert_eq!(s.push_box(t(1_000), 3, now, &mut ev), None);
         let jump = line.observe(Topic::Pose, t(1_000)).expect("the pose shows the jump");
         assert_eq!(line.new_timeline_ends(jump), t(2_000));
         s.drop_old_timeline(line.new_timeline_ends(jump), &mut ev);
-        assert_eq!(ev, vec![Dropped { topic: Topic::Pose, stamp: t(101_000), reason: DropReason::TimeJump }]);
+        assert_eq!(
+            ev,
+            vec![Dropped { topic: Topic::Pose, stamp: t(101_000), reason: DropReason::TimeJump }]
+        );
         assert_eq!(s.push_pose(t(1_000), 3, now, &mut ev), Some((3, 3)));
     }
 
@@ -396,7 +462,10 @@ mod tests {
         s.push_pose(t(1), 1, now, &mut ev);
         s.push_box(t(2), 2, now + Duration::from_millis(600), &mut ev);
         s.expire(now + Duration::from_millis(1100), &mut ev);
-        assert_eq!(ev, vec![Dropped { topic: Topic::Pose, stamp: t(1), reason: DropReason::UnpairedTimeout }]);
+        assert_eq!(
+            ev,
+            vec![Dropped { topic: Topic::Pose, stamp: t(1), reason: DropReason::UnpairedTimeout }]
+        );
         assert_eq!(s.waiting(), (0, 1));
         // a late partner finds nothing to pair with and waits in its turn
         assert_eq!(s.push_box(t(3), 3, now + Duration::from_millis(1200), &mut ev), None);

@@ -12,7 +12,9 @@
 
 use nalgebra::{Quaternion as NQuaternion, UnitQuaternion, Vector3 as NVector3};
 use transforms::errors::{RegistryError, TimeError};
-use transforms::geometry::{Quaternion as TfQuaternion, Transform as TfTransform, Vector3 as TfVector3};
+use transforms::geometry::{
+    Quaternion as TfQuaternion, Transform as TfTransform, Vector3 as TfVector3,
+};
 use transforms::time::{Stamp, TimePoint};
 use transforms::Registry;
 
@@ -28,7 +30,9 @@ const NANOS_PER_SEC: i64 = 1_000_000_000;
 impl TimePoint for Time {
     fn duration_since(self, earlier: Self) -> Result<std::time::Duration, TimeError> {
         let ns = self.as_nanos() - earlier.as_nanos();
-        u64::try_from(ns).map(std::time::Duration::from_nanos).map_err(|_| TimeError::DurationUnderflow)
+        u64::try_from(ns)
+            .map(std::time::Duration::from_nanos)
+            .map_err(|_| TimeError::DurationUnderflow)
     }
 
     fn checked_sub(self, rhs: std::time::Duration) -> Result<Self, TimeError> {
@@ -78,10 +82,19 @@ pub enum TfInsertError {
 pub enum LookupError {
     #[error("no transform from {source_frame} to {target_frame}: frame {frame} has not been received on /tf or /tf_static")]
     UnknownFrame { target_frame: String, source_frame: String, frame: String },
-    #[error("no transform from {source_frame} to {target_frame}: no chain of transforms connects them")]
+    #[error(
+        "no transform from {source_frame} to {target_frame}: no chain of transforms connects them"
+    )]
     NoPath { target_frame: String, source_frame: String },
     #[error("no transform from {source_frame} to {target_frame} at {requested}: the transform to {frame} is known from {oldest} to {newest} only")]
-    OutOfRange { target_frame: String, source_frame: String, frame: String, requested: Time, oldest: Time, newest: Time },
+    OutOfRange {
+        target_frame: String,
+        source_frame: String,
+        frame: String,
+        requested: Time,
+        oldest: Time,
+        newest: Time,
+    },
     #[error("no transform from {source_frame} to {target_frame} at {requested}: the transform to {frame} holds no stamps any more")]
     NoData { target_frame: String, source_frame: String, frame: String, requested: Time },
     #[error("no transform from {source_frame} to {target_frame} at {requested}: {detail}")]
@@ -94,7 +107,9 @@ impl LookupError {
     /// never comes back.
     pub fn may_succeed_later(&self) -> bool {
         match self {
-            LookupError::UnknownFrame { .. } | LookupError::NoPath { .. } | LookupError::NoData { .. } => true,
+            LookupError::UnknownFrame { .. }
+            | LookupError::NoPath { .. }
+            | LookupError::NoData { .. } => true,
             LookupError::OutOfRange { requested, newest, .. } => requested > newest,
             LookupError::Arithmetic { .. } => false,
         }
@@ -160,8 +175,9 @@ impl TfBuffer {
             let (parent, child) = names();
             TfInsertError::Rejected { parent, child, stamp, source }
         };
-        let transform = TfTransform::new(parent, child, TfVector3::new(v.x, v.y, v.z), rotation, when)
-            .map_err(|e| rejected(e.into()))?;
+        let transform =
+            TfTransform::new(parent, child, TfVector3::new(v.x, v.y, v.z), rotation, when)
+                .map_err(|e| rejected(e.into()))?;
         self.registry.add_transform(transform).map_err(rejected)?;
         if topic == TfTopic::Static {
             self.statics.retain(|s| frame_name(&s.child_frame_id) != child);
@@ -173,7 +189,12 @@ impl TfBuffer {
     /// The transform taking coordinates in `source` to coordinates in `target` at `stamp`
     /// (tf2's `lookupTransform(target, source, stamp)`); stamp zero asks for the latest stamp every
     /// edge between the two frames knows, as in tf2.
-    pub fn lookup(&self, target: &str, source: &str, stamp: Time) -> Result<RigidTransform, LookupError> {
+    pub fn lookup(
+        &self,
+        target: &str,
+        source: &str,
+        stamp: Time,
+    ) -> Result<RigidTransform, LookupError> {
         let (target, source) = (frame_name(target), frame_name(source));
         let stamp = if stamp == Time::default() {
             match self.registry.latest_common_time(target, source) {
@@ -184,9 +205,13 @@ impl TfBuffer {
         } else {
             Time::from_nanos(stamp.as_nanos())
         };
-        let t = self.registry.get_transform(target, source, stamp).map_err(|e| lookup_error(target, source, stamp, e))?;
+        let t = self
+            .registry
+            .get_transform(target, source, stamp)
+            .map_err(|e| lookup_error(target, source, stamp, e))?;
         let (v, q) = (t.translation(), t.rotation());
-        let rotation = UnitQuaternion::from_quaternion(NQuaternion::new(q.w, q.x, q.y, q.z)).to_rotation_matrix();
+        let rotation = UnitQuaternion::from_quaternion(NQuaternion::new(q.w, q.x, q.y, q.z))
+            .to_rotation_matrix();
         Ok(RigidTransform { rotation, translation: NVector3::new(v.x, v.y, v.z) })
     }
 }
@@ -196,16 +221,36 @@ fn frame_name(id: &str) -> &str {
     id.strip_prefix('/').unwrap_or(id)
 }
 
-fn lookup_error(target: &str, source: &str, requested: Time, e: RegistryError<Time>) -> LookupError {
+fn lookup_error(
+    target: &str,
+    source: &str,
+    requested: Time,
+    e: RegistryError<Time>,
+) -> LookupError {
     let (target_frame, source_frame) = (target.to_string(), source.to_string());
     match e {
-        RegistryError::UnknownFrame(frame) => LookupError::UnknownFrame { target_frame, source_frame, frame },
+        RegistryError::UnknownFrame(frame) => {
+            LookupError::UnknownFrame { target_frame, source_frame, frame }
+        }
         RegistryError::Disconnected { .. } => LookupError::NoPath { target_frame, source_frame },
-        RegistryError::NotFoundAt { frame, covered, .. } | RegistryError::NoCommonTime { frame, covered, .. } => match covered {
-            Some((oldest, newest)) => LookupError::OutOfRange { target_frame, source_frame, frame, requested, oldest, newest },
+        RegistryError::NotFoundAt { frame, covered, .. }
+        | RegistryError::NoCommonTime { frame, covered, .. } => match covered {
+            Some((oldest, newest)) => LookupError::OutOfRange {
+                target_frame,
+                source_frame,
+                frame,
+                requested,
+                oldest,
+                newest,
+            },
             None => LookupError::NoData { target_frame, source_frame, frame, requested },
         },
-        other => LookupError::Arithmetic { target_frame, source_frame, requested, detail: other.to_string() },
+        other => LookupError::Arithmetic {
+            target_frame,
+            source_frame,
+            requested,
+            detail: other.to_string(),
+        },
     }
 }
 
@@ -217,7 +262,10 @@ mod tests {
     use std::time::Duration;
 
     fn iso(t: [f64; 3], axis_angle: [f64; 3]) -> Isometry3<f64> {
-        Isometry3::from_parts(Translation3::from(NVector3::from(t)), UnitQuaternion::from_scaled_axis(NVector3::from(axis_angle)))
+        Isometry3::from_parts(
+            Translation3::from(NVector3::from(t)),
+            UnitQuaternion::from_scaled_axis(NVector3::from(axis_angle)),
+        )
     }
 
     fn stamped(parent: &str, child: &str, stamp: Time, pose: &Isometry3<f64>) -> TransformStamped {
@@ -242,10 +290,16 @@ mod tests {
 
     /// Largest difference of the images of a few points: compares the transforms, not their parts.
     fn max_error(got: &RigidTransform, want: &Isometry3<f64>) -> f64 {
-        let points = [NVector3::zeros(), NVector3::x(), NVector3::y(), NVector3::new(0.3, -0.2, 0.5)];
+        let points =
+            [NVector3::zeros(), NVector3::x(), NVector3::y(), NVector3::new(0.3, -0.2, 0.5)];
         points
             .iter()
-            .map(|p| (got.rotation * p + got.translation - want.transform_vector(p) - want.translation.vector).norm())
+            .map(|p| {
+                (got.rotation * p + got.translation
+                    - want.transform_vector(p)
+                    - want.translation.vector)
+                    .norm()
+            })
             .fold(0.0, f64::max)
     }
 
@@ -261,27 +315,65 @@ mod tests {
         let world_table = iso([2.0, 1.0, 0.4], [0.0, 0.2, -0.5]);
         let mut tf = buffer();
         let t = sec(100.0);
-        assert!(tf.insert(&message(vec![stamped("world", "base_link", t, &world_base), stamped("world", "table", t, &world_table)]), TfTopic::Dynamic).is_empty());
-        assert!(tf.insert(&message(vec![stamped("base_link", "camera", t, &base_camera)]), TfTopic::Static).is_empty());
+        assert!(tf
+            .insert(
+                &message(vec![
+                    stamped("world", "base_link", t, &world_base),
+                    stamped("world", "table", t, &world_table)
+                ]),
+                TfTopic::Dynamic
+            )
+            .is_empty());
+        assert!(tf
+            .insert(
+                &message(vec![stamped("base_link", "camera", t, &base_camera)]),
+                TfTopic::Static
+            )
+            .is_empty());
         // up: camera to world
-        assert!(max_error(&tf.lookup("world", "camera", t).unwrap(), &(world_base * base_camera)) < 1e-12);
+        assert!(
+            max_error(&tf.lookup("world", "camera", t).unwrap(), &(world_base * base_camera))
+                < 1e-12
+        );
         // up and down: camera to table
         let want = world_table.inverse() * world_base * base_camera;
         assert!(max_error(&tf.lookup("table", "camera", t).unwrap(), &want) < 1e-12);
         // down: world to camera, and the identity
-        assert!(max_error(&tf.lookup("camera", "world", t).unwrap(), &(world_base * base_camera).inverse()) < 1e-12);
-        assert!(max_error(&tf.lookup("camera", "camera", t).unwrap(), &Isometry3::identity()) < 1e-15);
+        assert!(
+            max_error(
+                &tf.lookup("camera", "world", t).unwrap(),
+                &(world_base * base_camera).inverse()
+            ) < 1e-12
+        );
+        assert!(
+            max_error(&tf.lookup("camera", "camera", t).unwrap(), &Isometry3::identity()) < 1e-15
+        );
     }
 
     #[test]
     fn dynamic_edges_are_interpolated_between_their_nearest_stamps() {
-        let (a0, a1) = (iso([0.0, 0.0, 0.0], [0.0, 0.0, 0.2]), iso([1.0, -0.5, 0.2], [0.3, 0.0, 1.4]));
-        let (b0, b1) = (iso([0.0, 0.1, 0.0], [0.0, 0.5, 0.0]), iso([0.2, 0.1, 0.0], [0.0, 0.9, 0.1]));
+        let (a0, a1) =
+            (iso([0.0, 0.0, 0.0], [0.0, 0.0, 0.2]), iso([1.0, -0.5, 0.2], [0.3, 0.0, 1.4]));
+        let (b0, b1) =
+            (iso([0.0, 0.1, 0.0], [0.0, 0.5, 0.0]), iso([0.2, 0.1, 0.0], [0.0, 0.9, 0.1]));
         let mut tf = buffer();
         // odom -> base at 10 s and 12 s (and a far one at 13 s), base -> arm at 10.5 s and 11.5 s
         let far = iso([9.0, 9.0, 9.0], [1.0, 1.0, 1.0]);
-        tf.insert(&message(vec![stamped("odom", "base", sec(10.0), &a0), stamped("odom", "base", sec(13.0), &far)]), TfTopic::Dynamic);
-        tf.insert(&message(vec![stamped("odom", "base", sec(12.0), &a1), stamped("base", "arm", sec(10.5), &b0), stamped("base", "arm", sec(11.5), &b1)]), TfTopic::Dynamic);
+        tf.insert(
+            &message(vec![
+                stamped("odom", "base", sec(10.0), &a0),
+                stamped("odom", "base", sec(13.0), &far),
+            ]),
+            TfTopic::Dynamic,
+        );
+        tf.insert(
+            &message(vec![
+                stamped("odom", "base", sec(12.0), &a1),
+                stamped("base", "arm", sec(10.5), &b0),
+                stamped("base", "arm", sec(11.5), &b1),
+            ]),
+            TfTopic::Dynamic,
+        );
         let between = |p: &Isometry3<f64>, q: &Isometry3<f64>, s: f64| {
             let translation = p.translation.vector.lerp(&q.translation.vector, s);
             Isometry3::from_parts(Translation3::from(translation), p.rotation.slerp(&q.rotation, s))
@@ -305,15 +397,30 @@ mod tests {
         tf.insert(&message(vec![stamped("base", "camera", sec(6.0), &moved)]), TfTopic::Static);
         assert!(max_error(&tf.lookup("base", "camera", sec(1.0)).unwrap(), &moved) < 1e-12);
         // stamp zero: static chains answer too
-        assert!(max_error(&tf.lookup("camera", "base", Time::default()).unwrap(), &moved.inverse()) < 1e-12);
+        assert!(
+            max_error(&tf.lookup("camera", "base", Time::default()).unwrap(), &moved.inverse())
+                < 1e-12
+        );
     }
 
     #[test]
     fn stamp_zero_is_the_latest_stamp_every_edge_knows() {
         let mut tf = buffer();
         let at = |x: f64| iso([x, 0.0, 0.0], [0.0; 3]);
-        tf.insert(&message(vec![stamped("map", "odom", sec(4.0), &at(1.0)), stamped("map", "odom", sec(9.0), &at(2.0))]), TfTopic::Dynamic);
-        tf.insert(&message(vec![stamped("odom", "base", sec(3.0), &at(10.0)), stamped("odom", "base", sec(7.0), &at(20.0))]), TfTopic::Dynamic);
+        tf.insert(
+            &message(vec![
+                stamped("map", "odom", sec(4.0), &at(1.0)),
+                stamped("map", "odom", sec(9.0), &at(2.0)),
+            ]),
+            TfTopic::Dynamic,
+        );
+        tf.insert(
+            &message(vec![
+                stamped("odom", "base", sec(3.0), &at(10.0)),
+                stamped("odom", "base", sec(7.0), &at(20.0)),
+            ]),
+            TfTopic::Dynamic,
+        );
         // latest common: 7 s, where map -> odom is 1 + 3/5 and odom -> base is 20
         let got = tf.lookup("map", "base", Time::default()).unwrap();
         assert!((got.translation.x - 21.6).abs() < 1e-12, "{}", got.translation.x);
@@ -344,7 +451,10 @@ mod tests {
         let e = tf.lookup("base", "camera", sec(12.5)).unwrap_err();
         assert!(e.may_succeed_later());
         let text = e.to_string();
-        assert!(text.contains("camera") && text.contains("base") && text.contains("12.000000000"), "{text}");
+        assert!(
+            text.contains("camera") && text.contains("base") && text.contains("12.000000000"),
+            "{text}"
+        );
         assert!(tf.lookup("base", "camera", sec(8.0)).is_ok());
     }
 
@@ -352,12 +462,21 @@ mod tests {
     fn missing_frames_and_links_are_errors_that_may_resolve() {
         let pose = iso([0.0; 3], [0.0; 3]);
         let mut tf = buffer();
-        tf.insert(&message(vec![stamped("map", "base", sec(1.0), &pose), stamped("cam_rig", "camera", sec(1.0), &pose)]), TfTopic::Dynamic);
+        tf.insert(
+            &message(vec![
+                stamped("map", "base", sec(1.0), &pose),
+                stamped("cam_rig", "camera", sec(1.0), &pose),
+            ]),
+            TfTopic::Dynamic,
+        );
         let e = tf.lookup("base", "gripper", sec(1.0)).unwrap_err();
         assert!(matches!(&e, LookupError::UnknownFrame { frame, .. } if frame == "gripper"), "{e}");
         assert!(e.may_succeed_later());
         let e = tf.lookup("base", "camera", sec(1.0)).unwrap_err();
-        assert_eq!(e, LookupError::NoPath { target_frame: "base".into(), source_frame: "camera".into() });
+        assert_eq!(
+            e,
+            LookupError::NoPath { target_frame: "base".into(), source_frame: "camera".into() }
+        );
         assert!(e.may_succeed_later());
         // the missing link arrives
         tf.insert(&message(vec![stamped("map", "cam_rig", sec(1.0), &pose)]), TfTopic::Static);
@@ -379,15 +498,22 @@ mod tests {
         bad_stamp.header.stamp.nanosec = 1_500_000_000;
         let own_parent = stamped("e", "e", sec(1.0), &pose);
         let empty = stamped("", "f", sec(1.0), &pose);
-        let refused = tf.insert(&message(vec![scaled, zero, nan, bad_stamp, own_parent, empty]), TfTopic::Dynamic);
+        let refused = tf.insert(
+            &message(vec![scaled, zero, nan, bad_stamp, own_parent, empty]),
+            TfTopic::Dynamic,
+        );
         let kinds: Vec<&str> = refused
             .iter()
             .map(|e| match e {
                 TfInsertError::EmptyFrame { .. } => "empty",
                 TfInsertError::BadStamp { .. } => "stamp",
                 TfInsertError::Denormalised { .. } => "denormalised",
-                TfInsertError::Rejected { source: RegistryError::NonFiniteValues, .. } => "non_finite",
-                TfInsertError::Rejected { source: RegistryError::SelfReferentialFrame, .. } => "own_parent",
+                TfInsertError::Rejected { source: RegistryError::NonFiniteValues, .. } => {
+                    "non_finite"
+                }
+                TfInsertError::Rejected { source: RegistryError::SelfReferentialFrame, .. } => {
+                    "own_parent"
+                }
                 TfInsertError::Rejected { .. } => "other",
             })
             .collect();
@@ -396,14 +522,21 @@ mod tests {
         assert!(max_error(&tf.lookup("base", "a", sec(1.0)).unwrap(), &pose) < 1e-12);
         // a frame first static stays static
         tf.insert(&message(vec![stamped("base", "mount", sec(1.0), &pose)]), TfTopic::Static);
-        let refused = tf.insert(&message(vec![stamped("base", "mount", sec(2.0), &pose)]), TfTopic::Dynamic);
-        assert!(matches!(refused[..], [TfInsertError::Rejected { source: RegistryError::StaticDynamicConflict, .. }]));
+        let refused =
+            tf.insert(&message(vec![stamped("base", "mount", sec(2.0), &pose)]), TfTopic::Dynamic);
+        assert!(matches!(
+            refused[..],
+            [TfInsertError::Rejected { source: RegistryError::StaticDynamicConflict, .. }]
+        ));
         assert!(refused[0].to_string().contains("base -> mount"), "{}", refused[0]);
     }
 
     #[test]
     fn clearing_forgets_dynamic_transforms_and_keeps_static_ones() {
-        let pose = Isometry3::from_parts(Translation3::new(0.1, 0.2, 0.3), nalgebra::UnitQuaternion::identity());
+        let pose = Isometry3::from_parts(
+            Translation3::new(0.1, 0.2, 0.3),
+            nalgebra::UnitQuaternion::identity(),
+        );
         let mut tf = TfBuffer::new(Duration::from_secs(10));
         tf.insert(&message(vec![stamped("base", "mount", sec(0.0), &pose)]), TfTopic::Static);
         tf.insert(&message(vec![stamped("mount", "cam", sec(5.0), &pose)]), TfTopic::Dynamic);

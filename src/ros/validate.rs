@@ -106,11 +106,17 @@ pub fn check_pose(msg: &PoseStamped) -> Result<PoseCheck, Invalid> {
 pub fn check_pose_values(pose: &Pose) -> Result<PoseCheck, Invalid> {
     let p = pose.position;
     if !finite(&[p.x, p.y, p.z]) {
-        return Err(invalid(Reason::NonFinite, format!("position ({}, {}, {}) is not finite", p.x, p.y, p.z)));
+        return Err(invalid(
+            Reason::NonFinite,
+            format!("position ({}, {}, {}) is not finite", p.x, p.y, p.z),
+        ));
     }
     let q = pose.orientation;
     if !finite(&[q.x, q.y, q.z, q.w]) {
-        return Err(invalid(Reason::NonFinite, format!("orientation ({}, {}, {}, {}) is not finite", q.x, q.y, q.z, q.w)));
+        return Err(invalid(
+            Reason::NonFinite,
+            format!("orientation ({}, {}, {}, {}) is not finite", q.x, q.y, q.z, q.w),
+        ));
     }
     let norm = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w).sqrt();
     if norm < ZERO_QUATERNION {
@@ -123,11 +129,17 @@ pub fn check_pose_values(pose: &Pose) -> Result<PoseCheck, Invalid> {
 pub fn check_box(msg: &ObjectBox) -> Result<(), Invalid> {
     check_stamp(&msg.header.stamp)?;
     if let Some((k, c)) = msg.corners.iter().enumerate().find(|(_, c)| !finite(&c.to_array())) {
-        return Err(invalid(Reason::NonFinite, format!("corner {k} ({}, {}, {}) is not finite", c.x, c.y, c.z)));
+        return Err(invalid(
+            Reason::NonFinite,
+            format!("corner {k} ({}, {}, {}) is not finite", c.x, c.y, c.z),
+        ));
     }
     let extent = thinnest_extent(&msg.corners);
     if extent < MIN_BOX_EXTENT {
-        return Err(invalid(Reason::DegenerateBox, format!("corners span no volume (thinnest extent {extent:.2e} m)")));
+        return Err(invalid(
+            Reason::DegenerateBox,
+            format!("corners span no volume (thinnest extent {extent:.2e} m)"),
+        ));
     }
     Ok(())
 }
@@ -137,7 +149,8 @@ pub fn check_box(msg: &ObjectBox) -> Result<(), Invalid> {
 fn thinnest_extent(corners: &[Point; NUM_CORNERS]) -> f64 {
     let pts: Vec<NVector3<f64>> = corners.iter().map(|c| NVector3::new(c.x, c.y, c.z)).collect();
     let mean = pts.iter().sum::<NVector3<f64>>() / pts.len() as f64;
-    let cov = pts.iter().map(|p| (p - mean) * (p - mean).transpose()).sum::<Matrix3<f64>>() / pts.len() as f64;
+    let cov = pts.iter().map(|p| (p - mean) * (p - mean).transpose()).sum::<Matrix3<f64>>()
+        / pts.len() as f64;
     let smallest = SymmetricEigen::new(cov).eigenvalues.min().max(0.0);
     2.0 * smallest.sqrt()
 }
@@ -152,7 +165,10 @@ pub fn build_condition(
     if pose.header.frame_id != boxed.header.frame_id {
         return Err(invalid(
             Reason::FrameMismatch,
-            format!("pose frame {:?} differs from box frame {:?}", pose.header.frame_id, boxed.header.frame_id),
+            format!(
+                "pose frame {:?} differs from box frame {:?}",
+                pose.header.frame_id, boxed.header.frame_id
+            ),
         ));
     }
     let p = pose.pose.position;
@@ -175,10 +191,16 @@ pub fn build_condition(
 /// The model's condition of an object pose and its box corners, both given in the input's frame:
 /// objTrans and objRot from the pose, the corners as given, all turned into the model's OpenGL
 /// frame by the input's convention.
-pub fn condition_in_model_frame(pose: &Pose, corners: &[Point; NUM_CORNERS], convention: InputConvention) -> ObjectCondition {
+pub fn condition_in_model_frame(
+    pose: &Pose,
+    corners: &[Point; NUM_CORNERS],
+    convention: InputConvention,
+) -> ObjectCondition {
     let (to_gl, q) = match convention {
         InputConvention::OpenGl => (identity as fn(Point) -> Point, pose.orientation),
-        InputConvention::Optical => (optical_to_opengl as fn(Point) -> Point, optical_to_opengl_rotation(pose.orientation)),
+        InputConvention::Optical => {
+            (optical_to_opengl as fn(Point) -> Point, optical_to_opengl_rotation(pose.orientation))
+        }
     };
     let f32s = |p: Point| [p.x as f32, p.y as f32, p.z as f32];
     ObjectCondition {
@@ -216,12 +238,25 @@ pub(crate) mod tests {
         let half = [0.05, 0.03, 0.02];
         let corners = std::array::from_fn(|k| {
             let s = |axis: usize| crate::geometry::corner_sign(k, axis);
-            Point { x: centre[0] + s(0) * half[0], y: centre[1] + s(1) * half[1], z: centre[2] + s(2) * half[2] }
+            Point {
+                x: centre[0] + s(0) * half[0],
+                y: centre[1] + s(1) * half[1],
+                z: centre[2] + s(2) * half[2],
+            }
         });
-        ObjectBox { header: Header { stamp, frame_id: frame.into() }, object_name: "003_cracker_box".into(), corners }
+        ObjectBox {
+            header: Header { stamp, frame_id: frame.into() },
+            object_name: "003_cracker_box".into(),
+            corners,
+        }
     }
 
-    pub(crate) fn pose_at(centre: [f64; 3], axis_angle: [f32; 3], stamp: Time, frame: &str) -> PoseStamped {
+    pub(crate) fn pose_at(
+        centre: [f64; 3],
+        axis_angle: [f32; 3],
+        stamp: Time,
+        frame: &str,
+    ) -> PoseStamped {
         let q = axis_angle_to_quaternion(axis_angle);
         PoseStamped {
             header: Header { stamp, frame_id: frame.into() },
@@ -245,7 +280,11 @@ pub(crate) mod tests {
         assert_eq!(cond.obj_trans, [0.05, -0.02, -0.5]);
         assert!((cond.obj_rot[2] - 0.3).abs() < 1e-6);
         let want = [0.1f32, 0.01, -0.48];
-        assert!(cond.corners[7].iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-6), "{:?}", cond.corners[7]);
+        assert!(
+            cond.corners[7].iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-6),
+            "{:?}",
+            cond.corners[7]
+        );
     }
 
     #[test]
@@ -253,7 +292,9 @@ pub(crate) mod tests {
         let t = Time::new(1, 0);
         let optical = [0.05, 0.02, 0.5];
         let pose = pose_at(optical, [0.0, 0.0, 0.0], t, "cam");
-        let cond = build_condition(&pose, &box_at(optical, t, "cam"), InputConvention::Optical, 0.5).unwrap();
+        let cond =
+            build_condition(&pose, &box_at(optical, t, "cam"), InputConvention::Optical, 0.5)
+                .unwrap();
         assert_eq!(cond.obj_trans, [0.05, -0.02, -0.5]);
         // the object's frame is unchanged, so its rotation is now the half turn about x
         assert!((cond.obj_rot[0].abs() - std::f32::consts::PI).abs() < 1e-5, "{:?}", cond.obj_rot);
@@ -269,7 +310,10 @@ pub(crate) mod tests {
         let b = box_at(optical, t, "cam");
         let gl = build_condition(&pose, &b, InputConvention::Optical, 0.5).unwrap();
         let raw = build_condition(&pose, &b, InputConvention::OpenGl, 0.5).unwrap();
-        let moved = ObjectCondition::from_vector(&transform_condition(&opengl_from_optical(), &raw.to_vector()));
+        let moved = ObjectCondition::from_vector(&transform_condition(
+            &opengl_from_optical(),
+            &raw.to_vector(),
+        ));
         assert!(rotation_angle_between(gl.obj_rot, moved.obj_rot) < 1e-5);
         assert_eq!(gl.corners, moved.corners);
         assert_eq!(gl.obj_trans, moved.obj_trans);
@@ -299,7 +343,9 @@ pub(crate) mod tests {
         let q = &mut p.pose.orientation;
         (q.x, q.y, q.z, q.w) = (q.x * 2.0, q.y * 2.0, q.z * 2.0, q.w * 2.0);
         assert_eq!(check_pose(&p), Ok(PoseCheck { normalised: true }));
-        let cond = build_condition(&p, &box_at(C, Time::new(1, 0), "cam"), InputConvention::OpenGl, 0.5).unwrap();
+        let cond =
+            build_condition(&p, &box_at(C, Time::new(1, 0), "cam"), InputConvention::OpenGl, 0.5)
+                .unwrap();
         assert!((cond.obj_rot[1] - 0.5).abs() < 1e-6);
     }
 
@@ -322,10 +368,12 @@ pub(crate) mod tests {
     fn pair_checks() {
         let t = Time::new(1, 0);
         let pose = pose_at(C, [0.0; 3], t, "cam");
-        let e = build_condition(&pose, &box_at(C, t, "other"), InputConvention::OpenGl, 0.5).unwrap_err();
+        let e = build_condition(&pose, &box_at(C, t, "other"), InputConvention::OpenGl, 0.5)
+            .unwrap_err();
         assert_eq!(e.reason, Reason::FrameMismatch);
         let far = [C[0] + 1.0, C[1], C[2]];
-        let e = build_condition(&pose, &box_at(far, t, "cam"), InputConvention::OpenGl, 0.5).unwrap_err();
+        let e = build_condition(&pose, &box_at(far, t, "cam"), InputConvention::OpenGl, 0.5)
+            .unwrap_err();
         assert_eq!(e.reason, Reason::BoxTooFar);
         assert!(e.detail.contains("max_box_offset"), "{}", e.detail);
     }

@@ -13,23 +13,23 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::Serialize;
 
 use crate::data::features::matrices_in_frame;
+use crate::data::features::FeatureFrame;
 use crate::data::grasp_transfer::{self, FacePlacement};
-use crate::geometry::half_extents;
 use crate::data::scaler::LayoutScaler;
 use crate::data::split::{make_split, Split, SplitKind, SplitRecord};
 use crate::eval::mpjpe_mm;
+use crate::eval::EvalError;
+use crate::geometry::half_extents;
 use crate::layout::{condition, hand};
 use crate::model::arch::ArchSpec;
-use crate::data::features::FeatureFrame;
-use crate::model_dir::Scalers;
 use crate::model::cvae::{initial_weights, loss, Cvae, Mode, Trainer};
 use crate::model::kernels::{KernelError, Scratch};
 use crate::model::latent_bank::{bank_rows, LatentBank};
+use crate::model::native::NativeError;
 use crate::model::native::{Adam, BatchLoss, Coverage, NativeCvae};
 use crate::model::weights::NamedTensors;
-use crate::model::native::NativeError;
 use crate::model_dir::ModelError;
-use crate::eval::EvalError;
+use crate::model_dir::Scalers;
 use crate::plot::PlotError;
 use crate::quality::QualityError;
 use crate::sampler::{HandSample, SamplerError};
@@ -129,7 +129,10 @@ pub fn coverage_candidates(engine: EngineKind, frame: FeatureFrame, asked: Optio
 impl TrainOptions {
     /// The coverage term these options ask for, if any.
     pub fn coverage(&self) -> Option<Coverage> {
-        (self.coverage_candidates > 0).then_some(Coverage { candidates: self.coverage_candidates, weight: self.coverage_weight as f32 })
+        (self.coverage_candidates > 0).then_some(Coverage {
+            candidates: self.coverage_candidates,
+            weight: self.coverage_weight as f32,
+        })
     }
 }
 
@@ -166,7 +169,13 @@ struct PreparedFeatures {
 }
 
 /// Splits, maps to the model's frame, fits the scalers on the training part and standardises.
-fn prepare_features(data: &TrainingData, frame: FeatureFrame, split: SplitKind, split_seed: u64, augment: Augment) -> Result<PreparedFeatures, TrainError> {
+fn prepare_features(
+    data: &TrainingData,
+    frame: FeatureFrame,
+    split: SplitKind,
+    split_seed: u64,
+    augment: Augment,
+) -> Result<PreparedFeatures, TrainError> {
     let (split, split_record) = make_split(split, split_seed, &data.sequences, &data.objects);
     if split.train.is_empty() {
         return Err(TrainError::NoTrainingFrames);
@@ -235,7 +244,12 @@ impl BoxResizer {
             .collect();
         boxes.sort_by(|a, b| a.0.partial_cmp(&b.0).expect("finite extents"));
         boxes.dedup_by(|a, b| (0..3).all(|i| (a.0[i] - b.0[i]).abs() < 1e-4));
-        let placement = FacePlacement::fit(train.iter().map(|&r| (&raw_hands[r * hand::DIM..(r + 1) * hand::DIM], half_extents(&raw_conds[r * condition::DIM..(r + 1) * condition::DIM]))));
+        let placement = FacePlacement::fit(train.iter().map(|&r| {
+            (
+                &raw_hands[r * hand::DIM..(r + 1) * hand::DIM],
+                half_extents(&raw_conds[r * condition::DIM..(r + 1) * condition::DIM]),
+            )
+        }));
         BoxResizer { raw_hands, raw_conds, boxes, placement }
     }
 
@@ -264,7 +278,9 @@ impl BoxResizer {
     /// A training box for row `r`, drawn with the weights of RESIZE_SIMILARITY.
     fn similar_box(&self, r: usize, rng: &mut ChaCha8Rng) -> usize {
         let own = half_extents(&self.raw_conds[r * condition::DIM..(r + 1) * condition::DIM]);
-        let weight = |h: &[f64; 3]| (-(0..3).map(|i| (h[i] / own[i]).ln().abs()).sum::<f64>() / RESIZE_SIMILARITY).exp();
+        let weight = |h: &[f64; 3]| {
+            (-(0..3).map(|i| (h[i] / own[i]).ln().abs()).sum::<f64>() / RESIZE_SIMILARITY).exp()
+        };
         let weights: Vec<f64> = self.boxes.iter().map(|(h, _)| weight(h)).collect();
         let mut u = rng.gen::<f64>() * weights.iter().sum::<f64>();
         for (i, w) in weights.iter().enumerate() {
@@ -278,15 +294,28 @@ impl BoxResizer {
 
     /// A standardised batch in which each row is, with probability RESIZE_PROBABILITY, shown on
     /// a training box chosen by [`BoxResizer::similar_box`].
-    fn batch(&self, rows: &[usize], scalers: &Scalers, rng: &mut ChaCha8Rng) -> (Vec<f32>, Vec<f32>) {
-        let (mut x, mut c) = (Vec::with_capacity(rows.len() * hand::DIM), Vec::with_capacity(rows.len() * condition::DIM));
+    fn batch(
+        &self,
+        rows: &[usize],
+        scalers: &Scalers,
+        rng: &mut ChaCha8Rng,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let (mut x, mut c) = (
+            Vec::with_capacity(rows.len() * hand::DIM),
+            Vec::with_capacity(rows.len() * condition::DIM),
+        );
         for &r in rows {
             let (h, k) = if rng.gen_bool(RESIZE_PROBABILITY) {
                 let (target, pose) = self.boxes[self.similar_box(r, rng)];
-                let new_h: [f64; 3] = std::array::from_fn(|i| target[i] * rng.gen_range(1.0 - RESIZE_JITTER..1.0 + RESIZE_JITTER));
+                let new_h: [f64; 3] = std::array::from_fn(|i| {
+                    target[i] * rng.gen_range(1.0 - RESIZE_JITTER..1.0 + RESIZE_JITTER)
+                });
                 self.resized(r, new_h, pose)
             } else {
-                (self.raw_hands[r * hand::DIM..(r + 1) * hand::DIM].to_vec(), self.raw_conds[r * condition::DIM..(r + 1) * condition::DIM].to_vec())
+                (
+                    self.raw_hands[r * hand::DIM..(r + 1) * hand::DIM].to_vec(),
+                    self.raw_conds[r * condition::DIM..(r + 1) * condition::DIM].to_vec(),
+                )
             };
             x.extend(h);
             c.extend(k);
@@ -346,12 +375,22 @@ pub enum Engine {
 impl Engine {
     /// Builds an engine from initial weights. `threads` and `coverage` apply to the native engine;
     /// candle reads RAYON_NUM_THREADS once per process.
-    pub fn new(kind: EngineKind, arch: &ArchSpec, w: &NamedTensors, lr: f64, beta: f64, threads: usize, coverage: Option<Coverage>) -> Result<Engine, TrainError> {
+    pub fn new(
+        kind: EngineKind,
+        arch: &ArchSpec,
+        w: &NamedTensors,
+        lr: f64,
+        beta: f64,
+        threads: usize,
+        coverage: Option<Coverage>,
+    ) -> Result<Engine, TrainError> {
         if kind == EngineKind::Candle && coverage.is_some() {
             return Err(TrainError::CandleHasNoCoverage);
         }
         Ok(match kind {
-            EngineKind::Native => Engine::Native(NativeCvae::new(arch, w, Adam::with_lr(lr), threads)?.with_coverage(coverage)),
+            EngineKind::Native => Engine::Native(
+                NativeCvae::new(arch, w, Adam::with_lr(lr), threads)?.with_coverage(coverage),
+            ),
             EngineKind::Candle => {
                 let model = Cvae::from_weights(arch, w, &Device::Cpu).map_err(candle_err)?;
                 Engine::Candle(Trainer::new(model, lr, beta).map_err(candle_err)?)
@@ -360,7 +399,14 @@ impl Engine {
     }
 
     /// One optimiser step on a batch of standardised rows; returns the summed loss terms.
-    pub fn step(&mut self, x: &[f32], c: &[f32], rows: usize, beta: f64, rng: &mut ChaCha8Rng) -> Result<BatchLoss, TrainError> {
+    pub fn step(
+        &mut self,
+        x: &[f32],
+        c: &[f32],
+        rows: usize,
+        beta: f64,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<BatchLoss, TrainError> {
         match self {
             Engine::Native(m) => Ok(m.step(x, c, rows, beta as f32, rng)),
             Engine::Candle(t) => {
@@ -372,7 +418,13 @@ impl Engine {
     }
 
     /// Loss terms and reconstruction of a batch, in evaluation mode, without training.
-    pub fn evaluate(&mut self, x: &[f32], c: &[f32], rows: usize, rng: &mut ChaCha8Rng) -> Result<(BatchLoss, Vec<f32>), TrainError> {
+    pub fn evaluate(
+        &mut self,
+        x: &[f32],
+        c: &[f32],
+        rows: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(BatchLoss, Vec<f32>), TrainError> {
         match self {
             Engine::Native(m) => Ok(m.evaluate(x, c, rows, rng)),
             Engine::Candle(t) => {
@@ -381,7 +433,14 @@ impl Engine {
                     let out = t.model.forward(&xt, &ct, Mode::Eval, rng)?;
                     let terms = loss(&out, &xt, 1.0)?;
                     let rec = out.reconstruction.flatten_all()?.to_vec1()?;
-                    Ok((BatchLoss { reconstruction: terms.reconstruction, kl: terms.kl, coverage: 0.0 }, rec))
+                    Ok((
+                        BatchLoss {
+                            reconstruction: terms.reconstruction,
+                            kl: terms.kl,
+                            coverage: 0.0,
+                        },
+                        rec,
+                    ))
                 };
                 run().map_err(candle_err)
             }
@@ -407,7 +466,10 @@ impl Engine {
 
 fn tensors(x: &[f32], c: &[f32], rows: usize) -> candle_core::Result<(Tensor, Tensor)> {
     let dev = Device::Cpu;
-    Ok((Tensor::from_slice(x, (rows, hand::DIM), &dev)?, Tensor::from_slice(c, (rows, condition::DIM), &dev)?))
+    Ok((
+        Tensor::from_slice(x, (rows, hand::DIM), &dev)?,
+        Tensor::from_slice(c, (rows, condition::DIM), &dev)?,
+    ))
 }
 
 fn candle_err(e: candle_core::Error) -> TrainError {
@@ -437,15 +499,22 @@ fn flush_denormals_on_this_thread() {
 }
 
 /// Trains a CVAE on prepared features. `on_epoch` sees every epoch's metrics as they come.
-fn train(features: &PreparedFeatures, opts: &TrainOptions, mut on_epoch: impl FnMut(&EpochMetrics)) -> Result<TrainedWeights, TrainError> {
+fn train(
+    features: &PreparedFeatures,
+    opts: &TrainOptions,
+    mut on_epoch: impl FnMut(&EpochMetrics),
+) -> Result<TrainedWeights, TrainError> {
     flush_denormals_on_this_thread();
-    let arch = ArchSpec::named(&opts.arch, opts.latent).ok_or_else(|| TrainError::UnknownArch(opts.arch.clone()))?;
+    let arch = ArchSpec::named(&opts.arch, opts.latent)
+        .ok_or_else(|| TrainError::UnknownArch(opts.arch.clone()))?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let init = initial_weights(&arch, &mut rng);
-    let mut engine = Engine::new(opts.engine, &arch, &init, opts.lr, opts.beta, opts.threads, opts.coverage())?;
+    let mut engine =
+        Engine::new(opts.engine, &arch, &init, opts.lr, opts.beta, opts.threads, opts.coverage())?;
     engine.on_every_thread(&flush_denormals_on_this_thread);
     // Validation falls back to the training part when a tiny split has none.
-    let val_rows = if features.split.val.is_empty() { &features.split.train } else { &features.split.val };
+    let val_rows =
+        if features.split.val.is_empty() { &features.split.train } else { &features.split.val };
     let started = Instant::now();
     let mut history = Vec::with_capacity(opts.epochs);
     let mut best: Option<(f64, usize, NamedTensors)> = None;
@@ -457,14 +526,20 @@ fn train(features: &PreparedFeatures, opts: &TrainOptions, mut on_epoch: impl Fn
         for rows in order.chunks(opts.batch) {
             let (x, c) = match &features.resizer {
                 Some(resizer) => resizer.batch(rows, &features.scalers, &mut rng),
-                None => (gather(&features.hands, hand::DIM, rows), gather(&features.conds, condition::DIM, rows)),
+                None => (
+                    gather(&features.hands, hand::DIM, rows),
+                    gather(&features.conds, condition::DIM, rows),
+                ),
             };
             let l = engine.step(&x, &c, rows.len(), opts.beta, &mut rng)?;
-            total += l.reconstruction as f64 + opts.beta * l.kl as f64 + opts.coverage_weight * l.coverage as f64;
+            total += l.reconstruction as f64
+                + opts.beta * l.kl as f64
+                + opts.coverage_weight * l.coverage as f64;
         }
         let mut m = validate(&mut engine, features, val_rows, opts, epoch)?;
         let weights = engine.weights()?;
-        (m.val_mpjpe_mm_k1, m.val_mpjpe_mm_best_of_k) = generation_error(&arch, &weights, features, val_rows, opts.seed)?;
+        (m.val_mpjpe_mm_k1, m.val_mpjpe_mm_best_of_k) =
+            generation_error(&arch, &weights, features, val_rows, opts.seed)?;
         m.train_loss = total / order.len() as f64;
         m.seconds = t0.elapsed().as_secs_f64();
         if best.as_ref().is_none_or(|(err, _, _)| m.val_mpjpe_mm_best_of_k < *err) {
@@ -479,7 +554,13 @@ fn train(features: &PreparedFeatures, opts: &TrainOptions, mut on_epoch: impl Fn
 
 /// Validation loss and errors by group, with noise from a per-epoch seed so that the figures of
 /// different epochs differ only by the weights. The loss is computed once (BRIEF.md, flaw 4).
-fn validate(engine: &mut Engine, f: &PreparedFeatures, rows: &[usize], opts: &TrainOptions, epoch: usize) -> Result<EpochMetrics, TrainError> {
+fn validate(
+    engine: &mut Engine,
+    f: &PreparedFeatures,
+    rows: &[usize],
+    opts: &TrainOptions,
+    epoch: usize,
+) -> Result<EpochMetrics, TrainError> {
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5EED_0000 ^ epoch as u64);
     let (mut loss_sum, mut kl_sum) = (0f64, 0f64);
     let mut sq = [0f64; 4]; // all values, then each hand group
@@ -493,7 +574,10 @@ fn validate(engine: &mut Engine, f: &PreparedFeatures, rows: &[usize], opts: &Tr
             for (i, (a, b)) in r.iter().zip(t).enumerate() {
                 let d = ((a - b) as f64).powi(2);
                 sq[0] += d;
-                let g = hand::GROUPS.iter().position(|g| g.range().contains(&i)).expect("groups tile the hand");
+                let g = hand::GROUPS
+                    .iter()
+                    .position(|g| g.range().contains(&i))
+                    .expect("groups tile the hand");
                 sq[g + 1] += d;
             }
         }
@@ -527,7 +611,13 @@ const GENERATION_CHECK_BANK: usize = 256;
 /// GENERATION_CHECK_BANK frames under these weights, as the node's come from the saved model's bank. Joints are
 /// compared in the model's frame: the distance is the same in the camera frame, the change of
 /// frame being rigid.
-fn generation_error(arch: &ArchSpec, weights: &NamedTensors, f: &PreparedFeatures, rows: &[usize], seed: u64) -> Result<(f64, f64), KernelError> {
+fn generation_error(
+    arch: &ArchSpec,
+    weights: &NamedTensors,
+    f: &PreparedFeatures,
+    rows: &[usize],
+    seed: u64,
+) -> Result<(f64, f64), KernelError> {
     let step = rows.len().div_ceil(GENERATION_CHECK_FRAMES).max(1);
     let picked: Vec<usize> = rows.iter().step_by(step).copied().collect();
     let decoder = crate::model::decoder_kernel(arch, weights)?;
@@ -541,7 +631,8 @@ fn generation_error(arch: &ArchSpec, weights: &NamedTensors, f: &PreparedFeature
     for &r in &picked {
         input.clear();
         for _ in 0..k {
-            let mut z: Vec<f32> = (0..l).map(|_| -> f32 { StandardNormal.sample(&mut rng) }).collect();
+            let mut z: Vec<f32> =
+                (0..l).map(|_| -> f32 { StandardNormal.sample(&mut rng) }).collect();
             bank.draw_in_place(rng.gen_range(0..bank.entries()), &mut z);
             input.extend(z);
             input.extend_from_slice(&f.conds[r * condition::DIM..(r + 1) * condition::DIM]);
@@ -550,7 +641,10 @@ fn generation_error(arch: &ArchSpec, weights: &NamedTensors, f: &PreparedFeature
         f.scalers.hand.unstandardise(&mut decoded);
         let mut truth = f.hands[r * hand::DIM..(r + 1) * hand::DIM].to_vec();
         f.scalers.hand.unstandardise(&mut truth);
-        let errors: Vec<f64> = decoded.chunks_exact(hand::DIM).map(|h| mpjpe_mm(&HandSample::from_vector(h).joints, &truth, false)).collect();
+        let errors: Vec<f64> = decoded
+            .chunks_exact(hand::DIM)
+            .map(|h| mpjpe_mm(&HandSample::from_vector(h).joints, &truth, false))
+            .collect();
         k1 += errors[0];
         best += errors.iter().copied().fold(f64::INFINITY, f64::min);
     }
@@ -560,9 +654,19 @@ fn generation_error(arch: &ArchSpec, weights: &NamedTensors, f: &PreparedFeature
 
 /// The latent bank of at most `max` training frames, evenly spaced and as they are (not
 /// augmented), under `weights`; and how many training frames there are.
-fn training_bank(arch: &ArchSpec, weights: &NamedTensors, f: &PreparedFeatures, max: usize) -> Result<(LatentBank, usize), KernelError> {
+fn training_bank(
+    arch: &ArchSpec,
+    weights: &NamedTensors,
+    f: &PreparedFeatures,
+    max: usize,
+) -> Result<(LatentBank, usize), KernelError> {
     let rows = bank_rows(&f.split.train, max);
-    let bank = crate::model::encode_latent_bank(arch, weights, &gather(&f.hands, hand::DIM, &rows), &gather(&f.conds, condition::DIM, &rows))?;
+    let bank = crate::model::encode_latent_bank(
+        arch,
+        weights,
+        &gather(&f.hands, hand::DIM, &rows),
+        &gather(&f.conds, condition::DIM, &rows),
+    )?;
     Ok((bank, f.split.train.len()))
 }
 
@@ -584,28 +688,47 @@ mod tests {
     fn a_resized_row_is_the_grasp_on_the_other_object_box_and_pose() {
         // object A: the palm on its +x face; object B: wider in x, its model origin elsewhere
         let (pose_a, pose_b) = ([0.01, 0.0, 0.0, 0.0, 0.0, 0.0], [-0.02, 0.01, 0.0, 0.0, 0.1, 0.0]);
-        let conds = [box_condition([0.05, 0.1, 0.03], pose_a), box_condition([0.08, 0.1, 0.03], pose_b)].concat();
+        let conds =
+            [box_condition([0.05, 0.1, 0.03], pose_a), box_condition([0.08, 0.1, 0.03], pose_b)]
+                .concat();
         let mut hand_a = vec![0f32; hand::DIM];
         for j in 0..21 {
-            hand_a[hand::JOINTS.start + 3 * j..][..3].copy_from_slice(&[0.06, 0.01 * j as f32, 0.0]);
+            hand_a[hand::JOINTS.start + 3 * j..][..3].copy_from_slice(&[
+                0.06,
+                0.01 * j as f32,
+                0.0,
+            ]);
         }
         let hands = [hand_a.clone(), hand_a.clone()].concat();
         let resizer = BoxResizer::new(hands, conds.clone(), &[0, 1]);
         assert_eq!(resizer.boxes.len(), 2);
-        let (target, pose) = resizer.boxes.iter().find(|(h, _)| (h[0] - 0.08).abs() < 1e-6).copied().unwrap();
+        let (target, pose) =
+            resizer.boxes.iter().find(|(h, _)| (h[0] - 0.08).abs() < 1e-6).copied().unwrap();
         let (hand, cond) = resizer.resized(0, target, pose);
-        assert_eq!(&cond[..6], &pose_b, "the target object's pose, so the grasp no longer tells its object");
+        assert_eq!(
+            &cond[..6],
+            &pose_b,
+            "the target object's pose, so the grasp no longer tells its object"
+        );
         assert_eq!(half_extents(&cond).map(|v| (v * 1e4).round() / 1e4), [0.08, 0.1, 0.03]);
         for j in 0..21 {
             let p = &hand[hand::JOINTS.start + 3 * j..][..3];
-            assert!((p[0] - 0.09).abs() < 1e-6 && (p[1] - 0.01 * j as f32).abs() < 1e-6 && p[2].abs() < 1e-6, "joint {j}: {p:?}");
+            assert!(
+                (p[0] - 0.09).abs() < 1e-6
+                    && (p[1] - 0.01 * j as f32).abs() < 1e-6
+                    && p[2].abs() < 1e-6,
+                "joint {j}: {p:?}"
+            );
         }
     }
 
     #[test]
     fn rows_go_mostly_to_boxes_like_their_own() {
         // boxes 1, 2 and 8 times as long in x as row 0's: weights 1, 2^-1/2 and 8^-1/2 at similarity 2
-        let conds: Vec<f32> = [0.05, 0.1, 0.4].iter().flat_map(|&x| box_condition([x, 0.05, 0.05], [0.0; 6])).collect();
+        let conds: Vec<f32> = [0.05, 0.1, 0.4]
+            .iter()
+            .flat_map(|&x| box_condition([x, 0.05, 0.05], [0.0; 6]))
+            .collect();
         let resizer = BoxResizer::new(vec![0f32; 3 * hand::DIM], conds, &[0, 1, 2]);
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let mut counts = [0usize; 3];

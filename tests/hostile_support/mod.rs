@@ -72,7 +72,8 @@ pub fn mutate(bytes: &[u8], rng: &mut ChaCha8Rng) -> (String, Vec<u8>) {
         }
         4 => {
             let width = if rng.gen() { 4 } else { 8 };
-            let value: u64 = [u64::MAX, i32::MAX as u64, u32::MAX as u64, 1 << 62, 1 << 31][rng.gen_range(0..5)];
+            let value: u64 =
+                [u64::MAX, i32::MAX as u64, u32::MAX as u64, 1 << 62, 1 << 31][rng.gen_range(0..5)];
             let n = width.min(m.len() - at);
             m[at..at + n].copy_from_slice(&value.to_le_bytes()[..n]);
             format!("{n}-byte field at {at} set to {value:#x}")

@@ -11,10 +11,10 @@ pub use grasp_pose_gen::ros::client::{example_pair, reliable, ClientTopics, Node
 
 /// The tests' client: the one `bench-node` uses.
 pub type TestClient = NodeClient;
+use grasp_pose_gen::model_dir::synthetic::save_synthetic_model;
 use grasp_pose_gen::ros::msgs::*;
 use grasp_pose_gen::ros::node::{load_model, run_node, NodeSetup};
 use grasp_pose_gen::ros::stats::Counters;
-use grasp_pose_gen::model_dir::synthetic::save_synthetic_model;
 use ros2_client::{MessageTypeName, Name, Publisher, QosProfile, Subscription};
 use serde::Serialize;
 
@@ -28,7 +28,8 @@ pub fn model_dir() -> PathBuf {
         if grasp_pose_gen::sampler::GraspModel::load(&dir).is_ok() {
             return dir;
         }
-        let fresh = std::env::temp_dir().join(format!("gpg_node_test_model_{}", std::process::id()));
+        let fresh =
+            std::env::temp_dir().join(format!("gpg_node_test_model_{}", std::process::id()));
         save_synthetic_model(&fresh, 5).expect("cannot write the test model");
         let _ = std::fs::remove_dir_all(&dir);
         if std::fs::rename(&fresh, &dir).is_err() {
@@ -51,7 +52,8 @@ impl RunningNode {
     /// Stops the node and returns its counters.
     pub fn stop(mut self) -> Counters {
         self.stop.take().map(|s| s.send(()));
-        let result = self.thread.take().expect("joined once").join().expect("the node thread panicked");
+        let result =
+            self.thread.take().expect("joined once").join().expect("the node thread panicked");
         result.expect("the node failed")
     }
 }
@@ -67,7 +69,11 @@ impl Drop for RunningNode {
 /// Starts the node with `--ros-args` followed by `ros_args` (the model and `stats_period:=0` are
 /// set first, so the arguments may override them).
 pub fn start_node(domain: u16, ros_args: &[&str]) -> RunningNode {
-    let mut args = vec!["--ros-args".to_string(), "-p".into(), format!("model_path:={}", model_dir().display())];
+    let mut args = vec![
+        "--ros-args".to_string(),
+        "-p".into(),
+        format!("model_path:={}", model_dir().display()),
+    ];
     args.extend(["-p".to_string(), "stats_period:=0".to_string()]);
     args.extend(ros_args.iter().map(|s| s.to_string()));
     let ros = parse_ros_args(&args).expect("test arguments parse");
@@ -137,7 +143,11 @@ pub struct Truncated {
     pub stamp_sec: i32,
 }
 
-pub fn raw_publisher<M: Serialize>(client: &mut TestClient, name: &str, t: MessageTypeName) -> Publisher<M> {
+pub fn raw_publisher<M: Serialize>(
+    client: &mut TestClient,
+    name: &str,
+    t: MessageTypeName,
+) -> Publisher<M> {
     let qos = reliable(1000);
     let tp = client.node.create_topic(&Name::parse(name).unwrap(), t, &qos).unwrap();
     client.node.create_publisher(&tp, Some(qos)).unwrap()

@@ -91,7 +91,9 @@ pub(super) fn opaque_instance(class: &Val, budget: &mut Budget) -> Result<Val, E
 
 fn is_numpy_module(module: &str, sub: &str) -> bool {
     let sub_of = |root: &str| {
-        module.strip_prefix(root).is_some_and(|rest| rest == sub || rest == format!("{sub}_umath").as_str())
+        module
+            .strip_prefix(root)
+            .is_some_and(|rest| rest == sub || rest == format!("{sub}_umath").as_str())
     };
     sub_of("numpy.core.") || sub_of("numpy._core.")
 }
@@ -106,10 +108,15 @@ pub(super) fn call(callable: &Val, args: &Val, budget: &mut Budget) -> Result<Va
         Val::Tuple(t) => t,
         Val::None => &[],
         other => {
-            return Err(CallError::ArgumentsNotATuple { module: module.into(), name: name.into(), kind: other.kind() })
+            return Err(CallError::ArgumentsNotATuple {
+                module: module.into(),
+                name: name.into(),
+                kind: other.kind(),
+            })
         }
     };
-    let numpy_multiarray = is_numpy_module(module, "multiarray") || module == "numpy.core._multiarray_umath";
+    let numpy_multiarray =
+        is_numpy_module(module, "multiarray") || module == "numpy.core._multiarray_umath";
     let builtins = module == "builtins" || module == "__builtin__";
     match name {
         "_reconstruct" if numpy_multiarray => Ok(new_obj(Obj::PendingArray)),
@@ -189,7 +196,9 @@ fn builtin_bytes(args: &[Val], budget: &mut Budget) -> Result<Val, CallError> {
             budget.bytes(b.len())?;
             b.to_vec()
         }
-        [Val::Str(s), enc] => encode_text(s, text_arg(Some(enc), budget)?.unwrap_or("utf-8"), budget)?,
+        [Val::Str(s), enc] => {
+            encode_text(s, text_arg(Some(enc), budget)?.unwrap_or("utf-8"), budget)?
+        }
         [Val::List(l)] => {
             let items = l.borrow();
             budget.bytes(items.len())?;
@@ -217,7 +226,11 @@ fn dtype_arg(v: Option<&Val>, what: &'static str) -> Result<DType, CallError> {
 }
 
 /// Bytes of array data: bytes, or (protocol 2 without `_codecs`) a latin-1 str.
-fn data_arg(v: Option<&Val>, what: &'static str, budget: &mut Budget) -> Result<Vec<u8>, CallError> {
+fn data_arg(
+    v: Option<&Val>,
+    what: &'static str,
+    budget: &mut Budget,
+) -> Result<Vec<u8>, CallError> {
     match v {
         Some(Val::Bytes(b)) => {
             budget.bytes(b.len())?;

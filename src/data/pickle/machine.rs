@@ -160,7 +160,8 @@ impl<'a> Machine<'a> {
             let Some(&byte) = self.input.get(at) else { return Err(FormatError::NoStop { at }) };
             self.pos += 1;
             let opcode = Op::from_byte(byte).ok_or(FormatError::UnknownOpcode { at, byte })?;
-            let done = self.step(opcode).map_err(|source| FormatError::Opcode { at, opcode, source })?;
+            let done =
+                self.step(opcode).map_err(|source| FormatError::Opcode { at, opcode, source })?;
             if done {
                 return self.pop().map_err(|source| FormatError::Opcode { at, opcode, source });
             }
@@ -282,7 +283,12 @@ impl<'a> Machine<'a> {
                 let items = self.pop_to_mark()?;
                 match self.top()? {
                     Val::Set(s) => s.borrow_mut().extend(items),
-                    other => return Err(OpError::WrongTarget { action: "add items to", kind: other.kind() }),
+                    other => {
+                        return Err(OpError::WrongTarget {
+                            action: "add items to",
+                            kind: other.kind(),
+                        })
+                    }
                 }
             }
             Op::SetItem => {
@@ -505,7 +511,9 @@ impl<'a> Machine<'a> {
         match self.top()? {
             Val::Dict(d) => d.borrow_mut().extend(items),
             Val::Obj(o) if matches!(&*o.borrow(), Obj::Opaque(_)) => {} // an unknown dict-like class
-            other => return Err(OpError::WrongTarget { action: "set items of", kind: other.kind() }),
+            other => {
+                return Err(OpError::WrongTarget { action: "set items of", kind: other.kind() })
+            }
         }
         Ok(())
     }
@@ -547,7 +555,8 @@ fn text_int(line: &str, long: bool) -> Result<Val, OpError> {
         }
     }
     let digits = line.strip_suffix('L').unwrap_or(line);
-    let valid = !digits.is_empty() && digits.trim_start_matches('-').bytes().all(|b| b.is_ascii_digit());
+    let valid =
+        !digits.is_empty() && digits.trim_start_matches('-').bytes().all(|b| b.is_ascii_digit());
     if !valid {
         return Err(OpError::NotAnInteger(line.to_string()));
     }

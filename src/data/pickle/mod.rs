@@ -70,7 +70,8 @@ pub enum FormatError {
 /// Reads and decodes one pickle file.
 pub fn load_file(path: &Path) -> Result<PyValue, PickleError> {
     let file = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|source| PickleError::Io { file: file.clone(), source })?;
+    let bytes =
+        std::fs::read(path).map_err(|source| PickleError::Io { file: file.clone(), source })?;
     parse(&bytes).map_err(|source| PickleError::Format { file, source })
 }
 
@@ -150,7 +151,12 @@ mod tests {
                 .collect();
             assert_eq!(a.to_f32().unwrap(), want32, "{what}: float32 values");
         } else if let Some(values) = want.get("c_order_values") {
-            let want_i: Vec<i64> = values.as_array().unwrap().iter().map(|v| v.as_i64().or(v.as_bool().map(i64::from)).unwrap()).collect();
+            let want_i: Vec<i64> = values
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_i64().or(v.as_bool().map(i64::from)).unwrap())
+                .collect();
             assert_eq!(a.to_i64().unwrap(), want_i, "{what}: integer values");
             assert!(a.to_f32().is_err(), "{what}: an integer array must not pass as float");
         }
@@ -200,7 +206,11 @@ mod tests {
             let PyValue::List(list) = get("list") else { panic!("{name}: list") };
             assert_eq!(list[..2], [PyValue::Int(1), PyValue::Float(2.5)], "{name}");
             assert_eq!(list[2].as_text().as_deref(), Some("x"), "{name}");
-            assert_eq!(get("tuple"), &PyValue::Tuple(vec![PyValue::Int(1), PyValue::None]), "{name}");
+            assert_eq!(
+                get("tuple"),
+                &PyValue::Tuple(vec![PyValue::Int(1), PyValue::None]),
+                "{name}"
+            );
             let inner = get("nested").dict_get("inner").unwrap();
             let PyValue::Array(inner) = inner else { panic!("{name}: nested.inner") };
             assert_eq!(inner.to_f32().unwrap(), vec![1.0, 2.0], "{name}");
@@ -215,7 +225,10 @@ mod tests {
         // the fixture must really exercise SHORT_BINSTRING and BINSTRING (the 21x3 array is 504 bytes)
         let raw = std::fs::read(fixtures().join("arrays_py2style_np2.pkl")).unwrap();
         assert!(raw.windows(10).any(|w| w == b"U\x08f4_c_2x3"), "keys are SHORT_BINSTRING");
-        assert!(raw.windows(5).any(|w| w == [b'T', 0xf8, 0x01, 0, 0]), "504 bytes of data as BINSTRING");
+        assert!(
+            raw.windows(5).any(|w| w == [b'T', 0xf8, 0x01, 0, 0]),
+            "504 bytes of data as BINSTRING"
+        );
         assert!(!raw.windows(7).any(|w| w == b"_codecs"), "no _codecs.encode in a Python 2 pickle");
     }
 
@@ -264,7 +277,9 @@ mod tests {
     fn every_truncation_is_an_error_naming_a_byte() {
         let raw = std::fs::read(fixtures().join("arrays_p4_np2.pkl")).unwrap();
         for len in 1..raw.len() {
-            let e = parse(&raw[..len]).expect_err(&format!("a {len}-byte prefix must not parse")).to_string();
+            let e = parse(&raw[..len])
+                .expect_err(&format!("a {len}-byte prefix must not parse"))
+                .to_string();
             assert!(e.contains("truncated") && e.contains("byte"), "prefix {len}: {e}");
         }
     }
@@ -297,13 +312,20 @@ mod tests {
             let mut p = vec![0x80, 5, op];
             p.extend((1u64 << 62).to_le_bytes());
             let e = parse(&p).unwrap_err().to_string();
-            assert!(e.contains("byte 2") && e.contains("truncated") && e.contains("4611686018427387904"), "{e}");
+            assert!(
+                e.contains("byte 2")
+                    && e.contains("truncated")
+                    && e.contains("4611686018427387904"),
+                "{e}"
+            );
         }
         let e = parse(&[0x80, 2, b'T', 0xff, 0xff, 0xff, 0xff]).unwrap_err().to_string();
         assert!(e.contains("BINSTRING") && e.contains("negative length"), "{e}");
         // a shape far larger than its data
         let mut p = b"\x80\x02cnumpy\ndtype\nX\x02\x00\x00\x00f8\x85R".to_vec();
-        p.extend(b"q\x00cnumpy._core.numeric\n_frombuffer\n(C\x08\x00\x00\x00\x00\x00\x00\x00\x00h\x00");
+        p.extend(
+            b"q\x00cnumpy._core.numeric\n_frombuffer\n(C\x08\x00\x00\x00\x00\x00\x00\x00\x00h\x00",
+        );
         p.extend(b"\x8a\x08\x00\x00\x00\x00\x00\x00\x00\x10\x8a\x08\x00\x00\x00\x00\x00\x00\x00\x10\x86X\x01\x00\x00\x00CtR.");
         let e = parse(&p).unwrap_err().to_string();
         assert!(e.contains("array data holds 8 bytes") && e.contains("more than fits"), "{e}");
@@ -313,7 +335,11 @@ mod tests {
     fn files_that_are_not_pickles_are_named_as_such() {
         let dir = std::env::temp_dir().join(format!("gpg-pickle-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        for (name, bytes) in [("text.pkl", &b"handPose 1 2 3\n"[..]), ("npy.pkl", b"\x93NUMPY\x01\x00"), ("empty.pkl", b"")] {
+        for (name, bytes) in [
+            ("text.pkl", &b"handPose 1 2 3\n"[..]),
+            ("npy.pkl", b"\x93NUMPY\x01\x00"),
+            ("empty.pkl", b""),
+        ] {
             let path = dir.join(name);
             std::fs::write(&path, bytes).unwrap();
             let e = load_file(&path).unwrap_err().to_string();

@@ -33,7 +33,8 @@ pub enum ByteOrder {
 }
 
 impl ByteOrder {
-    const NATIVE: ByteOrder = if cfg!(target_endian = "big") { ByteOrder::Big } else { ByteOrder::Little };
+    const NATIVE: ByteOrder =
+        if cfg!(target_endian = "big") { ByteOrder::Big } else { ByteOrder::Little };
 
     pub(super) fn from_code(code: &str) -> Result<ByteOrder, NumpyError> {
         match code {
@@ -62,7 +63,9 @@ impl DType {
     /// Parses numpy's dtype constructor argument (`'f8'`, `'<i4'`, `'U15'`, `'b1'`, `'O8'`).
     pub(super) fn parse(code: &str) -> Result<DType, NumpyError> {
         let (order, rest) = match code.chars().next() {
-            Some(c @ ('<' | '>' | '|' | '=')) => (Some(ByteOrder::from_code(&c.to_string())?), &code[1..]),
+            Some(c @ ('<' | '>' | '|' | '=')) => {
+                (Some(ByteOrder::from_code(&c.to_string())?), &code[1..])
+            }
             _ => (None, code),
         };
         let mut chars = rest.chars();
@@ -110,7 +113,12 @@ pub struct NdArray {
 
 impl NdArray {
     /// Checks that the data fills the shape exactly, so that no later access can run out of bounds.
-    pub(super) fn new(shape: Vec<usize>, dtype: DType, fortran_order: bool, data: Vec<u8>) -> Result<NdArray, NumpyError> {
+    pub(super) fn new(
+        shape: Vec<usize>,
+        dtype: DType,
+        fortran_order: bool,
+        data: Vec<u8>,
+    ) -> Result<NdArray, NumpyError> {
         let count = shape.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d));
         let needed = count.and_then(|c| c.checked_mul(dtype.itemsize));
         if needed != Some(data.len()) {
@@ -154,7 +162,8 @@ impl NdArray {
     /// The values as i64 in C order; signed, unsigned and bool arrays of up to 8 bytes are accepted.
     pub fn to_i64(&self) -> Result<Vec<i64>, NumpyError> {
         let d = &self.dtype;
-        let integer = !d.structured && matches!((d.kind, d.itemsize), ('i' | 'u', 1 | 2 | 4 | 8) | ('b', 1));
+        let integer =
+            !d.structured && matches!((d.kind, d.itemsize), ('i' | 'u', 1 | 2 | 4 | 8) | ('b', 1));
         if !integer {
             return Err(NumpyError::NotInteger(d.describe()));
         }
@@ -174,12 +183,18 @@ impl NdArray {
                     .chunks_exact(4)
                     .map(|c| {
                         let b = [c[0], c[1], c[2], c[3]];
-                        char::from_u32(if big { u32::from_be_bytes(b) } else { u32::from_le_bytes(b) })
+                        char::from_u32(if big {
+                            u32::from_be_bytes(b)
+                        } else {
+                            u32::from_le_bytes(b)
+                        })
                     })
                     .collect();
                 chars.map(|s| s.trim_end_matches('\0').to_string())
             }
-            'S' => String::from_utf8(self.data.clone()).ok().map(|s| s.trim_end_matches('\0').to_string()),
+            'S' => String::from_utf8(self.data.clone())
+                .ok()
+                .map(|s| s.trim_end_matches('\0').to_string()),
             _ => None,
         }
     }
@@ -213,7 +228,8 @@ impl NdArray {
 
     /// The element's bytes in little-endian order.
     fn element_le<const N: usize>(&self, e: usize) -> [u8; N] {
-        let mut b: [u8; N] = self.element(e).try_into().expect("element size checked by the caller");
+        let mut b: [u8; N] =
+            self.element(e).try_into().expect("element size checked by the caller");
         if self.dtype.byte_order == ByteOrder::Big {
             b.reverse();
         }

@@ -29,7 +29,9 @@ impl<'b> Copier<'b> {
             Val::None => PyValue::None,
             Val::Bool(b) => PyValue::Bool(*b),
             Val::Int(i) => PyValue::Int(*i),
-            Val::BigInt(width) => PyValue::Opaque(format!("int wider than 64 bits ({width} digits or bytes)")),
+            Val::BigInt(width) => {
+                PyValue::Opaque(format!("int wider than 64 bits ({width} digits or bytes)"))
+            }
             Val::Float(f) => PyValue::Float(*f),
             Val::Str(s) => PyValue::Str(s.to_string()),
             Val::Bytes(b) => PyValue::Bytes(b.to_vec()),

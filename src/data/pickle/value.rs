@@ -21,7 +21,10 @@ pub enum PyValue {
     Array(NdArray),
     Dtype(DType),
     /// A reference to a class or function that was never called.
-    Global { module: String, name: String },
+    Global {
+        module: String,
+        name: String,
+    },
     /// Something this reader does not decode (an instance of an unknown class, an int wider than
     /// 64 bits, a numpy object array), described in words.
     Opaque(String),
@@ -65,7 +68,9 @@ impl PyValue {
             PyValue::List(_) => "list".into(),
             PyValue::Set(_) => "set".into(),
             PyValue::Dict(_) => "dict".into(),
-            PyValue::Array(a) => format!("{} array of shape {}", a.dtype.describe(), python_shape(&a.shape)),
+            PyValue::Array(a) => {
+                format!("{} array of shape {}", a.dtype.describe(), python_shape(&a.shape))
+            }
             PyValue::Dtype(d) => format!("dtype {}", d.describe()),
             PyValue::Global { module, name } => format!("reference to {module}.{name}"),
             PyValue::Opaque(what) => what.clone(),

@@ -72,7 +72,8 @@ impl ActiveInputs {
             for base in (0..inputs).step_by(BLOCK) {
                 self.masks.push(nonzero_mask(isa, io.input(r, base), BLOCK.min(inputs - base)));
             }
-            let active: usize = self.masks[row_masks..].iter().map(|m| m.count_ones() as usize).sum();
+            let active: usize =
+                self.masks[row_masks..].iter().map(|m| m.count_ones() as usize).sum();
             // Most inputs active: the plain loop over all of them costs less than the indirection
             // saves; no list is written.
             let dense = 4 * active >= 3 * inputs;

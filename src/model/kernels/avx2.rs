@@ -29,7 +29,12 @@ const PANEL_VECTORS: usize = PANEL / 8;
 /// # Safety
 /// As `super::run_panels`; `active` was filled for `io`.
 #[target_feature(enable = "avx2,fma")]
-pub unsafe fn panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>, active: &ActiveInputs) {
+pub unsafe fn panels(
+    layer: &PackedLinear,
+    io: LayerIo,
+    panels: std::ops::Range<usize>,
+    active: &ActiveInputs,
+) {
     if active.all_dense() {
         dense_panels(layer, io, panels)
     } else {
@@ -44,7 +49,8 @@ pub unsafe fn nonzero_mask(x: *const f32, width: usize) -> u64 {
     let full_vectors = width / 8;
     let mut mask = 0u64;
     for v in 0..full_vectors {
-        let nonzero = _mm256_cmp_ps::<_CMP_NEQ_UQ>(_mm256_loadu_ps(x.add(8 * v)), _mm256_setzero_ps());
+        let nonzero =
+            _mm256_cmp_ps::<_CMP_NEQ_UQ>(_mm256_loadu_ps(x.add(8 * v)), _mm256_setzero_ps());
         mask |= u64::from(_mm256_movemask_ps(nonzero) as u8) << (8 * v);
     }
     for i in 8 * full_vectors..width {
@@ -78,14 +84,27 @@ unsafe fn dense_panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Rang
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn load_half_row(w: *const f32) -> [__m256; 4] {
-    [_mm256_load_ps(w), _mm256_load_ps(w.add(8)), _mm256_load_ps(w.add(16)), _mm256_load_ps(w.add(24))]
+    [
+        _mm256_load_ps(w),
+        _mm256_load_ps(w.add(8)),
+        _mm256_load_ps(w.add(16)),
+        _mm256_load_ps(w.add(24)),
+    ]
 }
 
 /// Rows `r0 .. r0 + R` x half a panel (panel `columns.0`, from its column `columns.1`) over inputs
 /// `0..k`, accumulators seeded with the bias.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn tile<const R: usize>(io: &LayerIo, r0: usize, columns: (usize, usize), k: usize, w: *const f32, bias: *const f32, relu: bool) {
+unsafe fn tile<const R: usize>(
+    io: &LayerIo,
+    r0: usize,
+    columns: (usize, usize),
+    k: usize,
+    w: *const f32,
+    bias: *const f32,
+    relu: bool,
+) {
     let rows: [*const f32; R] = std::array::from_fn(|r| io.input(r0 + r, 0));
     let mut acc = [load_half_row(bias); R];
     for kk in 0..k {
@@ -111,7 +130,12 @@ unsafe fn tile<const R: usize>(io: &LayerIo, r0: usize, columns: (usize, usize),
 /// to its output between blocks and come back for the next (16 stores and loads per 64 inputs, a
 /// few percent of the block's FMAs), and the ReLU is applied after the last block.
 #[target_feature(enable = "avx2,fma")]
-unsafe fn sparse_panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>, active: &ActiveInputs) {
+unsafe fn sparse_panels(
+    layer: &PackedLinear,
+    io: LayerIo,
+    panels: std::ops::Range<usize>,
+    active: &ActiveInputs,
+) {
     let k = layer.inputs;
     let blocks = k.div_ceil(BLOCK);
     for p in panels {
@@ -153,7 +177,12 @@ unsafe fn store_panel_row(acc: [__m256; PANEL_VECTORS], relu: bool, c: *mut f32)
 /// One row's panel over the inputs `ks`: 8 independent FMA chains, enough to hide the FMA latency.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn row_over(a: *const f32, ks: impl Iterator<Item = usize>, w: *const f32, acc: &mut [__m256; PANEL_VECTORS]) {
+unsafe fn row_over(
+    a: *const f32,
+    ks: impl Iterator<Item = usize>,
+    w: *const f32,
+    acc: &mut [__m256; PANEL_VECTORS],
+) {
     for kk in ks {
         let (x, wk) = (_mm256_set1_ps(*a.add(kk)), w.add(kk * PANEL));
         for (v, acc_v) in acc.iter_mut().enumerate() {

@@ -27,7 +27,12 @@ const PANEL_VECTORS: usize = PANEL / 16;
 /// # Safety
 /// As `super::run_panels`; `active` was filled for `io`.
 #[target_feature(enable = "avx512f")]
-pub unsafe fn panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>, active: &ActiveInputs) {
+pub unsafe fn panels(
+    layer: &PackedLinear,
+    io: LayerIo,
+    panels: std::ops::Range<usize>,
+    active: &ActiveInputs,
+) {
     if active.all_dense() {
         dense_panels(layer, io, panels)
     } else {
@@ -89,7 +94,15 @@ unsafe fn store_panel_row(acc: [__m512; PANEL_VECTORS], relu: bool, c: *mut f32)
 /// seeded with the bias.
 #[inline]
 #[target_feature(enable = "avx512f")]
-unsafe fn tile<const R: usize>(io: &LayerIo, r0: usize, p: usize, k: usize, w: *const f32, bias: *const f32, relu: bool) {
+unsafe fn tile<const R: usize>(
+    io: &LayerIo,
+    r0: usize,
+    p: usize,
+    k: usize,
+    w: *const f32,
+    bias: *const f32,
+    relu: bool,
+) {
     let rows: [*const f32; R] = std::array::from_fn(|r| io.input(r0 + r, 0));
     let mut acc = [load_panel_row(bias); R];
     for kk in 0..k {
@@ -111,7 +124,12 @@ unsafe fn tile<const R: usize>(io: &LayerIo, r0: usize, p: usize, k: usize, w: *
 /// row: each row's partial sums go to its output between blocks and come back for the next, and
 /// the ReLU is applied after the last block.
 #[target_feature(enable = "avx512f")]
-unsafe fn sparse_panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>, active: &ActiveInputs) {
+unsafe fn sparse_panels(
+    layer: &PackedLinear,
+    io: LayerIo,
+    panels: std::ops::Range<usize>,
+    active: &ActiveInputs,
+) {
     let k = layer.inputs;
     let blocks = k.div_ceil(BLOCK);
     let mut p = panels.start;
@@ -131,10 +149,15 @@ unsafe fn sparse_panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Ran
                 let c = io.output(r, p);
                 if pair {
                     let c_next = io.output(r, p + 1);
-                    let mut acc = [load_panel_row(if first { bias } else { c }), load_panel_row(if first { bias.add(PANEL) } else { c_next })];
+                    let mut acc = [
+                        load_panel_row(if first { bias } else { c }),
+                        load_panel_row(if first { bias.add(PANEL) } else { c_next }),
+                    ];
                     match mask {
                         None => two_panels_over(a, 0..len, w_block, k * PANEL, &mut acc),
-                        Some(mask) => two_panels_over(a, MaskBits(mask), w_block, k * PANEL, &mut acc),
+                        Some(mask) => {
+                            two_panels_over(a, MaskBits(mask), w_block, k * PANEL, &mut acc)
+                        }
                     }
                     store_panel_row(acc[0], relu, c);
                     store_panel_row(acc[1], relu, c_next);
@@ -159,7 +182,13 @@ unsafe fn sparse_panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Ran
 /// per panel an input costs about 17 of them instead of 25 (measured: docs/benchmarks/2026-12-20.md).
 #[inline]
 #[target_feature(enable = "avx512f")]
-unsafe fn two_panels_over(a: *const f32, ks: impl Iterator<Item = usize>, w: *const f32, next_panel: usize, acc: &mut [[__m512; PANEL_VECTORS]; 2]) {
+unsafe fn two_panels_over(
+    a: *const f32,
+    ks: impl Iterator<Item = usize>,
+    w: *const f32,
+    next_panel: usize,
+    acc: &mut [[__m512; PANEL_VECTORS]; 2],
+) {
     let [[a0, a1, a2, a3], [b0, b1, b2, b3]] = acc;
     for kk in ks {
         let w0 = w.add(kk * PANEL);
@@ -188,7 +217,12 @@ unsafe fn two_panels_over(a: *const f32, ks: impl Iterator<Item = usize>, w: *co
 /// One row's panel over the inputs `ks`: 4 chains, for a lone last panel of a range.
 #[inline]
 #[target_feature(enable = "avx512f")]
-unsafe fn one_panel_over(a: *const f32, ks: impl Iterator<Item = usize>, w: *const f32, acc: &mut [__m512; PANEL_VECTORS]) {
+unsafe fn one_panel_over(
+    a: *const f32,
+    ks: impl Iterator<Item = usize>,
+    w: *const f32,
+    acc: &mut [__m512; PANEL_VECTORS],
+) {
     for kk in ks {
         let (x, wk) = (_mm512_set1_ps(*a.add(kk)), w.add(kk * PANEL));
         for (v, acc_v) in acc.iter_mut().enumerate() {

@@ -83,7 +83,10 @@ pub enum Isa {
 pub enum KernelError {
     #[error("{}={value:?} names no serving kernel: use one of avx512, avx2, portable (or leave it unset for the best this CPU supports)", KERNEL_ENV)]
     Unknown { value: String },
-    #[error("{}={kernel}: this CPU does not support the {kernel} kernel (it supports {supported})", KERNEL_ENV)]
+    #[error(
+        "{}={kernel}: this CPU does not support the {kernel} kernel (it supports {supported})",
+        KERNEL_ENV
+    )]
     Unsupported { kernel: &'static str, supported: String },
 }
 
@@ -113,11 +116,15 @@ impl Isa {
         if value.is_empty() {
             return Ok(Isa::best());
         }
-        let isa = Isa::ALL.into_iter().find(|isa| isa.name() == value).ok_or_else(|| KernelError::Unknown { value: value.to_owned() })?;
+        let isa = Isa::ALL
+            .into_iter()
+            .find(|isa| isa.name() == value)
+            .ok_or_else(|| KernelError::Unknown { value: value.to_owned() })?;
         match isa.is_supported() {
             true => Ok(isa),
             false => {
-                let supported = Isa::supported().iter().map(|i| i.name()).collect::<Vec<_>>().join(", ");
+                let supported =
+                    Isa::supported().iter().map(|i| i.name()).collect::<Vec<_>>().join(", ");
                 Err(KernelError::Unsupported { kernel: isa.name(), supported })
             }
         }
@@ -128,7 +135,10 @@ impl Isa {
             #[cfg(target_arch = "x86_64")]
             Isa::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx2Fma => std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma"),
+            Isa::Avx2Fma => {
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+            }
             Isa::Portable => true,
             #[allow(unreachable_patterns)]
             _ => false,
@@ -208,10 +218,21 @@ unsafe fn run_panels(isa: Isa, layer: &PackedLinear, io: LayerIo, panels: std::o
 }
 
 /// Runs a whole layer on slices, checking every bound the kernels rely on.
-fn run_layer(isa: Isa, layer: &PackedLinear, a: &[f32], a_strides: Strides, rows: usize, c: &mut [f32], c_strides: Strides) {
+fn run_layer(
+    isa: Isa,
+    layer: &PackedLinear,
+    a: &[f32],
+    a_strides: Strides,
+    rows: usize,
+    c: &mut [f32],
+    c_strides: Strides,
+) {
     assert!(a.len() >= a_strides.span(rows, layer.inputs), "layer input too short");
     assert!(c.len() >= c_strides.span(rows, layer.padded_outputs()), "layer output too short");
-    assert!((c.as_ptr() as usize).is_multiple_of(64) && c_strides.keeps_alignment(), "layer output unaligned");
+    assert!(
+        (c.as_ptr() as usize).is_multiple_of(64) && c_strides.keeps_alignment(),
+        "layer output unaligned"
+    );
     let io = LayerIo { a: a.as_ptr(), a_strides, rows, c: c.as_mut_ptr(), c_strides };
     // SAFETY: bounds and alignment checked above; `c` is borrowed mutably, so no one else writes it.
     unsafe { run_panels(isa, layer, io, 0..layer.panels) }
@@ -273,8 +294,11 @@ impl FastMlp {
     pub fn new(linears: &[(HostTensor, HostTensor)]) -> Self {
         assert!(!linears.is_empty(), "an MLP has at least one layer");
         let n = linears.len();
-        let layers: Vec<PackedLinear> =
-            linears.iter().enumerate().map(|(k, (w, b))| PackedLinear::pack(w, b, k + 1 < n)).collect();
+        let layers: Vec<PackedLinear> = linears
+            .iter()
+            .enumerate()
+            .map(|(k, (w, b))| PackedLinear::pack(w, b, k + 1 < n))
+            .collect();
         for pair in layers.windows(2) {
             assert_eq!(pair[0].outputs, pair[1].inputs, "consecutive layers do not chain");
         }
@@ -284,7 +308,10 @@ impl FastMlp {
     /// The same MLP run on chunks of `rows` rows (a multiple of every tile height), for
     /// comparisons: a row's result does not depend on its chunk.
     pub fn with_chunk_rows(mut self, rows: usize) -> Self {
-        assert!(rows > 0 && Isa::ALL.iter().all(|isa| rows.is_multiple_of(isa.dense_tile_rows())), "chunks of {rows} rows cut dense tiles");
+        assert!(
+            rows > 0 && Isa::ALL.iter().all(|isa| rows.is_multiple_of(isa.dense_tile_rows())),
+            "chunks of {rows} rows cut dense tiles"
+        );
         self.chunk_rows = rows;
         self
     }
@@ -330,7 +357,9 @@ impl FastMlp {
         out.resize(batch * self.output_dim(), 0.0);
         let Scratch { buffers, pool } = scratch;
         match pool {
-            Some(pool) if batch > 0 && batch <= COLUMN_SPLIT_MAX_ROWS => self.forward_split_columns(input, batch, pool, buffers, out),
+            Some(pool) if batch > 0 && batch <= COLUMN_SPLIT_MAX_ROWS => {
+                self.forward_split_columns(input, batch, pool, buffers, out)
+            }
             Some(pool) if batch > 0 => self.forward_pieces(input, batch, pool, buffers, out),
             _ => self.forward_rows(input, batch, &mut buffers_for(buffers, 1)[0], out),
         }
@@ -348,16 +377,30 @@ impl FastMlp {
             let chunk_input = &input[start * inputs..(start + n) * inputs];
             // layer l writes buffer l % 2 and reads the other (the chunk's input for layer 0)
             for (l, layer) in self.layers.iter().enumerate() {
-                let (read, write) = if l % 2 == 0 { (&bufs.b, &mut bufs.a) } else { (&bufs.a, &mut bufs.b) };
+                let (read, write) =
+                    if l % 2 == 0 { (&bufs.b, &mut bufs.a) } else { (&bufs.a, &mut bufs.b) };
                 let (a, a_strides) = match l {
                     0 => (chunk_input, Strides::row_major(inputs)),
                     _ => (read.as_slice(), self.output_strides(l - 1, n)),
                 };
-                run_layer(self.isa, layer, a, a_strides, n, write.as_mut_slice(), self.output_strides(l, n));
+                run_layer(
+                    self.isa,
+                    layer,
+                    a,
+                    a_strides,
+                    n,
+                    write.as_mut_slice(),
+                    self.output_strides(l, n),
+                );
             }
             let result = if self.layers.len() % 2 == 1 { &bufs.a } else { &bufs.b };
             let stride = self.layers.last().unwrap().padded_outputs();
-            copy_rows(result.as_slice(), stride, &mut out[start * outputs..(start + n) * outputs], outputs);
+            copy_rows(
+                result.as_slice(),
+                stride,
+                &mut out[start * outputs..(start + n) * outputs],
+                outputs,
+            );
         }
     }
 
@@ -374,15 +417,29 @@ impl FastMlp {
     /// to be complete before the next reads it. A late thread finds the panels claimed and passes
     /// through ([`WorkerPool::share`]); no one waits for a thread to arrive, only for panels
     /// being computed.
-    fn forward_split_columns(&self, input: &[f32], rows: usize, pool: &WorkerPool, buffers: &mut Vec<Buffers>, out: &mut [f32]) {
+    fn forward_split_columns(
+        &self,
+        input: &[f32],
+        rows: usize,
+        pool: &WorkerPool,
+        buffers: &mut Vec<Buffers>,
+        out: &mut [f32],
+    ) {
         let widest = self.widest_padded();
         let bufs = &mut buffers_for(buffers, 1)[0];
         bufs.a.ensure(rows * widest);
         bufs.b.ensure(rows * widest);
-        let buffers = [SharedPtr(bufs.a.as_mut_slice().as_mut_ptr()), SharedPtr(bufs.b.as_mut_slice().as_mut_ptr())];
+        let buffers = [
+            SharedPtr(bufs.a.as_mut_slice().as_mut_ptr()),
+            SharedPtr(bufs.b.as_mut_slice().as_mut_ptr()),
+        ];
         let input_ptr = SharedPtr(input.as_ptr() as *mut f32);
         let step = self.isa.panels_per_pass();
-        let groups: Vec<usize> = self.layers.iter().map(|l| l.panels.div_ceil(step).min(PANEL_GROUPS_PER_THREAD * pool.threads())).collect();
+        let groups: Vec<usize> = self
+            .layers
+            .iter()
+            .map(|l| l.panels.div_ceil(step).min(PANEL_GROUPS_PER_THREAD * pool.threads()))
+            .collect();
         let claimed: Vec<AtomicUsize> = self.layers.iter().map(|_| AtomicUsize::new(0)).collect();
         let done: Vec<AtomicUsize> = self.layers.iter().map(|_| AtomicUsize::new(0)).collect();
         let job = |_: usize| {
@@ -423,7 +480,14 @@ impl FastMlp {
     /// pieces to the others instead of holding them up ([`WorkerPool::share`]). A row's sums do not
     /// depend on the piece it is in; pieces start at multiples of the dense tile height, so that
     /// the first layer runs whole tiles.
-    fn forward_pieces(&self, input: &[f32], rows: usize, pool: &WorkerPool, buffers: &mut Vec<Buffers>, out: &mut [f32]) {
+    fn forward_pieces(
+        &self,
+        input: &[f32],
+        rows: usize,
+        pool: &WorkerPool,
+        buffers: &mut Vec<Buffers>,
+        out: &mut [f32],
+    ) {
         let (inputs, outputs) = (self.input_dim(), self.output_dim());
         let piece = piece_rows(rows, pool.threads(), self.isa.dense_tile_rows(), self.chunk_rows);
         let pieces = rows.div_ceil(piece);
@@ -440,10 +504,18 @@ impl FastMlp {
             // disjoint, and `out` holds rows x outputs floats.
             let (mine, out_rows) = unsafe {
                 let mine = &mut *bufs_ptr.get().add(t);
-                let out_rows = std::slice::from_raw_parts_mut(out_ptr.get().add(range.start * outputs), range.len() * outputs);
+                let out_rows = std::slice::from_raw_parts_mut(
+                    out_ptr.get().add(range.start * outputs),
+                    range.len() * outputs,
+                );
                 (mine, out_rows)
             };
-            self.forward_rows(&input[range.start * inputs..range.end * inputs], range.len(), mine, out_rows);
+            self.forward_rows(
+                &input[range.start * inputs..range.end * inputs],
+                range.len(),
+                mine,
+                out_rows,
+            );
         };
         pool.share(&job);
     }

@@ -25,7 +25,8 @@ impl AlignedBuf {
     pub(super) fn ensure(&mut self, len: usize) {
         if self.raw.len() < self.start + len || self.raw.is_empty() {
             self.raw = vec![0.0; len + ALIGN_FLOATS];
-            let misalignment = (self.raw.as_ptr() as usize / std::mem::size_of::<f32>()) % ALIGN_FLOATS;
+            let misalignment =
+                (self.raw.as_ptr() as usize / std::mem::size_of::<f32>()) % ALIGN_FLOATS;
             self.start = (ALIGN_FLOATS - misalignment) % ALIGN_FLOATS;
         }
         self.len = len;

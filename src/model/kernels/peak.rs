@@ -28,12 +28,20 @@ impl FmaPeak {
     pub fn measure(isa: Isa) -> Option<FmaPeak> {
         let (lanes, fused) = isa.lanes_and_fma();
         let clock_ghz = measured_clock_ghz()?;
-        fused.then(|| FmaPeak { fma_units: FMA_UNITS, lanes, clock_ghz, gflops: (FMA_UNITS * lanes * 2) as f64 * clock_ghz })
+        fused.then(|| FmaPeak {
+            fma_units: FMA_UNITS,
+            lanes,
+            clock_ghz,
+            gflops: (FMA_UNITS * lanes * 2) as f64 * clock_ghz,
+        })
     }
 
     /// `2 FMA units x 8 lanes x 2 FLOP x 3.20 GHz = 102.4 GFLOP/s`.
     pub fn derivation(&self) -> String {
-        format!("{} FMA units x {} lanes x 2 FLOP x {:.2} GHz = {:.1} GFLOP/s", self.fma_units, self.lanes, self.clock_ghz, self.gflops)
+        format!(
+            "{} FMA units x {} lanes x 2 FLOP x {:.2} GHz = {:.1} GFLOP/s",
+            self.fma_units, self.lanes, self.clock_ghz, self.gflops
+        )
     }
 }
 
@@ -44,7 +52,8 @@ const RUNS: usize = 200;
 
 /// The clock in GHz: the fastest of [`RUNS`] timed chains of dependent additions.
 pub fn measured_clock_ghz() -> Option<f64> {
-    let fastest = (0..RUNS).filter_map(|_| time_dependent_additions()).fold(f64::INFINITY, f64::min);
+    let fastest =
+        (0..RUNS).filter_map(|_| time_dependent_additions()).fold(f64::INFINITY, f64::min);
     fastest.is_finite().then(|| ADDITIONS as f64 / fastest / 1e9)
 }
 
@@ -82,7 +91,8 @@ fn time_dependent_additions() -> Option<f64> {
     }
     let seconds = start.elapsed().as_secs_f64();
     std::hint::black_box((x, turns));
-    (cfg!(any(target_arch = "x86_64", target_arch = "aarch64")) && x == ADDITIONS).then_some(seconds)
+    (cfg!(any(target_arch = "x86_64", target_arch = "aarch64")) && x == ADDITIONS)
+        .then_some(seconds)
 }
 
 #[cfg(test)]
@@ -100,6 +110,9 @@ mod tests {
     fn the_peak_multiplies_units_lanes_two_and_the_clock() {
         let peak = FmaPeak { fma_units: 2, lanes: 8, clock_ghz: 3.2, gflops: 102.4 };
         assert_eq!(peak.derivation(), "2 FMA units x 8 lanes x 2 FLOP x 3.20 GHz = 102.4 GFLOP/s");
-        assert_eq!(FmaPeak::measure(Isa::Portable).is_some(), Isa::Portable.lanes_and_fma().1 && measured_clock_ghz().is_some());
+        assert_eq!(
+            FmaPeak::measure(Isa::Portable).is_some(),
+            Isa::Portable.lanes_and_fma().1 && measured_clock_ghz().is_some()
+        );
     }
 }

@@ -26,7 +26,12 @@ fn madd(acc: f32, x: f32, w: f32) -> f32 {
 ///
 /// # Safety
 /// As `super::run_panels`.
-pub unsafe fn panels(layer: &PackedLinear, io: LayerIo, panels: std::ops::Range<usize>, active: &ActiveInputs) {
+pub unsafe fn panels(
+    layer: &PackedLinear,
+    io: LayerIo,
+    panels: std::ops::Range<usize>,
+    active: &ActiveInputs,
+) {
     let k = layer.inputs;
     let w_all = layer.weights.as_slice();
     let bias_all = layer.bias.as_slice();

@@ -3,7 +3,12 @@ use super::*;
 use rand::{Rng, SeedableRng};
 
 /// The MLP with each output's dot product computed by `dot(weight row, input row, bias)`.
-fn reference_with(linears: &[(HostTensor, HostTensor)], input: &[f32], batch: usize, dot: impl Fn(&[f32], &[f32], f32) -> f32) -> Vec<f32> {
+fn reference_with(
+    linears: &[(HostTensor, HostTensor)],
+    input: &[f32],
+    batch: usize,
+    dot: impl Fn(&[f32], &[f32], f32) -> f32,
+) -> Vec<f32> {
     let mut x = input.to_vec();
     for (k, (w, b)) in linears.iter().enumerate() {
         let (outs, ins) = (w.shape[0], w.shape[1]);
@@ -21,7 +26,9 @@ fn reference_with(linears: &[(HostTensor, HostTensor)], input: &[f32], batch: us
 
 /// The textbook definition, for comparison: dot products over PyTorch's `[out, in]` rows, in f64.
 fn reference(linears: &[(HostTensor, HostTensor)], input: &[f32], batch: usize) -> Vec<f32> {
-    reference_with(linears, input, batch, |w, x, bias| (w.iter().zip(x).map(|(&w, &x)| w as f64 * x as f64).sum::<f64>() + bias as f64) as f32)
+    reference_with(linears, input, batch, |w, x, bias| {
+        (w.iter().zip(x).map(|(&w, &x)| w as f64 * x as f64).sum::<f64>() + bias as f64) as f32
+    })
 }
 
 fn random_mlp(dims: &[usize], seed: u64) -> Vec<(HostTensor, HostTensor)> {
@@ -52,7 +59,9 @@ fn assert_close(got: &[f32], want: &[f32], what: &str) {
 /// Half the values exactly zero, and input 1 zero in every row, as after a ReLU.
 fn sparse_input(len: usize, width: usize, seed: u64) -> Vec<f32> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    (0..len).map(|i| if i % width == 1 || rng.gen_bool(0.5) { 0.0 } else { rng.gen_range(-2.0..2.0) }).collect()
+    (0..len)
+        .map(|i| if i % width == 1 || rng.gen_bool(0.5) { 0.0 } else { rng.gen_range(-2.0..2.0) })
+        .collect()
 }
 
 /// The decoder of cvae_02_3, latent 64, and an odd shape that exercises partial panels and tiles.
@@ -70,8 +79,14 @@ fn mixed_input(len: usize, width: usize, seed: u64) -> Vec<f32> {
 
 /// Every output as the kernels' contract says: the bias, then one fused multiply-add per input in
 /// increasing order (f32::mul_add is exact-then-rounded on every target, in software without FMA).
-fn fused_chain_reference(linears: &[(HostTensor, HostTensor)], input: &[f32], batch: usize) -> Vec<f32> {
-    reference_with(linears, input, batch, |w, x, bias| w.iter().zip(x).fold(bias, |acc, (&w, &x)| x.mul_add(w, acc)))
+fn fused_chain_reference(
+    linears: &[(HostTensor, HostTensor)],
+    input: &[f32],
+    batch: usize,
+) -> Vec<f32> {
+    reference_with(linears, input, batch, |w, x, bias| {
+        w.iter().zip(x).fold(bias, |acc, (&w, &x)| x.mul_add(w, acc))
+    })
 }
 
 #[test]
@@ -83,11 +98,19 @@ fn every_isa_matches_the_reference_at_every_batch_size() {
             let mut scratch = Scratch::default();
             for batch in [1, 2, 3, 5, 7, 16, 97, 1024] {
                 let len = batch * dims[0];
-                let inputs = [("dense", random_input(len, batch as u64)), ("sparse", sparse_input(len, dims[0], batch as u64)), ("mixed", mixed_input(len, dims[0], batch as u64))];
+                let inputs = [
+                    ("dense", random_input(len, batch as u64)),
+                    ("sparse", sparse_input(len, dims[0], batch as u64)),
+                    ("mixed", mixed_input(len, dims[0], batch as u64)),
+                ];
                 for (kind, input) in inputs {
                     let mut out = Vec::new();
                     mlp.forward(&input, batch, &mut scratch, &mut out);
-                    assert_close(&out, &reference(&linears, &input, batch), &format!("{} {dims:?} batch {batch}, {kind} input", isa.name()));
+                    assert_close(
+                        &out,
+                        &reference(&linears, &input, batch),
+                        &format!("{} {dims:?} batch {batch}, {kind} input", isa.name()),
+                    );
                 }
             }
         }
@@ -105,7 +128,10 @@ fn the_fma_kernels_sum_each_output_as_one_fused_chain_bit_for_bit() {
             }
             for batch in [1, 2, 3, 6, 7, 8, 16, 32, 97, 193] {
                 let len = batch * dims[0];
-                for (kind, input) in [("dense", random_input(len, batch as u64)), ("mixed", mixed_input(len, dims[0], batch as u64))] {
+                for (kind, input) in [
+                    ("dense", random_input(len, batch as u64)),
+                    ("mixed", mixed_input(len, dims[0], batch as u64)),
+                ] {
                     let mut out = Vec::new();
                     mlp.forward(&input, batch, &mut Scratch::default(), &mut out);
                     let want = fused_chain_reference(&linears, &input, batch);
@@ -147,7 +173,10 @@ fn pieces_are_whole_tiles_cover_the_batch_and_are_not_much_shorter_than_a_chunk(
                     let case = format!("{rows} rows, {threads} threads, tile {tile}, chunks of {chunk}: pieces of {piece}");
                     assert!(piece > 0 && piece.is_multiple_of(tile), "{case}");
                     assert!(rows.div_ceil(piece) <= 4 * threads, "{case}");
-                    assert!(piece >= MIN_PIECE_ROWS.max(chunk / 2).min(rows.div_ceil(threads)), "{case}");
+                    assert!(
+                        piece >= MIN_PIECE_ROWS.max(chunk / 2).min(rows.div_ceil(threads)),
+                        "{case}"
+                    );
                 }
             }
         }
@@ -164,12 +193,20 @@ fn the_kernel_is_chosen_by_name_and_a_bad_name_is_refused_naming_the_variable() 
             true => assert_eq!(Isa::from_choice(Some(isa.name())), Ok(isa)),
             false => {
                 let e = Isa::from_choice(Some(isa.name())).unwrap_err().to_string();
-                assert!(e.starts_with(&format!("{KERNEL_ENV}={}", isa.name())) && e.contains("does not support") && e.contains("portable"), "{e}");
+                assert!(
+                    e.starts_with(&format!("{KERNEL_ENV}={}", isa.name()))
+                        && e.contains("does not support")
+                        && e.contains("portable"),
+                    "{e}"
+                );
             }
         }
     }
     let e = Isa::from_choice(Some("avx9")).unwrap_err().to_string();
-    assert!(e.contains(KERNEL_ENV) && e.contains("\"avx9\"") && e.contains("avx512, avx2, portable"), "{e}");
+    assert!(
+        e.contains(KERNEL_ENV) && e.contains("\"avx9\"") && e.contains("avx512, avx2, portable"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -189,7 +226,10 @@ fn a_rows_active_inputs_are_those_not_zero_in_it() {
         Inputs::Listed(list) => list.to_vec(),
         all => panic!("row {r}: {all:?}, expected a list"),
     };
-    assert_eq!((0..4).map(listed).collect::<Vec<_>>(), vec![vec![1, 2], vec![], vec![3], vec![0, 3]]);
+    assert_eq!(
+        (0..4).map(listed).collect::<Vec<_>>(),
+        vec![vec![1, 2], vec![], vec![3], vec![0, 3]]
+    );
     assert_eq!(active.block_mask(3, 0), Some(0b1001));
     // three of four active: the plain loop
     let dense = [1.0f32, 0.0, 2.0, 3.0];
@@ -203,7 +243,13 @@ fn a_rows_active_inputs_are_those_not_zero_in_it() {
 /// What `ActiveInputs::fill` reads: `rows` row-major rows of `width` values (nothing is written).
 fn reading(a: &[f32], width: usize, rows: usize) -> LayerIo {
     assert_eq!(a.len(), width * rows);
-    LayerIo { a: a.as_ptr(), a_strides: Strides::row_major(width), rows, c: std::ptr::null_mut(), c_strides: Strides::row_major(0) }
+    LayerIo {
+        a: a.as_ptr(),
+        a_strides: Strides::row_major(width),
+        rows,
+        c: std::ptr::null_mut(),
+        c_strides: Strides::row_major(0),
+    }
 }
 
 #[test]
@@ -238,7 +284,11 @@ fn every_isa_finds_the_same_non_zero_inputs() {
         }
     }
     // SAFETY: as above.
-    assert_eq!(unsafe { nonzero_mask(Isa::best(), values.as_ptr().add(6), 64) } >> 63, 1, "a NaN is not zero");
+    assert_eq!(
+        unsafe { nonzero_mask(Isa::best(), values.as_ptr().add(6), 64) } >> 63,
+        1,
+        "a NaN is not zero"
+    );
 }
 
 #[test]
@@ -278,7 +328,12 @@ fn a_row_does_not_depend_on_the_chunk_it_is_decoded_in() {
         let input = sparse_input(batch * 94, 94, 7);
         let decode = |chunk: usize| {
             let mut out = Vec::new();
-            FastMlp::new(&linears).with_isa(isa).with_chunk_rows(chunk).forward(&input, batch, &mut Scratch::default(), &mut out);
+            FastMlp::new(&linears).with_isa(isa).with_chunk_rows(chunk).forward(
+                &input,
+                batch,
+                &mut Scratch::default(),
+                &mut out,
+            );
             out
         };
         let small = decode(CHUNK_ROWS);
@@ -294,7 +349,10 @@ fn chunks_are_taller_on_cores_with_a_large_l2() {
     assert_eq!(chunk_rows_for_l2(Some(LARGE_L2_BYTES)), LARGE_L2_CHUNK_ROWS);
     // every chunk height is whole tiles of every kernel
     for isa in Isa::ALL {
-        assert!(CHUNK_ROWS.is_multiple_of(isa.dense_tile_rows()) && LARGE_L2_CHUNK_ROWS.is_multiple_of(isa.dense_tile_rows()));
+        assert!(
+            CHUNK_ROWS.is_multiple_of(isa.dense_tile_rows())
+                && LARGE_L2_CHUNK_ROWS.is_multiple_of(isa.dense_tile_rows())
+        );
     }
 }
 
@@ -315,21 +373,45 @@ fn laid_out(row_major: &[f32], width: usize, rows: usize, strides: Strides) -> A
 fn a_layer_reads_and_writes_panel_major_rows_as_it_does_row_major_ones() {
     // what layers hand each other: the rows of each panel one after the other
     for isa in supported_isas() {
-        for (inputs, outputs, rows) in [(130, 200, 13), (64, 128, 7), (200, 65, 1), (1024, 114, 20)] {
+        for (inputs, outputs, rows) in [(130, 200, 13), (64, 128, 7), (200, 65, 1), (1024, 114, 20)]
+        {
             let linear = &random_mlp(&[inputs, outputs], 11)[0];
             let layer = PackedLinear::pack(&linear.0, &linear.1, true);
             let x = mixed_input(rows * inputs, inputs, 12);
             let padded = layer.padded_outputs();
             let mut by_rows = AlignedBuf::zeroed(rows * padded);
-            run_layer(isa, &layer, &x, Strides::row_major(inputs), rows, by_rows.as_mut_slice(), Strides::row_major(padded));
+            run_layer(
+                isa,
+                &layer,
+                &x,
+                Strides::row_major(inputs),
+                rows,
+                by_rows.as_mut_slice(),
+                Strides::row_major(padded),
+            );
             let panel_major = Strides::panel_major(rows);
             let a = laid_out(&x, inputs, rows, panel_major);
             let mut by_panels = AlignedBuf::zeroed(rows * padded);
-            run_layer(isa, &layer, a.as_slice(), panel_major, rows, by_panels.as_mut_slice(), panel_major);
+            run_layer(
+                isa,
+                &layer,
+                a.as_slice(),
+                panel_major,
+                rows,
+                by_panels.as_mut_slice(),
+                panel_major,
+            );
             for r in 0..rows {
                 for j in 0..outputs {
-                    let (want, got) = (by_rows.as_slice()[r * padded + j], by_panels.as_slice()[panel_major.offset(r, j)]);
-                    assert_eq!(got.to_bits(), want.to_bits(), "{isa:?} {inputs}x{outputs}, {rows} rows: row {r} column {j}");
+                    let (want, got) = (
+                        by_rows.as_slice()[r * padded + j],
+                        by_panels.as_slice()[panel_major.offset(r, j)],
+                    );
+                    assert_eq!(
+                        got.to_bits(),
+                        want.to_bits(),
+                        "{isa:?} {inputs}x{outputs}, {rows} rows: row {r} column {j}"
+                    );
                 }
             }
         }

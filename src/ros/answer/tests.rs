@@ -16,11 +16,18 @@ fn request(centre: [f64; 3], stamp: Time, convention: InputConvention) -> Reques
 }
 
 fn settings(convention: InputConvention) -> AnswerSettings {
-    AnswerSettings { num_samples: 5, oversample: 4, convention, mano_betas: [0.5; 10], ..AnswerSettings::new(5, 11) }
+    AnswerSettings {
+        num_samples: 5,
+        oversample: 4,
+        convention,
+        mano_betas: [0.5; 10],
+        ..AnswerSettings::new(5, 11)
+    }
 }
 
 fn answer(model: &GraspModel, s: &AnswerSettings, req: &Request) -> Answered {
-    answer_objects(model, s, req, &Placement::input_frame(&req.header), &mut Scratch::default()).unwrap()
+    answer_objects(model, s, req, &Placement::input_frame(&req.header), &mut Scratch::default())
+        .unwrap()
 }
 
 fn hands(model: &GraspModel, s: &AnswerSettings, req: &Request) -> HandGraspArray {
@@ -29,7 +36,9 @@ fn hands(model: &GraspModel, s: &AnswerSettings, req: &Request) -> HandGraspArra
 
 /// The shipped model, whose calibration gives its grasps scores that differ.
 fn calibrated() -> GraspModel {
-    let model = GraspModel::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default")).unwrap();
+    let model =
+        GraspModel::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default"))
+            .unwrap();
     assert!(model.quality_calibration().is_some(), "models/default has a quality calibration");
     model
 }
@@ -52,7 +61,10 @@ fn answers_carry_the_input_header_and_every_sample() {
     let idx: Vec<u32> = h.grasps.iter().map(|g| g.sample_index).collect();
     assert_eq!(idx, vec![0, 1, 2, 3, 4], "without a calibration: the draw order");
     assert!(h.grasps.iter().all(|g| g.mano_betas == [0.5; 10] && g.score == -1.0));
-    assert!(h.grasps.iter().all(|g| g.quality.anatomical == msgs::GraspQuality::ANATOMICAL_UNKNOWN));
+    assert!(h
+        .grasps
+        .iter()
+        .all(|g| g.quality.anatomical == msgs::GraspQuality::ANATOMICAL_UNKNOWN));
     // 2 per hand, 1 gripper per hand, the box
     assert_eq!(markers(&a, 0.1, false).markers.len(), 3 * 5 + 1);
     assert_eq!(all_gripper_poses(&a, &h.header).poses.len(), 5);
@@ -96,16 +108,31 @@ fn optical_answers_mirror_the_opengl_ones() {
     let centre = [0.02, -0.03, -0.5];
     let gl_req = request(centre, t, InputConvention::OpenGl);
     let opt_req = optical_twin(centre, t);
-    let diff = gl_req.objects[0].condition.to_vector().iter().zip(opt_req.objects[0].condition.to_vector()).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+    let diff = gl_req.objects[0]
+        .condition
+        .to_vector()
+        .iter()
+        .zip(opt_req.objects[0].condition.to_vector())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max);
     assert!(diff < 1e-5, "the model sees a different condition ({diff})");
     let gl = hands(&model, &settings(InputConvention::OpenGl), &gl_req);
     let opt = hands(&model, &settings(InputConvention::Optical), &opt_req);
     for (a, b) in gl.grasps.iter().zip(&opt.grasps) {
         for (p, q) in a.joints.iter().zip(&b.joints) {
-            assert!((p.x - q.x).abs() < 1e-4 && (p.y + q.y).abs() < 1e-4 && (p.z + q.z).abs() < 1e-4, "{p:?} vs {q:?}");
+            assert!(
+                (p.x - q.x).abs() < 1e-4 && (p.y + q.y).abs() < 1e-4 && (p.z + q.z).abs() < 1e-4,
+                "{p:?} vs {q:?}"
+            );
         }
         // MANO's rest wrist (wrist - translation) depends on the hand shape alone, not the frame
-        let rest = |g: &HandGrasp| [g.joints[0].x - g.mano_trans.x, g.joints[0].y - g.mano_trans.y, g.joints[0].z - g.mano_trans.z];
+        let rest = |g: &HandGrasp| {
+            [
+                g.joints[0].x - g.mano_trans.x,
+                g.joints[0].y - g.mano_trans.y,
+                g.joints[0].z - g.mano_trans.z,
+            ]
+        };
         let (u, v) = (rest(a), rest(b));
         assert!(u.iter().zip(v).all(|(x, y)| (x - y).abs() < 1e-4), "{u:?} vs {v:?}");
     }
@@ -115,15 +142,35 @@ fn optical_answers_mirror_the_opengl_ones() {
 fn ranked_grasps_come_best_first_and_keep_naming_their_draw() {
     let model = calibrated();
     let req = scored_request();
-    let ranked = hands(&model, &AnswerSettings { num_samples: 8, ..settings(InputConvention::OpenGl) }, &req);
-    let unranked = hands(&model, &AnswerSettings { num_samples: 8, rank: false, ..settings(InputConvention::OpenGl) }, &req);
+    let ranked = hands(
+        &model,
+        &AnswerSettings { num_samples: 8, ..settings(InputConvention::OpenGl) },
+        &req,
+    );
+    let unranked = hands(
+        &model,
+        &AnswerSettings { num_samples: 8, rank: false, ..settings(InputConvention::OpenGl) },
+        &req,
+    );
     let scores: Vec<f32> = ranked.grasps.iter().map(|g| g.score).collect();
-    assert!(scores.windows(2).all(|w| w[0] >= w[1]) && scores.iter().all(|s| (0.0..=1.0).contains(s)), "{scores:?}");
-    assert_eq!(unranked.grasps.iter().map(|g| g.sample_index).collect::<Vec<_>>(), (0..8).collect::<Vec<_>>());
+    assert!(
+        scores.windows(2).all(|w| w[0] >= w[1]) && scores.iter().all(|s| (0.0..=1.0).contains(s)),
+        "{scores:?}"
+    );
+    assert_eq!(
+        unranked.grasps.iter().map(|g| g.sample_index).collect::<Vec<_>>(),
+        (0..8).collect::<Vec<_>>()
+    );
     for g in &ranked.grasps {
-        assert_eq!(g, &unranked.grasps[g.sample_index as usize], "ranking reorders the same grasps");
+        assert_eq!(
+            g, &unranked.grasps[g.sample_index as usize],
+            "ranking reorders the same grasps"
+        );
     }
-    assert!(ranked.grasps.iter().all(|g| g.quality.anatomical != msgs::GraspQuality::ANATOMICAL_UNKNOWN));
+    assert!(ranked
+        .grasps
+        .iter()
+        .all(|g| g.quality.anatomical != msgs::GraspQuality::ANATOMICAL_UNKNOWN));
 }
 
 #[test]
@@ -140,10 +187,18 @@ fn min_score_drops_lower_grasps_and_says_so() {
     let expected: Vec<&HandGrasp> = all.grasps.iter().filter(|g| g.score as f64 >= floor).collect();
     assert_eq!(kept.grasps.iter().collect::<Vec<_>>(), expected);
     assert_eq!(kept.requested, 8);
-    assert!(kept.message.contains(&format!("{} of 8 grasps scored below min_score", 8 - expected.len())), "{}", kept.message);
+    assert!(
+        kept.message
+            .contains(&format!("{} of 8 grasps scored below min_score", 8 - expected.len())),
+        "{}",
+        kept.message
+    );
     // without a calibration a positive floor is refused before any answer
-    assert!(AnswerSettings { min_score: 0.2, ..s.clone() }.check(&GraspModel::synthetic(1).unwrap()).is_err());
-    let example = GraspModel::synthetic(1).unwrap().with_quality_calibration(Some(example_calibration()));
+    assert!(AnswerSettings { min_score: 0.2, ..s.clone() }
+        .check(&GraspModel::synthetic(1).unwrap())
+        .is_err());
+    let example =
+        GraspModel::synthetic(1).unwrap().with_quality_calibration(Some(example_calibration()));
     assert!(AnswerSettings { min_score: 0.2, ..s.clone() }.check(&example).is_ok());
     assert!(AnswerSettings { min_score: 0.2, ..s }.check(&model).is_ok());
 }
@@ -155,20 +210,40 @@ fn the_cone_keeps_approaches_inside_it_and_says_when_too_few_are() {
     let base = AnswerSettings { num_samples: 4, ..settings(InputConvention::OpenGl) };
     let free = hands(&model, &base, &req);
     // the mean approach of the unconstrained grasps, and a cone of 60 degrees round it
-    let mean: nalgebra::Vector3<f64> = free.grasps.iter().map(|g| approach(&g.joints.map(|p| [p.x as f32, p.y as f32, p.z as f32])).unwrap().into_inner()).sum();
+    let mean: nalgebra::Vector3<f64> = free
+        .grasps
+        .iter()
+        .map(|g| {
+            approach(&g.joints.map(|p| [p.x as f32, p.y as f32, p.z as f32])).unwrap().into_inner()
+        })
+        .sum();
     for (direction, angle) in [(mean, 60.0), (-mean, 20.0)] {
         let cone = ApproachCone::new(direction.into(), angle).unwrap();
         let got = hands(&model, &AnswerSettings { cone, ..base.clone() }, &req);
         let c = cone.unwrap();
-        assert!(got.grasps.iter().all(|g| c.contains(&g.joints.map(|p| [p.x as f32, p.y as f32, p.z as f32]))));
+        assert!(got
+            .grasps
+            .iter()
+            .all(|g| c.contains(&g.joints.map(|p| [p.x as f32, p.y as f32, p.z as f32]))));
         let scores: Vec<f32> = got.grasps.iter().map(|g| g.score).collect();
         assert!(scores.windows(2).all(|w| w[0] >= w[1]));
         match got.grasps.len() {
             4 => assert_eq!(got.message, ""),
-            n => assert!(got.message.contains(&format!("only {n} of {} draws approach within {angle} degrees", 4 * 4 * CONE_DRAWS)), "{}", got.message),
+            n => assert!(
+                got.message.contains(&format!(
+                    "only {n} of {} draws approach within {angle} degrees",
+                    4 * 4 * CONE_DRAWS
+                )),
+                "{}",
+                got.message
+            ),
         }
     }
-    let opposite = answer(&model, &AnswerSettings { cone: ApproachCone::new((-mean).into(), 5.0).unwrap(), ..base }, &req);
+    let opposite = answer(
+        &model,
+        &AnswerSettings { cone: ApproachCone::new((-mean).into(), 5.0).unwrap(), ..base },
+        &req,
+    );
     assert_eq!(opposite.cone_short, 1, "a 5 degree cone opposite the usual approach is short");
 }
 
@@ -177,13 +252,37 @@ fn infeasible_grippers_are_marked_or_left_out() {
     let model = GraspModel::synthetic(1).unwrap();
     let req = request([0.0, 0.0, -0.5], Time::new(7, 8), InputConvention::OpenGl);
     let narrow = GripperParams::new(1e-6, 0.1, 0.05).unwrap();
-    let marked = hands(&model, &AnswerSettings { gripper: narrow, ..settings(InputConvention::OpenGl) }, &req);
+    let marked = hands(
+        &model,
+        &AnswerSettings { gripper: narrow, ..settings(InputConvention::OpenGl) },
+        &req,
+    );
     assert_eq!(marked.grasps.len(), 5);
     assert!(marked.grasps.iter().all(|g| !g.gripper.feasible && g.gripper.width > 1e-6));
-    let dropped = hands(&model, &AnswerSettings { gripper: narrow, drop_infeasible: true, ..settings(InputConvention::OpenGl) }, &req);
+    let dropped = hands(
+        &model,
+        &AnswerSettings {
+            gripper: narrow,
+            drop_infeasible: true,
+            ..settings(InputConvention::OpenGl)
+        },
+        &req,
+    );
     assert!(dropped.grasps.is_empty());
-    assert!(dropped.message.contains("5 grasps wider than gripper_max_width"), "{}", dropped.message);
-    let wide = hands(&model, &AnswerSettings { drop_infeasible: true, gripper: GripperParams::new(10.0, 0.1, 0.05).unwrap(), ..settings(InputConvention::OpenGl) }, &req);
+    assert!(
+        dropped.message.contains("5 grasps wider than gripper_max_width"),
+        "{}",
+        dropped.message
+    );
+    let wide = hands(
+        &model,
+        &AnswerSettings {
+            drop_infeasible: true,
+            gripper: GripperParams::new(10.0, 0.1, 0.05).unwrap(),
+            ..settings(InputConvention::OpenGl)
+        },
+        &req,
+    );
     assert_eq!(wide.grasps.len(), 5);
     // the gripper grasp is that of the published hand
     let g = &marked.grasps[2];
@@ -194,26 +293,49 @@ fn infeasible_grippers_are_marked_or_left_out() {
 
 fn detection(id: &str, centre: [f64; 3], size: [f64; 3]) -> Detection3D {
     Detection3D {
-        bbox: BoundingBox3D { center: Pose { position: Point { x: centre[0], y: centre[1], z: centre[2] }, orientation: Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 } }, size: Vector3 { x: size[0], y: size[1], z: size[2] } },
+        bbox: BoundingBox3D {
+            center: Pose {
+                position: Point { x: centre[0], y: centre[1], z: centre[2] },
+                orientation: Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 },
+            },
+            size: Vector3 { x: size[0], y: size[1], z: size[2] },
+        },
         id: id.into(),
         ..Default::default()
     }
 }
 
 fn detection_request(detections: Vec<Detection3D>) -> Request {
-    let msg = Detection3DArray { header: Header { stamp: Time::new(30, 40), frame_id: "cam".into() }, detections };
-    Request::detections(msg.header.clone(), &detection_requests(&msg, InputConvention::OpenGl, 1.0).unwrap())
+    let msg = Detection3DArray {
+        header: Header { stamp: Time::new(30, 40), frame_id: "cam".into() },
+        detections,
+    };
+    Request::detections(
+        msg.header.clone(),
+        &detection_requests(&msg, InputConvention::OpenGl, 1.0).unwrap(),
+    )
 }
 
 #[test]
 fn a_detection_batch_equals_its_objects_answered_alone() {
     let model = calibrated();
     let s = settings(InputConvention::OpenGl);
-    let dets = vec![detection("a", [0.0, 0.0, -0.5], [0.1, 0.06, 0.04]), detection("b", [0.2, 0.0, -0.6], [0.05, 0.05, 0.2]), detection("c", [-0.1, 0.1, -0.4], [0.08, 0.08, 0.08])];
+    let dets = vec![
+        detection("a", [0.0, 0.0, -0.5], [0.1, 0.06, 0.04]),
+        detection("b", [0.2, 0.0, -0.6], [0.05, 0.05, 0.2]),
+        detection("c", [-0.1, 0.1, -0.4], [0.08, 0.08, 0.08]),
+    ];
     let batch = answer(&model, &s, &detection_request(dets.clone()));
-    assert_eq!(batch.objects.iter().map(|o| o.detection_id.as_str()).collect::<Vec<_>>(), ["a", "b", "c"]);
+    assert_eq!(
+        batch.objects.iter().map(|o| o.detection_id.as_str()).collect::<Vec<_>>(),
+        ["a", "b", "c"]
+    );
     for (i, d) in dets.iter().enumerate() {
-        let alone = answer(&model, &AnswerSettings { seed: object_seed(s.seed, i), ..s.clone() }, &detection_request(vec![d.clone()]));
+        let alone = answer(
+            &model,
+            &AnswerSettings { seed: object_seed(s.seed, i), ..s.clone() },
+            &detection_request(vec![d.clone()]),
+        );
         assert_eq!(alone.objects[0], batch.objects[i], "object {i}");
     }
     // objects are independent: another object 1 leaves objects 0 and 2 as they were
@@ -235,15 +357,38 @@ fn an_answer_is_the_same_on_any_number_of_threads() {
     let model = calibrated();
     // 7 objects x 5 grasps x 4 draws: 140 rows, split by rows, objects judged by thread; one
     // object: 20 rows, by columns, its grasps judged (and refined) in one part per thread
-    let dets: Vec<Detection3D> = (0..7).map(|i| detection(&format!("d{i}"), [0.05 * i as f64 - 0.15, 0.02, -0.5], [0.05, 0.08 + 0.01 * i as f64, 0.06])).collect();
+    let dets: Vec<Detection3D> = (0..7)
+        .map(|i| {
+            detection(
+                &format!("d{i}"),
+                [0.05 * i as f64 - 0.15, 0.02, -0.5],
+                [0.05, 0.08 + 0.01 * i as f64, 0.06],
+            )
+        })
+        .collect();
     for req in [detection_request(dets.clone()), detection_request(dets[..1].to_vec())] {
-        let cone = AnswerSettings { cone: ApproachCone::new([0.0, 0.0, -1.0], 70.0).unwrap(), ..settings(InputConvention::OpenGl) };
+        let cone = AnswerSettings {
+            cone: ApproachCone::new([0.0, 0.0, -1.0], 70.0).unwrap(),
+            ..settings(InputConvention::OpenGl)
+        };
         let refined = AnswerSettings { refine_steps: 3, ..settings(InputConvention::OpenGl) };
         for s in [settings(InputConvention::OpenGl), cone, refined] {
             let one = answer(&model, &s, &req);
             for threads in [2, 3] {
-                let many = answer_objects(&model, &s, &req, &Placement::input_frame(&req.header), &mut Scratch::with_threads(threads)).unwrap();
-                assert_eq!(many.objects, one.objects, "{threads} threads, {} objects", req.objects.len());
+                let many = answer_objects(
+                    &model,
+                    &s,
+                    &req,
+                    &Placement::input_frame(&req.header),
+                    &mut Scratch::with_threads(threads),
+                )
+                .unwrap();
+                assert_eq!(
+                    many.objects,
+                    one.objects,
+                    "{threads} threads, {} objects",
+                    req.objects.len()
+                );
             }
         }
     }
@@ -255,19 +400,33 @@ fn a_placement_moves_every_output_by_its_transform() {
     let s = settings(InputConvention::OpenGl);
     let req = request([0.0, 0.0, -0.5], Time::new(7, 8), InputConvention::OpenGl);
     let here = answer(&model, &s, &req);
-    let t = RigidTransform { rotation: axis_angle_to_rotation([0.3, -1.2, 0.5]), translation: nalgebra::Vector3::new(0.4, -0.2, 1.1) };
+    let t = RigidTransform {
+        rotation: axis_angle_to_rotation([0.3, -1.2, 0.5]),
+        translation: nalgebra::Vector3::new(0.4, -0.2, 1.1),
+    };
     let placement = Placement { frame_id: "base_link".into(), output_from_input: Some(t) };
     let there = answer_objects(&model, &s, &req, &placement, &mut Scratch::default()).unwrap();
     let (a, b) = (&here.objects[0], &there.objects[0]);
     assert_eq!(b.header, Header { stamp: req.header.stamp, frame_id: "base_link".into() });
     let moved = |p: &Point| t.rotation * nalgebra::Vector3::new(p.x, p.y, p.z) + t.translation;
-    let near = |u: nalgebra::Vector3<f64>, p: &Point| (u - nalgebra::Vector3::new(p.x, p.y, p.z)).norm() < 1e-5;
+    let near = |u: nalgebra::Vector3<f64>, p: &Point| {
+        (u - nalgebra::Vector3::new(p.x, p.y, p.z)).norm() < 1e-5
+    };
     for (g, h) in a.grasps.iter().zip(&b.grasps) {
         assert_eq!((g.sample_index, g.score, g.quality), (h.sample_index, h.score, h.quality));
         assert!(g.joints.iter().zip(&h.joints).all(|(p, q)| near(moved(p), q)));
         assert!(near(moved(&g.gripper.pose.position), &h.gripper.pose.position));
-        let wrist_rest = |x: &HandGrasp| nalgebra::Vector3::new(x.joints[0].x - x.mano_trans.x, x.joints[0].y - x.mano_trans.y, x.joints[0].z - x.mano_trans.z);
-        assert!((wrist_rest(g) - wrist_rest(h)).norm() < 1e-5, "the MANO translation follows the wrist");
+        let wrist_rest = |x: &HandGrasp| {
+            nalgebra::Vector3::new(
+                x.joints[0].x - x.mano_trans.x,
+                x.joints[0].y - x.mano_trans.y,
+                x.joints[0].z - x.mano_trans.z,
+            )
+        };
+        assert!(
+            (wrist_rest(g) - wrist_rest(h)).norm() < 1e-5,
+            "the MANO translation follows the wrist"
+        );
     }
     assert!(here.corners[0].iter().zip(&there.corners[0]).all(|(p, q)| near(moved(p), q)));
 }
@@ -280,9 +439,12 @@ fn markers_follow_stamp_time_not_arrival() {
     assert_eq!(drawn, vec![0, 105, 210, 315]); // each the first at least 99 ms after the last drawn
     assert!(throttle.admit(at_ms(5)), "a stamp from before (a bag played again) draws at once");
     let mut video = MarkerThrottle::new(30.0);
-    let all_frames = (0..90).all(|i| video.admit(Time::new(i / 30, ((i % 30) as i64 * 1_000_000_000 / 30) as u32)));
+    let all_frames = (0..90)
+        .all(|i| video.admit(Time::new(i / 30, ((i % 30) as i64 * 1_000_000_000 / 30) as u32)));
     assert!(all_frames, "30 fps stamps all get markers at 30 Hz");
     let mut every = MarkerThrottle::new(0.0);
-    assert!((0..10).all(|_| every.admit(at_ms(1))), "0 draws every answer, even for repeated stamps");
+    assert!(
+        (0..10).all(|_| every.admit(at_ms(1))),
+        "0 draws every answer, even for repeated stamps"
+    );
 }
-

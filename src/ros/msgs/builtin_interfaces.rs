@@ -3,7 +3,9 @@
 use serde::{Deserialize, Serialize};
 
 /// builtin_interfaces/Time.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, Serialize, Deserialize,
+)]
 pub struct Time {
     pub sec: i32,
     pub nanosec: u32,
@@ -20,7 +22,10 @@ impl Time {
     }
 
     pub fn from_nanos(ns: i64) -> Self {
-        Self { sec: ns.div_euclid(1_000_000_000) as i32, nanosec: ns.rem_euclid(1_000_000_000) as u32 }
+        Self {
+            sec: ns.div_euclid(1_000_000_000) as i32,
+            nanosec: ns.rem_euclid(1_000_000_000) as u32,
+        }
     }
 
     /// A stamp is well formed when its nanoseconds are below one second.

@@ -139,7 +139,10 @@ mod tests {
 
     #[test]
     fn pose_array_counts_its_poses() {
-        let a = PoseArray { header: Header { stamp: Time::new(1, 2), frame_id: "f".into() }, poses: vec![pose(1.0), pose(3.0)] };
+        let a = PoseArray {
+            header: Header { stamp: Time::new(1, 2), frame_id: "f".into() },
+            poses: vec![pose(1.0), pose(3.0)],
+        };
         let bytes = payload(&a);
         // stamp 8 | frame_id 4 + "f\0" 2 = 14 -> 16 | count 4 = 20 -> 24 (doubles) | 2 x 56
         assert_eq!(u32_at(&bytes, 16), 2);
@@ -153,7 +156,10 @@ mod tests {
         let t = TransformStamped {
             header: Header { stamp: Time::new(7, 8), frame_id: "base_link".into() },
             child_frame_id: "camera".into(),
-            transform: Transform { translation: Vector3 { x: 0.1, y: 0.2, z: 0.3 }, rotation: Quaternion::IDENTITY },
+            transform: Transform {
+                translation: Vector3 { x: 0.1, y: 0.2, z: 0.3 },
+                rotation: Quaternion::IDENTITY,
+            },
         };
         let bytes = payload(&t);
         // stamp 8 | "base_link" 4 + 10 = 22 -> 24 | "camera" 4 + 7 = 35 -> 40 | 3 + 4 doubles

@@ -129,7 +129,12 @@ mod tests {
             mano_betas: std::array::from_fn(|i| i as f32),
             sample_index: 7,
             score: 0.625,
-            quality: GraspQuality { penetration_depth: 0.002, fingertip_contact: [true, true, false, false, true], thumb_opposed: true, anatomical: GraspQuality::ANATOMICAL_PLAUSIBLE },
+            quality: GraspQuality {
+                penetration_depth: 0.002,
+                fingertip_contact: [true, true, false, false, true],
+                thumb_opposed: true,
+                anatomical: GraspQuality::ANATOMICAL_PLAUSIBLE,
+            },
             gripper: gripper(0.05),
         }
     }
@@ -186,13 +191,21 @@ mod tests {
     #[test]
     fn truncated_bytes_are_an_error_not_a_panic() {
         let bytes = payload(&sample_grasp());
-        let r = deserialize_from_cdr_with_rep_id::<HandGrasp>(&bytes[..100], RepresentationIdentifier::CDR_LE);
+        let r = deserialize_from_cdr_with_rep_id::<HandGrasp>(
+            &bytes[..100],
+            RepresentationIdentifier::CDR_LE,
+        );
         assert!(r.is_err());
     }
 
     #[test]
     fn grasp_quality_packs_its_booleans_as_bytes() {
-        let q = GraspQuality { penetration_depth: 0.004, fingertip_contact: [true, false, true, false, false], thumb_opposed: true, anatomical: GraspQuality::ANATOMICAL_IMPLAUSIBLE };
+        let q = GraspQuality {
+            penetration_depth: 0.004,
+            fingertip_contact: [true, false, true, false, false],
+            thumb_opposed: true,
+            anatomical: GraspQuality::ANATOMICAL_IMPLAUSIBLE,
+        };
         let bytes = payload(&q);
         // float32 4 | bool[5] 5 | bool | uint8: 11 bytes, no padding
         assert_eq!(bytes, [&0.004f32.to_le_bytes()[..], &[1, 0, 1, 0, 0, 1, 2]].concat());
@@ -200,7 +213,10 @@ mod tests {
     }
 
     fn gripper(width: f64) -> GripperGrasp {
-        let pose = Pose { position: Point { x: 0.1, y: 0.0, z: 0.4 }, orientation: Quaternion { x: 0.0, y: 0.0, z: 0.6, w: 0.8 } };
+        let pose = Pose {
+            position: Point { x: 0.1, y: 0.0, z: 0.4 },
+            orientation: Quaternion { x: 0.0, y: 0.0, z: 0.6, w: 0.8 },
+        };
         GripperGrasp {
             pose,
             pregrasp_pose: Pose { position: Point { z: 0.3, ..pose.position }, ..pose },
@@ -231,12 +247,18 @@ mod tests {
     fn request() -> GenerateGraspsRequest {
         let detection = Detection3D {
             header: Header { stamp: Time::new(3, 0), frame_id: "cam".into() },
-            bbox: BoundingBox3D { center: Pose::default(), size: Vector3 { x: 0.1, y: 0.06, z: 0.04 } },
+            bbox: BoundingBox3D {
+                center: Pose::default(),
+                size: Vector3 { x: 0.1, y: 0.06, z: 0.04 },
+            },
             id: "d0".into(),
             ..Default::default()
         };
         GenerateGraspsRequest {
-            detections: Detection3DArray { header: Header { stamp: Time::new(3, 0), frame_id: "cam".into() }, detections: vec![detection] },
+            detections: Detection3DArray {
+                header: Header { stamp: Time::new(3, 0), frame_id: "cam".into() },
+                detections: vec![detection],
+            },
             num_samples: 4,
             use_seed: true,
             seed: 1 << 40,
@@ -273,7 +295,11 @@ mod tests {
             grasps: DetectionGrasps {
                 header: Header { stamp: Time::new(3, 0), frame_id: "cam".into() },
                 model_id: "m".into(),
-                objects: vec![HandGraspArray { object_name: "mug".into(), grasps: vec![sample_grasp()], ..Default::default() }],
+                objects: vec![HandGraspArray {
+                    object_name: "mug".into(),
+                    grasps: vec![sample_grasp()],
+                    ..Default::default()
+                }],
                 skipped: 2,
             },
         };

@@ -22,15 +22,18 @@ pub mod visualization_msgs;
 
 pub use builtin_interfaces::{Duration, Time};
 pub use geometry_msgs::{
-    Point, Pose, PoseArray, PoseStamped, PoseWithCovariance, Quaternion, Transform, TransformStamped, Vector3,
+    Point, Pose, PoseArray, PoseStamped, PoseWithCovariance, Quaternion, Transform,
+    TransformStamped, Vector3,
 };
 pub use grasp_pose_msgs::{
-    DetectionGrasps, GenerateGraspsRequest, GenerateGraspsResponse, GraspQuality, GripperGrasp, HandGrasp,
-    HandGraspArray, ObjectBox,
+    DetectionGrasps, GenerateGraspsRequest, GenerateGraspsResponse, GraspQuality, GripperGrasp,
+    HandGrasp, HandGraspArray, ObjectBox,
 };
 pub use std_msgs::{ColorRGBA, Header};
 pub use tf2_msgs::TFMessage;
-pub use vision_msgs::{BoundingBox3D, Detection3D, Detection3DArray, ObjectHypothesis, ObjectHypothesisWithPose};
+pub use vision_msgs::{
+    BoundingBox3D, Detection3D, Detection3DArray, ObjectHypothesis, ObjectHypothesisWithPose,
+};
 pub use visualization_msgs::{CompressedImage, Marker, MarkerArray, MeshFile, UVCoordinate};
 
 /// The ROS type names of the messages and services, for topic and service creation.
@@ -75,7 +78,10 @@ pub mod fixed_array {
     use serde::de::{Deserialize, Deserializer, Error, SeqAccess, Visitor};
     use serde::ser::{Serialize, SerializeTuple, Serializer};
 
-    pub fn serialize<S: Serializer, T: Serialize, const N: usize>(a: &[T; N], s: S) -> Result<S::Ok, S::Error> {
+    pub fn serialize<S: Serializer, T: Serialize, const N: usize>(
+        a: &[T; N],
+        s: S,
+    ) -> Result<S::Ok, S::Error> {
         let mut t = s.serialize_tuple(N)?;
         for v in a {
             t.serialize_element(v)?;
@@ -90,7 +96,9 @@ pub mod fixed_array {
     {
         struct ArrayVisitor<T, const N: usize>(PhantomData<T>);
 
-        impl<'de, T: Deserialize<'de> + Copy + Default, const N: usize> Visitor<'de> for ArrayVisitor<T, N> {
+        impl<'de, T: Deserialize<'de> + Copy + Default, const N: usize> Visitor<'de>
+            for ArrayVisitor<T, N>
+        {
             type Value = [T; N];
 
             fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
@@ -100,7 +108,8 @@ pub mod fixed_array {
             fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<[T; N], A::Error> {
                 let mut out = [T::default(); N];
                 for (i, slot) in out.iter_mut().enumerate() {
-                    *slot = seq.next_element()?.ok_or_else(|| A::Error::invalid_length(i, &self))?;
+                    *slot =
+                        seq.next_element()?.ok_or_else(|| A::Error::invalid_length(i, &self))?;
                 }
                 Ok(out)
             }
@@ -152,7 +161,10 @@ mod tests {
     fn service_type_names_are_those_rmw_fastrtps_uses_on_dds() {
         let t = type_names::generate_grasps();
         assert_eq!((t.package_name(), t.type_name()), ("grasp_pose_msgs", "GenerateGrasps"));
-        assert_eq!(type_names::detection_3d_array().dds_msg_type(), "vision_msgs::msg::dds_::Detection3DArray_");
+        assert_eq!(
+            type_names::detection_3d_array().dds_msg_type(),
+            "vision_msgs::msg::dds_::Detection3DArray_"
+        );
         assert_eq!(type_names::tf_message().dds_msg_type(), "tf2_msgs::msg::dds_::TFMessage_");
         assert_eq!(type_names::pose_array().dds_msg_type(), "geometry_msgs::msg::dds_::PoseArray_");
     }

@@ -20,13 +20,18 @@ mod tests {
         TransformStamped {
             header: Header { stamp: Time::new(10, 500), frame_id: parent.into() },
             child_frame_id: child.into(),
-            transform: Transform { translation: Vector3 { x, y: 0.0, z: 0.0 }, rotation: Quaternion::IDENTITY },
+            transform: Transform {
+                translation: Vector3 { x, y: 0.0, z: 0.0 },
+                rotation: Quaternion::IDENTITY,
+            },
         }
     }
 
     #[test]
     fn tf_message_aligns_each_transform_from_the_start_of_the_payload() {
-        let m = TFMessage { transforms: vec![edge("base_link", "camera", 0.25), edge("world", "base_link", -1.5)] };
+        let m = TFMessage {
+            transforms: vec![edge("base_link", "camera", 0.25), edge("world", "base_link", -1.5)],
+        };
         let bytes = payload(&m);
         // count 4 | stamp 12 | "base_link" 4 + 10 = 26 -> 28 | "camera" 4 + 7 = 39 -> 40 | 56 = 96 |
         // stamp 104 | "world" 4 + 6 = 114 -> 116 | "base_link" 130 -> 136 | 56 = 192

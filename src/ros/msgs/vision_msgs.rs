@@ -52,9 +52,15 @@ mod tests {
         pose.covariance[35] = 0.01;
         Detection3D {
             header: Header { stamp: Time::new(4, 5), frame_id: "cam".into() },
-            results: vec![ObjectHypothesisWithPose { hypothesis: ObjectHypothesis { class_id: "mug".into(), score }, pose }],
+            results: vec![ObjectHypothesisWithPose {
+                hypothesis: ObjectHypothesis { class_id: "mug".into(), score },
+                pose,
+            }],
             bbox: BoundingBox3D {
-                center: Pose { position: Point { x: 0.1, y: 0.2, z: 0.7 }, orientation: Quaternion { x: 0.0, y: 0.6, z: 0.0, w: 0.8 } },
+                center: Pose {
+                    position: Point { x: 0.1, y: 0.2, z: 0.7 },
+                    orientation: Quaternion { x: 0.0, y: 0.6, z: 0.0, w: 0.8 },
+                },
                 size: Vector3 { x: 0.08, y: 0.12, z: 0.09 },
             },
             id: id.into(),

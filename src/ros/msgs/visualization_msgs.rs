@@ -79,7 +79,11 @@ mod tests {
             marker_type: Marker::LINE_LIST,
             points: vec![Point { x: 1.0, y: 2.0, z: 3.0 }; 4],
             colors: vec![ColorRGBA { r: 1.0, g: 0.5, b: 0.0, a: 1.0 }],
-            texture: CompressedImage { format: "png".into(), data: vec![1, 2, 3], ..Default::default() },
+            texture: CompressedImage {
+                format: "png".into(),
+                data: vec![1, 2, 3],
+                ..Default::default()
+            },
             uv_coordinates: vec![UVCoordinate { u: 0.5, v: 0.25 }],
             mesh_file: MeshFile { filename: "x.stl".into(), data: vec![9] },
             mesh_use_embedded_materials: true,

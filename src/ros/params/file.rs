@@ -29,12 +29,17 @@ pub fn parse_value_text(text: &str) -> Result<Value, ParamError> {
 /// `/robot/*`) may belong to another node and is skipped.
 pub fn params_file_overrides(path: &Path, node_fqn: &str) -> Result<Vec<Override>, ParamError> {
     let file = || path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| ParamError::File { file: file(), problem: e.to_string() })?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| ParamError::File { file: file(), problem: e.to_string() })?;
     parse_params_yaml(&text, node_fqn, &path.display().to_string())
 }
 
 /// [`params_file_overrides`] on text; `source` names it in errors.
-pub fn parse_params_yaml(text: &str, node_fqn: &str, source: &str) -> Result<Vec<Override>, ParamError> {
+pub fn parse_params_yaml(
+    text: &str,
+    node_fqn: &str,
+    source: &str,
+) -> Result<Vec<Override>, ParamError> {
     let error = |problem: String| ParamError::File { file: source.to_string(), problem };
     check_nesting(text).map_err(|e| error(e.0))?;
     let doc: Value = serde_yaml::from_str(text).map_err(|e| error(format!("not YAML: {e}")))?;
@@ -66,9 +71,15 @@ pub fn parse_params_yaml(text: &str, node_fqn: &str, source: &str) -> Result<Vec
 struct SectionError(String);
 
 /// Finds every `ros__parameters` mapping and the node-name path leading to it.
-fn collect_sections<'a>(map: &'a serde_yaml::Mapping, path: &mut Vec<String>, out: &mut Vec<(String, &'a Value)>) -> Result<(), SectionError> {
+fn collect_sections<'a>(
+    map: &'a serde_yaml::Mapping,
+    path: &mut Vec<String>,
+    out: &mut Vec<(String, &'a Value)>,
+) -> Result<(), SectionError> {
     for (key, value) in map {
-        let key = key.as_str().ok_or_else(|| SectionError(format!("node name {} is not a string", describe(key))))?;
+        let key = key
+            .as_str()
+            .ok_or_else(|| SectionError(format!("node name {} is not a string", describe(key))))?;
         if key == "ros__parameters" {
             if path.is_empty() {
                 return Err(SectionError("ros__parameters must sit under a node name".into()));
@@ -77,7 +88,10 @@ fn collect_sections<'a>(map: &'a serde_yaml::Mapping, path: &mut Vec<String>, ou
             continue;
         }
         let Value::Mapping(inner) = value else {
-            return Err(SectionError(format!("{key}: expected a mapping with ros__parameters, got {}", describe(value))));
+            return Err(SectionError(format!(
+                "{key}: expected a mapping with ros__parameters, got {}",
+                describe(value)
+            )));
         };
         path.push(key.to_string());
         collect_sections(inner, path, out)?;
@@ -89,7 +103,8 @@ fn collect_sections<'a>(map: &'a serde_yaml::Mapping, path: &mut Vec<String>, ou
 /// Joins nested YAML keys into a node name with a leading slash, as rcl does (`robot: node:` and
 /// `/robot/node:` are the same section).
 fn join_node_path(path: &[String]) -> String {
-    let parts: Vec<&str> = path.iter().flat_map(|p| p.split('/')).filter(|s| !s.is_empty()).collect();
+    let parts: Vec<&str> =
+        path.iter().flat_map(|p| p.split('/')).filter(|s| !s.is_empty()).collect();
     format!("/{}", parts.join("/"))
 }
 
@@ -186,4 +201,3 @@ fn glob(p: &[u8], s: &[u8]) -> bool {
     }
     p[i..].iter().all(|&c| c == b'*')
 }
-

@@ -14,7 +14,9 @@ use std::path::PathBuf;
 use ros2_client::ParameterValue;
 use serde_yaml::Value;
 
-pub use file::{node_pattern_matches, params_file_overrides, parse_params_yaml, parse_value_text, Override};
+pub use file::{
+    node_pattern_matches, params_file_overrides, parse_params_yaml, parse_value_text, Override,
+};
 pub use value::{describe, ParamValue, ValueProblem};
 
 use crate::layout::MANO_BETAS_DIM;
@@ -24,18 +26,30 @@ use crate::sampler::DEFAULT_OVERSAMPLE;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Rule {
     /// An integer from `min` to `max`.
-    Integer { min: i64, max: i64 },
+    Integer {
+        min: i64,
+        max: i64,
+    },
     /// A finite number, at least `min`, or above it when `exclusive`.
-    Number { min: f64, exclusive: bool },
+    Number {
+        min: f64,
+        exclusive: bool,
+    },
     /// Any string.
     Text,
     /// One of these words.
     OneOf(&'static [&'static str]),
     Boolean,
     /// Exactly `len` finite numbers.
-    Numbers { len: usize },
+    Numbers {
+        len: usize,
+    },
     /// A finite number from `min` (excluded when `min_exclusive`) to `max`.
-    Range { min: f64, max: f64, min_exclusive: bool },
+    Range {
+        min: f64,
+        max: f64,
+        min_exclusive: bool,
+    },
 }
 
 impl Rule {
@@ -212,9 +226,19 @@ impl NodeParams {
                 Ok(true) => {}
                 Ok(false) => {
                     let known = PARAMETERS.iter().map(|s| s.name).collect::<Vec<_>>().join(", ");
-                    return Err(ParamError::Unknown { origin: o.source.clone(), name: o.name.clone(), known });
+                    return Err(ParamError::Unknown {
+                        origin: o.source.clone(),
+                        name: o.name.clone(),
+                        known,
+                    });
                 }
-                Err(value::ValueProblem(problem)) => return Err(ParamError::BadValue { origin: o.source.clone(), name: o.name.clone(), problem }),
+                Err(value::ValueProblem(problem)) => {
+                    return Err(ParamError::BadValue {
+                        origin: o.source.clone(),
+                        name: o.name.clone(),
+                        problem,
+                    })
+                }
             }
         }
         Ok(p)
@@ -317,18 +341,32 @@ pub fn params_file_text() -> String {
          /**/grasp_pose_gen:\n  ros__parameters:\n",
     );
     for (spec, (_, value)) in PARAMETERS.iter().zip(NodeParams::default().to_ros_parameters()) {
-        out += &format!("    # {} ({})\n    {}: {}\n", spec.description, spec.rule.accepted(), spec.name, yaml_value(&value));
+        out += &format!(
+            "    # {} ({})\n    {}: {}\n",
+            spec.description,
+            spec.rule.accepted(),
+            spec.name,
+            yaml_value(&value)
+        );
     }
     out
 }
 
 /// The README's parameter table: name, type, default, accepted values, description.
 pub fn markdown_table() -> String {
-    let mut out = String::from("| name | type | default | accepted | description |\n|---|---|---|---|---|\n");
+    let mut out =
+        String::from("| name | type | default | accepted | description |\n|---|---|---|---|---|\n");
     for (spec, (_, value)) in PARAMETERS.iter().zip(NodeParams::default().to_ros_parameters()) {
         // a bare `|` would end the cell ("opengl | optical")
         let cell = |text: String| text.replace('|', "\\|");
-        out += &format!("| `{}` | {} | `{}` | {} | {} |\n", spec.name, spec.rule.ros_type(), yaml_value(&value), cell(spec.rule.accepted()), cell(spec.description.to_string()));
+        out += &format!(
+            "| `{}` | {} | `{}` | {} | {} |\n",
+            spec.name,
+            spec.rule.ros_type(),
+            yaml_value(&value),
+            cell(spec.rule.accepted()),
+            cell(spec.description.to_string())
+        );
     }
     out
 }
@@ -342,7 +380,9 @@ fn yaml_value(v: &ParameterValue) -> String {
         // YAML reads nothing at all as null, not as the empty string
         ParameterValue::String(s) if s.is_empty() => "''".into(),
         ParameterValue::String(s) => s.clone(),
-        ParameterValue::DoubleArray(a) => format!("[{}]", a.iter().map(|d| format!("{d:?}")).collect::<Vec<_>>().join(", ")),
+        ParameterValue::DoubleArray(a) => {
+            format!("[{}]", a.iter().map(|d| format!("{d:?}")).collect::<Vec<_>>().join(", "))
+        }
         other => format!("{other:?}"),
     }
 }

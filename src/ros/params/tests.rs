@@ -80,7 +80,11 @@ fn bad_values_name_the_source_and_parameter() {
         ("model_path", "3"),
         ("log_level", "loud"),
     ] {
-        let o = Override { name: name.into(), value: parse_value_text(value).unwrap(), source: "-p".into() };
+        let o = Override {
+            name: name.into(),
+            value: parse_value_text(value).unwrap(),
+            source: "-p".into(),
+        };
         assert!(NodeParams::from_overrides(&[o]).is_err(), "{name}:={value} was accepted");
     }
 }
@@ -104,10 +108,18 @@ fn every_default_meets_its_own_rule_and_reads_back() {
     for (spec, (name, value)) in PARAMETERS.iter().zip(NodeParams::default().to_ros_parameters()) {
         assert_eq!(spec.name, name);
         let text = yaml_value(&value);
-        let o = Override { name: name.into(), value: parse_value_text(&text).unwrap(), source: "default".into() };
-        let back = NodeParams::from_overrides(&[o]).unwrap_or_else(|e| panic!("{name}'s default {text} is refused: {e}"));
+        let o = Override {
+            name: name.into(),
+            value: parse_value_text(&text).unwrap(),
+            source: "default".into(),
+        };
+        let back = NodeParams::from_overrides(&[o])
+            .unwrap_or_else(|e| panic!("{name}'s default {text} is refused: {e}"));
         assert_eq!(back, NodeParams::default(), "{name}: {text} does not read back as the default");
-        assert!(!spec.description.is_empty() && !spec.description.contains('\n'), "{name}: one line of description");
+        assert!(
+            !spec.description.is_empty() && !spec.description.contains('\n'),
+            "{name}: one line of description"
+        );
     }
 }
 
@@ -128,7 +140,9 @@ fn the_shipped_params_file_is_the_declarations() {
 
 #[test]
 fn the_readme_table_is_the_declarations() {
-    let readme = std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md")).unwrap();
+    let readme =
+        std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md"))
+            .unwrap();
     assert!(
         readme.contains(&markdown_table()),
         "README.md's parameter table differs from the declarations in src/ros/params/mod.rs; print it with\n  target/release/grasp_pose_gen params --markdown"

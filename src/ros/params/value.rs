@@ -25,16 +25,22 @@ pub fn describe(v: &Value) -> String {
 }
 
 fn integer(v: &Value, rule: &Rule) -> Result<i64, ValueProblem> {
-    let n = v.as_i64().ok_or_else(|| ValueProblem(format!("expected an integer, got {}", describe(v))))?;
+    let n = v
+        .as_i64()
+        .ok_or_else(|| ValueProblem(format!("expected an integer, got {}", describe(v))))?;
     match rule {
-        Rule::Integer { min, max } if n < *min || n > *max => Err(ValueProblem(format!("expected an integer from {min} to {max}, got {n}"))),
+        Rule::Integer { min, max } if n < *min || n > *max => {
+            Err(ValueProblem(format!("expected an integer from {min} to {max}, got {n}")))
+        }
         _ => Ok(n),
     }
 }
 
 /// A finite number; integers are accepted too (`sync_slop: 0`), as nobody means anything else.
 fn number(v: &Value) -> Result<f64, ValueProblem> {
-    let x = v.as_f64().ok_or_else(|| ValueProblem(format!("expected a number, got {}", describe(v))))?;
+    let x = v
+        .as_f64()
+        .ok_or_else(|| ValueProblem(format!("expected a number, got {}", describe(v))))?;
     if !x.is_finite() {
         return Err(ValueProblem(format!("expected a finite number, got {x}")));
     }
@@ -70,9 +76,15 @@ impl ParamValue for f64 {
     fn parse(v: &Value, rule: &Rule) -> Result<Self, ValueProblem> {
         let x = number(v)?;
         match rule {
-            Rule::Number { min, exclusive: false } if x < *min => Err(ValueProblem(format!("expected a number >= {min}, got {x}"))),
-            Rule::Number { min, exclusive: true } if x <= *min => Err(ValueProblem(format!("expected a number > {min}, got {x}"))),
-            Rule::Range { min, max, min_exclusive } if x > *max || x < *min || (*min_exclusive && x == *min) => {
+            Rule::Number { min, exclusive: false } if x < *min => {
+                Err(ValueProblem(format!("expected a number >= {min}, got {x}")))
+            }
+            Rule::Number { min, exclusive: true } if x <= *min => {
+                Err(ValueProblem(format!("expected a number > {min}, got {x}")))
+            }
+            Rule::Range { min, max, min_exclusive }
+                if x > *max || x < *min || (*min_exclusive && x == *min) =>
+            {
                 Err(ValueProblem(format!("expected a number {}, got {x}", rule.accepted())))
             }
             _ => Ok(x),
@@ -85,7 +97,8 @@ impl ParamValue for f64 {
 
 impl ParamValue for bool {
     fn parse(v: &Value, _: &Rule) -> Result<Self, ValueProblem> {
-        v.as_bool().ok_or_else(|| ValueProblem(format!("expected true or false, got {}", describe(v))))
+        v.as_bool()
+            .ok_or_else(|| ValueProblem(format!("expected true or false, got {}", describe(v))))
     }
     fn to_ros(&self) -> ParameterValue {
         ParameterValue::Boolean(*self)
@@ -112,7 +125,9 @@ impl ParamValue for PathBuf {
 
 /// A list of exactly `N` finite numbers.
 fn numbers<const N: usize>(v: &Value) -> Result<[f64; N], ValueProblem> {
-    let Value::Sequence(items) = v else { return Err(ValueProblem(format!("expected a list of {N} numbers, got {}", describe(v)))) };
+    let Value::Sequence(items) = v else {
+        return Err(ValueProblem(format!("expected a list of {N} numbers, got {}", describe(v))));
+    };
     if items.len() != N {
         return Err(ValueProblem(format!("expected {N} numbers, got {}", items.len())));
     }

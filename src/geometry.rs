@@ -3,7 +3,7 @@
 //! HO-3D gives the object pose as `objRot` (axis-angle) and `objTrans`, so that a point `p` of the
 //! object model lies at `R p + t` in the camera frame. A hand expressed in the object's frame is the
 //! same hand seen by an observer riding on the object: it generalises across object poses, because the
-//! decoder no longer has to learn each pose anew (BRIEF.md, flaw 6).
+//! decoder no longer has to learn each pose anew.
 //!
 //! MANO places the hand by rotating the rest hand about its wrist joint `J0` (which depends on the
 //! shape) and then adding `handTrans`, so `joints[0] = J0 + handTrans`. A rigid change of frame moves

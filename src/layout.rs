@@ -1,7 +1,7 @@
 //! The feature layouts, defined once: the 114-value hand vector and the 30-value object condition.
 //!
 //! Every other module slices features through these constants, so a change of layout is a change here
-//! alone. Group order and sizes follow the dissertation (see `../shared/BRIEF.md`).
+//! alone. Group order and sizes follow the dissertation's model, so its checkpoints load unchanged.
 
 use std::ops::Range;
 

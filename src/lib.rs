@@ -2,7 +2,8 @@
 //!
 //! Layers, bottom up; a module uses its own layer and those below it, never one above
 //! (`tests/layers.rs` checks it):
-//! 1. [`layout`], [`geometry`]: the 114/30 feature layouts and rigid transforms (pure math);
+//! 1. [`layout`], [`geometry`], [`locks`]: the 114/30 feature layouts, rigid transforms (pure
+//!    math) and the lock that outlives a panic;
 //! 2. [`model`]: the network as pure math (architectures, weights, training engines, serving
 //!    kernels, latent bank), and beside it, apart from it, [`data`]: HO-3D reading (pickles), the
 //!    prepared feature file, feature frames, scalers and splits;
@@ -11,7 +12,8 @@
 //! 4. [`sampler`], [`train`], [`eval`], [`plot`], [`quality`], [`gripper`]: generating grasps,
 //!    training and evaluating models, judging grasps against the object's box and deriving gripper
 //!    grasps from them (no ROS, no DDS);
-//! 5. [`ros`]: messages, parameters, input validation, stamp pairing and the node;
+//! 5. [`ros`]: messages, parameters, the node's graph, diagnostics, the answer, its inputs and
+//!    the node (layered in turn; see its module doc);
 //! 6. [`bench`]: benchmarks that print figures: decode latency, training throughput, the node end
 //!    to end over DDS;
 //! 7. [`cli`]: the subcommands of the `grasp_pose_gen` binary, which parse and print.
@@ -27,6 +29,7 @@ pub mod eval;
 pub mod geometry;
 pub mod gripper;
 pub mod layout;
+pub mod locks;
 pub mod model;
 pub mod model_dir;
 pub mod plot;

@@ -12,7 +12,7 @@ use rand_distr::{Distribution, StandardNormal};
 
 use crate::data::features::{condition_in_model_frame, hand_to_camera_frame};
 use crate::layout::{condition, hand, MANO_POSE_DIM, NUM_CORNERS, NUM_JOINTS};
-use crate::model::kernels::{FastMlp, KernelError, Scratch};
+use crate::model::kernels::{KernelError, PackedMlp, Scratch};
 use crate::model::latent_bank::LatentBank;
 use crate::model::pool::for_each_item;
 use crate::model_dir::quality_calibration::QualityCalibration;
@@ -102,7 +102,7 @@ pub enum SamplerError {
 pub struct GraspModel {
     config: ModelConfig,
     scalers: Scalers,
-    decoder: FastMlp,
+    decoder: PackedMlp,
     /// Where latents come from: the model's bank of training posteriors, or N(0, I) without one.
     latent_bank: Option<LatentBank>,
     /// The training hands' figures that score its grasps (`quality`); `None` without one.
@@ -415,10 +415,10 @@ const MEDOID_ROUNDS: usize = 3;
 /// Indices of `k` representatives of `draws`: the medoids of a k-medoids clustering of their joints
 /// (seeded with draw 0 and then the draw farthest from those chosen, refined for a few rounds), draw
 /// 0 kept first. Independent draws bunch up where the latents are dense (one way of holding may get
-/// ten of sixteen samples); medoids of four times as many draws cover the ways of holding, and the
-/// hand sizes and approaches within each, more evenly, as a planner choosing among them wants
-/// (farthest points alone would pick outliers, and score worse than medoids). With `k` draws or
-/// fewer, all of them.
+/// ten of sixteen samples); medoids of more draws (twice as many, by default) cover the ways of
+/// holding, and the hand sizes and approaches within each, more evenly, as a planner choosing among
+/// them wants (farthest points alone would pick outliers, and score worse than medoids). With `k`
+/// draws or fewer, all of them.
 pub fn representatives(draws: &[HandSample], k: usize) -> Vec<usize> {
     if draws.len() <= k {
         return (0..draws.len()).collect();

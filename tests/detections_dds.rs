@@ -8,13 +8,15 @@ use std::time::Duration;
 
 use grasp_pose_gen::geometry::RigidTransform;
 use grasp_pose_gen::model::kernels::Scratch;
-use grasp_pose_gen::ros::answer::{answer_objects, Placement, Request};
+use grasp_pose_gen::ros::answer::{answer_objects, Placement};
 use grasp_pose_gen::ros::client::take_answer;
-use grasp_pose_gen::ros::detections::detection_requests;
+use grasp_pose_gen::ros::diagnostics::reasons::Reason;
+use grasp_pose_gen::ros::graph::context::dds_context;
+use grasp_pose_gen::ros::graph::qos::service_qos;
+use grasp_pose_gen::ros::input::detections::detection_requests;
 use grasp_pose_gen::ros::msgs::*;
-use grasp_pose_gen::ros::node::{answer_settings, dds_context, load_model, service_qos};
+use grasp_pose_gen::ros::node::{answer_settings, load_model};
 use grasp_pose_gen::ros::params::{InputConvention, NodeParams};
-use grasp_pose_gen::ros::validate::Reason;
 use nalgebra::{UnitQuaternion, Vector3 as V3};
 use node_support::*;
 use ros2_client::qos::{Durability, History, WhenFull};
@@ -178,7 +180,7 @@ fn expected(
     let model = load_model(&params).unwrap();
     let settings = answer_settings(&params, &model).unwrap();
     let batch = detection_requests(msg, InputConvention::OpenGl, params.max_object_size).unwrap();
-    let req = Request::detections(msg.header.clone(), &batch);
+    let req = batch.request(msg.header.clone());
     let placement = placement.unwrap_or_else(|| Placement::input_frame(&msg.header));
     answer_objects(&model, &settings, &req, &placement, &mut Scratch::default()).unwrap().objects
 }

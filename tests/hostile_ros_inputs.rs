@@ -9,10 +9,10 @@ mod node_support;
 use std::fmt::Debug;
 use std::time::Duration;
 
-use grasp_pose_gen::ros::args::parse_ros_args;
+use grasp_pose_gen::ros::diagnostics::reasons::Reason;
+use grasp_pose_gen::ros::graph::args::parse_ros_args;
 use grasp_pose_gen::ros::msgs::*;
 use grasp_pose_gen::ros::params::{parse_params_yaml, NodeParams};
-use grasp_pose_gen::ros::validate::Reason;
 use hostile_support::*;
 use node_support::*;
 use rand::seq::SliceRandom;

@@ -6,12 +6,14 @@ mod node_support;
 use std::time::Duration;
 
 use grasp_pose_gen::model::kernels::Scratch;
-use grasp_pose_gen::ros::answer::{answer_objects, pair_answer, Placement, Request};
+use grasp_pose_gen::ros::answer::messages::pair_answer;
+use grasp_pose_gen::ros::answer::{answer_objects, Placement, Request};
+use grasp_pose_gen::ros::diagnostics::reasons::DropReason;
+use grasp_pose_gen::ros::diagnostics::reasons::Reason;
+use grasp_pose_gen::ros::input::validate::build_condition;
 use grasp_pose_gen::ros::msgs::*;
 use grasp_pose_gen::ros::node::{answer_settings, load_model};
 use grasp_pose_gen::ros::params::InputConvention;
-use grasp_pose_gen::ros::sync::DropReason;
-use grasp_pose_gen::ros::validate::{build_condition, Reason};
 use grasp_pose_gen::sampler::DEFAULT_OVERSAMPLE;
 use node_support::*;
 
@@ -118,7 +120,7 @@ fn rejects_and_keeps_answering(
     domain: u16,
     extra: &[&str],
     bad: impl FnOnce(&TestClient, Time),
-) -> grasp_pose_gen::ros::stats::Counters {
+) -> grasp_pose_gen::ros::diagnostics::stats::Counters {
     let node = start_node(domain, extra);
     let client = test_client(domain);
     warm_up(&client);

@@ -6,6 +6,8 @@ mod node_support;
 use std::time::Duration;
 
 use futures::FutureExt;
+use grasp_pose_gen::ros::graph::context::dds_context;
+use grasp_pose_gen::ros::graph::qos::service_qos;
 use node_support::start_node;
 use ros2_client::rcl_interfaces::{
     DescribeParametersRequest, DescribeParametersResponse, GetParametersRequest,
@@ -13,7 +15,7 @@ use ros2_client::rcl_interfaces::{
     SetParametersResponse,
 };
 use ros2_client::{
-    Client, Message, Name, Node, NodeName, NodeOptions, ParameterValue, QosProfile, ServiceMapping,
+    Client, Message, Name, Node, NodeName, NodeOptions, ParameterValue, ServiceMapping,
     ServiceTypeName,
 };
 
@@ -24,14 +26,12 @@ fn service_client<Req: Message + Clone + 'static, Resp: Message + 'static>(
     service: &str,
     type_name: &str,
 ) -> Client<Req, Resp> {
-    let qos =
-        QosProfile::publisher_default().history(ros2_client::qos::History::KeepLast { depth: 10 });
     node.create_client::<Req, Resp>(
         ServiceMapping::Enhanced,
         &Name::new(target, service).unwrap(),
         &ServiceTypeName::new("rcl_interfaces", type_name),
-        qos.clone(),
-        qos,
+        service_qos(),
+        service_qos(),
     )
     .unwrap()
 }
@@ -55,7 +55,7 @@ fn parameters_are_listed_read_and_protected() {
             "mano_betas:=[0,0,0,0,0,0,0,0,0,0.25]",
         ],
     );
-    let context = grasp_pose_gen::ros::node::dds_context(180, true).unwrap();
+    let context = dds_context(180, true).unwrap();
     let mut client_node = context
         .new_node(
             NodeName::new("/", "param_client").unwrap(),

@@ -8,9 +8,10 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use grasp_pose_gen::ros::args::parse_ros_args;
+use grasp_pose_gen::ros::graph::args::parse_ros_args;
+use grasp_pose_gen::ros::graph::context::dds_context;
+use grasp_pose_gen::ros::graph::qos::service_qos;
 use grasp_pose_gen::ros::msgs::*;
-use grasp_pose_gen::ros::node::{dds_context, service_qos};
 use ros2_client::{Client, Context, Name, Node, NodeName, NodeOptions, ServiceMapping};
 
 const CALL_TIMEOUT: Duration = Duration::from_secs(10);

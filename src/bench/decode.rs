@@ -11,7 +11,7 @@ use serde::Serialize;
 
 use crate::model::arch::{ArchSpec, DEFAULT_ARCH};
 use crate::model::kernels::peak::FmaPeak;
-use crate::model::kernels::{FastMlp, Scratch};
+use crate::model::kernels::{PackedMlp, Scratch};
 use crate::model_dir::import::load_any;
 
 use super::report::MeasureError;
@@ -35,7 +35,7 @@ pub struct DecodeFigure {
 
 /// The architecture and serving kernel of the model at `model` (a model directory or .pth), or of
 /// random weights (seed 0) of the default architecture, latent 64.
-pub fn bench_model(model: Option<&Path>) -> Result<(ArchSpec, FastMlp), MeasureError> {
+pub fn bench_model(model: Option<&Path>) -> Result<(ArchSpec, PackedMlp), MeasureError> {
     let (arch, weights) = match model {
         Some(path) => load_any(path)?,
         None => {
@@ -66,7 +66,7 @@ fn distinct_inputs(floats: usize) -> usize {
 
 /// p50/p99 of `decoder` at each batch size on `threads` threads (after 50 warm-up decodes).
 pub fn decode_figures(
-    decoder: &FastMlp,
+    decoder: &PackedMlp,
     arch: &ArchSpec,
     threads: usize,
     batches: &[usize],

@@ -10,15 +10,16 @@ use std::time::{Duration, Instant};
 
 use futures::StreamExt;
 
+use crate::locks::lock_unpoisoned;
 use crate::ros::client::{
     example_pair, reliable, ClientError, ClientTopics, Drain, NodeClient, OutputWatcher,
     PROBE_LIMIT,
 };
+use crate::ros::diagnostics::stats::percentile;
 use crate::ros::msgs::{
     type_names, Detection3D, Detection3DArray, DetectionGrasps, Header, ObjectBox, Point,
     PoseStamped, Time, Vector3,
 };
-use crate::ros::stats::percentile;
 
 /// What can stop a measurement.
 #[derive(Debug, thiserror::Error)]
@@ -212,7 +213,7 @@ impl BenchClient {
 
     /// `n` fresh stamps `step_ns` apart, after every stamp used before.
     fn stamps(&self, n: u64, step_ns: i64) -> i64 {
-        let mut next = self.next_stamp_ns.lock().unwrap_or_else(|e| e.into_inner());
+        let mut next = lock_unpoisoned(&self.next_stamp_ns);
         let first = *next;
         *next += (n as i64 + 1) * step_ns;
         first
@@ -273,14 +274,14 @@ impl BenchClient {
                     let mut last_rss = f64::NEG_INFINITY;
                     for i in 0..count {
                         wait_until(start + period * i as u32);
-                        sent_at.lock().unwrap_or_else(|e| e.into_inner()).push(Instant::now());
+                        lock_unpoisoned(&sent_at).push(Instant::now());
                         self.send(Time::from_nanos(first + (i as i64 + 1) * stamp_step))?;
                         if let Some((pid, samples)) = &memory {
                             let t = start.elapsed().as_secs_f64();
                             if t - last_rss >= 1.0 {
                                 last_rss = t;
                                 if let Some(kb) = rss_kb(*pid) {
-                                    samples.lock().unwrap_or_else(|e| e.into_inner()).push((t, kb));
+                                    lock_unpoisoned(samples).push((t, kb));
                                 }
                             }
                         }
@@ -308,11 +309,7 @@ impl BenchClient {
                             let k = (m.header.stamp.as_nanos() - first) / stamp_step - 1;
                             if (0..count as i64).contains(&k) {
                                 answered += 1;
-                                if let Some(at) = sent_at
-                                    .lock()
-                                    .unwrap_or_else(|e| e.into_inner())
-                                    .get(k as usize)
-                                {
+                                if let Some(at) = lock_unpoisoned(&sent_at).get(k as usize) {
                                     latencies.push(at.elapsed());
                                 }
                             }
@@ -402,8 +399,8 @@ pub struct DetectionBench {
 impl DetectionBench {
     pub fn new(domain: u16, objects: usize) -> Result<DetectionBench, BenchError> {
         let dds = |e: String| BenchError::Client(ClientError::Dds(e));
-        let context =
-            crate::ros::node::dds_context(domain, true).map_err(|e| dds(e.to_string()))?;
+        let context = crate::ros::graph::context::dds_context(domain, true)
+            .map_err(|e| dds(e.to_string()))?;
         let options =
             ros2_client::NodeOptions::new().enable_rosout(false).start_parameter_services(false);
         let mut node = context

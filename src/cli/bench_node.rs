@@ -17,7 +17,8 @@ use clap::Args;
 use crate::bench::node::{
     load_average, model_dir, BenchClient, DetectionBench, MemoryFigures, NodeProcess, OutputReaders,
 };
-use crate::ros::stats::percentile;
+use crate::locks::lock_unpoisoned;
+use crate::ros::diagnostics::stats::percentile;
 
 #[derive(Args, Debug)]
 pub struct BenchNodeArgs {
@@ -159,7 +160,7 @@ pub fn run(a: BenchNodeArgs) -> Result<()> {
             Duration::from_secs_f64(a.memory_seconds),
             Some((node.pid(), Arc::clone(&samples))),
         )?;
-        let rss = samples.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        let rss = lock_unpoisoned(&samples).clone();
         let Some(m) = MemoryFigures::of(&rss, a.memory_seconds) else {
             bail!("too few memory samples")
         };

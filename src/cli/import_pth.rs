@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context};
 
+use crate::model::arch::ARCH_NAMES;
 use crate::model_dir::import::{describe, read_checkpoint};
 use crate::model_dir::CONFIG_FILE;
 
@@ -17,8 +18,8 @@ pub struct ImportPthArgs {
     /// The checkpoint, as saved by torch.save(model.state_dict(), ...).
     #[arg(long)]
     pub pth: PathBuf,
-    /// Require this architecture (cvae_02_3, cvae_01, cvae_02, cvae_03, cvae_02_1, cvae_02_2).
-    #[arg(long)]
+    /// Require this architecture.
+    #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(ARCH_NAMES))]
     pub arch: Option<String>,
     /// The model directory to write (config.json + model.safetensors).
     #[arg(long)]

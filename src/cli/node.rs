@@ -5,9 +5,11 @@ use anyhow::Result;
 use clap::Args;
 use tracing::{error, info};
 
-use crate::ros::args::parse_ros_args;
-use crate::ros::logging;
-use crate::ros::node::{domain_id_from_env, load_model, run_node, NodeSetup};
+use crate::ros::diagnostics::logging;
+use crate::ros::graph::args::parse_ros_args;
+use crate::ros::graph::context::domain_id_from_env;
+use crate::ros::graph::NodeSetup;
+use crate::ros::node::{load_model, run_node};
 
 #[derive(Args, Debug)]
 #[command(

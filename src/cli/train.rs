@@ -3,17 +3,13 @@
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
-use anyhow::anyhow;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::data::features::FeatureFrame;
 use crate::data::prepared::PreparedSet;
-use crate::data::split::{SplitKind, DEFAULT_SPLIT_SEED};
 use crate::eval::EvalReport;
-use crate::model::arch::{ArchSpec, DEFAULT_ARCH};
 use crate::train::{
-    coverage_candidates, train_model, Augment, EngineKind, EpochMetrics, Progress, TrainOptions,
-    TrainRequest,
+    train_model, Augment, EngineKind, EpochMetrics, Progress, TrainOptions, TrainRequest,
+    TrainSettings,
 };
 
 /// Train a CVAE on a prepared file (see `prepare`) and write DIR/config.json, DIR/model.safetensors,
@@ -29,32 +25,8 @@ pub struct TrainArgs {
     /// Model directory to write.
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
-    /// Architecture: cvae_02_3 (default), cvae_01, cvae_02, cvae_03, cvae_02_1, cvae_02_2.
-    #[arg(long, default_value = DEFAULT_ARCH)]
-    pub arch: String,
-    #[arg(long, default_value_t = 200)]
-    pub epochs: usize,
-    #[arg(long, default_value_t = 64)]
-    pub batch: usize,
-    #[arg(long, default_value_t = 5e-4)]
-    pub lr: f64,
-    #[arg(long, default_value_t = 64)]
-    pub latent: usize,
-    /// Weight of the KL term.
-    #[arg(long, default_value_t = 1.0)]
-    pub beta: f64,
-    /// `sequences` holds out whole sequences (60/20/20 of them, spread over the objects, every
-    /// held-out object also in training); `frames` is the dissertation's random 60/20/20 of frames.
-    #[arg(long, value_enum, default_value_t = SplitKind::Sequences)]
-    pub split: SplitKind,
-    #[arg(long, default_value_t = DEFAULT_SPLIT_SEED)]
-    pub split_seed: u64,
-    /// `object`: features in the object's own frame; `camera`: the dissertation's camera frame.
-    #[arg(long, value_enum, default_value_t = FeatureFrame::Object)]
-    pub frame: FeatureFrame,
-    /// Seed of the initial weights, batch order and noise.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    #[command(flatten)]
+    pub settings: TrainSettings,
     /// Training engine (default: native, or candle for cvae_03 which needs BatchNorm and dropout).
     #[arg(long, value_enum)]
     pub engine: Option<EngineKind>,
@@ -65,10 +37,6 @@ pub struct TrainArgs {
     /// the old.
     #[arg(long, value_enum, default_value_t = Augment::ResizedBoxes)]
     pub augment: Augment,
-    /// Threads of the native engine (each product's output columns are split between them; the
-    /// weights do not depend on the count). Default: the machine's cores, at most 4.
-    #[arg(long, default_value_t = default_training_threads())]
-    pub threads: usize,
     /// Prior candidates per training row of the coverage term: each row's condition is decoded
     /// with this many latents drawn from N(0, I), and the decode nearest the row's hand is pulled
     /// toward it, so that a few prior samples cover every way of holding an object (training takes
@@ -77,9 +45,6 @@ pub struct TrainArgs {
     /// (which reproduces the dissertation). The native engine only (cvae_03 trains without it).
     #[arg(long)]
     pub coverage_candidates: Option<usize>,
-    /// Weight of the coverage term (beside the reconstruction's 1).
-    #[arg(long, default_value_t = 1.0)]
-    pub coverage_weight: f64,
     /// Identifier published with every answer (default: the directory name).
     #[arg(long)]
     pub model_id: Option<String>,
@@ -89,61 +54,40 @@ pub struct TrainArgs {
 }
 
 pub fn run(a: TrainArgs) -> anyhow::Result<()> {
-    let arch = ArchSpec::named(&a.arch, a.latent).ok_or_else(|| {
-        anyhow!(
-            "--arch {}: unknown architecture (one of {})",
-            a.arch,
-            crate::model::arch::ARCH_NAMES.join(", ")
-        )
-    })?;
+    let t = &a.settings;
     anyhow::ensure!(
-        a.batch > 0 && a.epochs > 0 && a.latent > 0,
+        t.batch > 0 && t.epochs > 0 && t.latent > 0,
         "--batch, --epochs and --latent must be positive"
     );
     let set = PreparedSet::load(&a.data)?;
-    let engine = a.engine.unwrap_or_else(|| EngineKind::for_arch(&arch));
-    let coverage_candidates = coverage_candidates(engine, a.frame, a.coverage_candidates);
+    let options = TrainOptions::new(t.clone(), a.engine, a.coverage_candidates)?;
+    let (engine, coverage_candidates) = (options.engine, options.coverage_candidates);
     let request = TrainRequest {
-        options: TrainOptions {
-            arch: a.arch.clone(),
-            epochs: a.epochs,
-            batch: a.batch,
-            lr: a.lr,
-            latent: a.latent,
-            beta: a.beta,
-            split: a.split,
-            split_seed: a.split_seed,
-            frame: a.frame,
-            seed: a.seed,
-            engine,
-            threads: a.threads,
-            coverage_candidates,
-            coverage_weight: a.coverage_weight,
-        },
+        options,
         augment: a.augment,
         model_id: a.model_id.clone().unwrap_or_else(|| dir_name(&a.out)),
         eval_samples: a.eval_samples,
     };
-    let progress = progress_bar(a.epochs);
+    let progress = progress_bar(t.epochs);
     let trained = train_model(&request, &set, &a.data, |p| match p {
         Progress::Started(s) => {
             if engine == EngineKind::Candle && a.coverage_candidates.is_some_and(|k| k > 0) {
-                eprintln!("note: the candle engine ({}) has no coverage term; training with the dissertation's loss alone", a.arch);
+                eprintln!("note: the candle engine ({}) has no coverage term; training with the dissertation's loss alone", t.arch);
             }
             eprintln!(
                 "training {} (latent {}) on {}: {} train / {} val / {} test frames, {:?} split, {:?} frame, {:?} engine, coverage {}",
-                a.arch, a.latent, a.data.display(), s.train.len(), s.val.len(), s.test.len(), a.split, a.frame, engine,
-                if coverage_candidates > 0 { format!("{coverage_candidates} prior candidates x {}", a.coverage_weight) } else { "off".into() }
+                t.arch, t.latent, a.data.display(), s.train.len(), s.val.len(), s.test.len(), t.split, t.frame, engine,
+                if coverage_candidates > 0 { format!("{coverage_candidates} prior candidates x {}", t.coverage_weight) } else { "off".into() }
             );
         }
-        Progress::Epoch(m) => report_epoch(&progress, m, a.epochs),
+        Progress::Epoch(m) => report_epoch(&progress, m, t.epochs),
         Progress::Trained { seconds, best_epoch } => {
             progress.finish_and_clear();
-            eprintln!("trained {} epochs in {seconds:.1} s; kept epoch {best_epoch} (lowest validation best-of-16 MPJPE)", a.epochs);
+            eprintln!("trained {} epochs in {seconds:.1} s; kept epoch {best_epoch} (lowest validation best-of-16 MPJPE)", t.epochs);
         }
     })?;
     let title =
-        format!("{} ({:?} split, {:?} frame) on {}", a.arch, a.split, a.frame, dir_name(&a.data));
+        format!("{} ({:?} split, {:?} frame) on {}", t.arch, t.split, t.frame, dir_name(&a.data));
     trained.save(&a.out, &title)?;
     println!("wrote {}", a.out.display());
     print_summary(&trained.test_report);
@@ -189,10 +133,4 @@ fn print_summary(r: &EvalReport) {
         "test part: {} frames, MPJPE {:.1} mm (1 sample), {:.1} mm (best of {}), mean-pose baseline {:.1} mm, std MSE {:.3}",
         r.all.frames, r.all.mpjpe_mm_k1, r.all.mpjpe_mm_best_of_k, r.k, r.all.mean_pose_mpjpe_mm, r.all.std_mse
     );
-}
-
-/// The machine's cores, at most 4: at batch 64 a fifth thread's share of each product is too
-/// small to pay for its hand-over.
-fn default_training_threads() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get()).min(4)
 }

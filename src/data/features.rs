@@ -1,6 +1,6 @@
 //! Feature frames: the raw camera-frame features of HO-3D, and the same features in the object's
-//! own frame, centred on its box (BRIEF.md, flaw 6; see [`box_frame`]). Everything here works on
-//! raw (unstandardised) values.
+//! own frame, centred on its box (see [`box_frame`]), in which one hand fits every object pose.
+//! Everything here works on raw (unstandardised) values.
 
 use serde::{Deserialize, Serialize};
 

@@ -1,5 +1,6 @@
 //! Per-group standard scalers, as the dissertation used them (one scikit-learn StandardScaler per
-//! feature group), but fitted on the training split alone (BRIEF.md, flaw 1).
+//! feature group), but fitted on the training split alone, so no statistic of the test set leaks
+//! into training.
 
 use serde::{Deserialize, Serialize};
 

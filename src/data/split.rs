@@ -2,8 +2,8 @@
 //!
 //! `sequences` (default) holds out whole video sequences, 60/20/20 of them, spread over the objects
 //! so that every held-out sequence shows an object the model has seen in other sequences: the error
-//! then says how the model does on a new scene (BRIEF.md, flaw 2). `frames` is the dissertation's
-//! random 60/20/20 of frames.
+//! then says how the model does on a new scene, which neighbouring frames of one video cannot.
+//! `frames` is the dissertation's random 60/20/20 of frames.
 
 use std::collections::{BTreeMap, BTreeSet};
 

@@ -11,7 +11,7 @@ pub mod pth;
 pub mod weights;
 
 use arch::ArchSpec;
-use kernels::{FastMlp, Isa, KernelError, Scratch};
+use kernels::{Isa, KernelError, PackedMlp, Scratch};
 use weights::{HostTensor, NamedTensors};
 
 /// Builds the serving kernel of an MLP from its PyTorch-named tensors, folding each eval-mode
@@ -21,7 +21,7 @@ fn mlp_kernel(
     net: &str,
     linears: usize,
     w: &NamedTensors,
-) -> Result<FastMlp, KernelError> {
+) -> Result<PackedMlp, KernelError> {
     let layers: Vec<(HostTensor, HostTensor)> = (0..linears)
         .map(|k| {
             let i = arch.linear_index(k);
@@ -33,7 +33,7 @@ fn mlp_kernel(
             }
         })
         .collect();
-    Ok(FastMlp::new(&layers).with_isa(Isa::from_env()?))
+    Ok(PackedMlp::new(&layers).with_isa(Isa::from_env()?))
 }
 
 /// PyTorch's BatchNorm1d epsilon.
@@ -59,12 +59,12 @@ fn fold_batch_norm(
 
 /// The decoder's serving kernel, on the instruction set [`kernels::KERNEL_ENV`] names (by default
 /// the best this CPU supports). The weights must have passed `weights::check_against(arch, ..)`.
-pub fn decoder_kernel(arch: &ArchSpec, w: &NamedTensors) -> Result<FastMlp, KernelError> {
+pub fn decoder_kernel(arch: &ArchSpec, w: &NamedTensors) -> Result<PackedMlp, KernelError> {
     mlp_kernel(arch, "decoder", arch.decoder_linears().len(), w)
 }
 
 /// The encoder's kernel (its output is mean | log-variance), as [`decoder_kernel`].
-pub fn encoder_kernel(arch: &ArchSpec, w: &NamedTensors) -> Result<FastMlp, KernelError> {
+pub fn encoder_kernel(arch: &ArchSpec, w: &NamedTensors) -> Result<PackedMlp, KernelError> {
     mlp_kernel(arch, "encoder", arch.encoder_linears().len(), w)
 }
 

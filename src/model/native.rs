@@ -16,6 +16,7 @@ use std::sync::Mutex;
 use super::arch::ArchSpec;
 use super::pool::WorkerPool;
 use super::weights::{HostTensor, NamedTensors};
+use crate::locks::lock_unpoisoned;
 
 /// `dst[m, n] (+)= lhs[m, k] * rhs[k, n]` with arbitrary strides (rs: row stride, cs: column stride).
 #[allow(clippy::too_many_arguments)]
@@ -577,7 +578,7 @@ impl NativeCvae {
                     (tasks.into_iter().map(Mutex::new).collect::<Vec<_>>(), AtomicUsize::new(0));
                 pool.run(&|_| {
                     while let Some(task) = tasks.get(next.fetch_add(1, Ordering::Relaxed)) {
-                        let mut task = task.lock().unwrap_or_else(|e| e.into_inner());
+                        let mut task = lock_unpoisoned(task);
                         let (layer, x, dy) = &mut *task;
                         work((&mut **layer, *x, *dy));
                     }

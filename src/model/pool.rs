@@ -1,6 +1,7 @@
 //! A pool of spinning worker threads for jobs that are too short for a thread hand-over by
 //! sleep and wake-up (tens of microseconds): a batch-1 decode, one product of a training step.
 
+use crate::locks::lock_unpoisoned;
 use std::cell::UnsafeCell;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
@@ -176,12 +177,12 @@ impl WorkerPool {
             let Some(slot) = slots.get(i) else {
                 return;
             };
-            work(i, &mut slot.lock().unwrap_or_else(|e| e.into_inner()));
+            work(i, &mut lock_unpoisoned(slot));
         });
     }
 
     fn dispatch(&self, job: &Job<'_>, attendance: Attendance) {
-        let _one_at_a_time = self.busy.lock().unwrap_or_else(|e| e.into_inner());
+        let _one_at_a_time = lock_unpoisoned(&self.busy);
         let shared = &*self.shared;
         // SAFETY: the reference is only used by workers inside the gate, and the guard below closes
         // the gate and waits for them even if `job(0)` unwinds, so it never outlives `job`.

@@ -15,8 +15,8 @@
 //! its box. So no figure is judged against zero: the score compares a grasp with the training
 //! grasps of boxes of that size, and `eval` reports every figure for the ground-truth hands too.
 //!
-//! Without a calibration (an imported `.pth` checkpoint, a synthetic test model, a model trained
-//! before calibrations existed) the geometry is still measured, since it needs none, but
+//! Without a calibration (an imported `.pth` checkpoint, a synthetic test model, an older model
+//! directory without `quality_calibration.json`) the geometry is still measured, since it needs none, but
 //! [`GraspQuality::anatomical`] is `None` (there are no training ranges to judge by), grasps get no
 //! score (`None`, never a made-up number), ranking keeps the draw order and a positive
 //! `min_score` is refused ([`QualityError::NoCalibration`]).

@@ -12,11 +12,11 @@ use ros2_client::{
     Subscription,
 };
 
+use super::graph::context::dds_context;
 use super::msgs::{
     type_names, HandGraspArray, Header, MarkerArray, ObjectBox, Point, Pose, PoseStamped,
     Quaternion, Time,
 };
-use super::node::dds_context;
 use crate::geometry::{axis_angle_to_quaternion, corner_sign};
 
 /// Why the client could not be made or could not send.

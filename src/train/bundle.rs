@@ -66,10 +66,14 @@ pub fn train_model(
         sequences: set.frames.iter().map(|f| f.sequence.as_str()).collect(),
         objects: set.frames.iter().map(|f| f.object.as_str()).collect(),
     };
-    let features =
-        prepare_features(&data, opts.frame, opts.split, opts.split_seed, request.augment).map_err(
-            |reason| TrainError::InData { file: file.clone(), reason: Box::new(reason) },
-        )?;
+    let features = prepare_features(
+        &data,
+        opts.settings.frame,
+        opts.settings.split,
+        opts.settings.split_seed,
+        request.augment,
+    )
+    .map_err(|reason| TrainError::InData { file: file.clone(), reason: Box::new(reason) })?;
     let s = &features.split;
     on_progress(Progress::Started(s));
     let trained = train(&features, opts, |m| on_progress(Progress::Epoch(m)))?;
@@ -81,7 +85,7 @@ pub fn train_model(
         format: FORMAT.into(),
         model_id: request.model_id.clone(),
         arch: trained.arch.clone(),
-        features: FeatureSpec::new(opts.frame),
+        features: FeatureSpec::new(opts.settings.frame),
         scalers: Some(features.scalers.clone()),
         latent_bank: None,
         provenance: Provenance {

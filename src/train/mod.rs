@@ -6,6 +6,7 @@
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
+use clap::builder::PossibleValuesParser;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -16,12 +17,12 @@ use crate::data::features::matrices_in_frame;
 use crate::data::features::FeatureFrame;
 use crate::data::grasp_transfer::{self, FacePlacement};
 use crate::data::scaler::LayoutScaler;
-use crate::data::split::{make_split, Split, SplitKind, SplitRecord};
+use crate::data::split::{make_split, Split, SplitKind, SplitRecord, DEFAULT_SPLIT_SEED};
 use crate::eval::mpjpe_mm;
 use crate::eval::EvalError;
 use crate::geometry::half_extents;
 use crate::layout::{condition, hand};
-use crate::model::arch::ArchSpec;
+use crate::model::arch::{ArchSpec, ARCH_NAMES, DEFAULT_ARCH};
 use crate::model::cvae::{initial_weights, loss, Cvae, Mode, Trainer};
 use crate::model::kernels::{KernelError, Scratch};
 use crate::model::latent_bank::{bank_rows, LatentBank};
@@ -90,26 +91,60 @@ struct TrainingData<'a> {
 /// as 16 and 32 and costs least; see [`Coverage`]).
 const DEFAULT_COVERAGE_CANDIDATES: usize = 8;
 
+/// What a user sets for a training run: the `train` subcommand's options, declared here once so
+/// that the command line, the run and the record in config.json cannot disagree.
+#[derive(Debug, Clone, Serialize, clap::Args)]
+pub struct TrainSettings {
+    /// Architecture.
+    #[arg(long, default_value = DEFAULT_ARCH, value_parser = PossibleValuesParser::new(ARCH_NAMES))]
+    pub arch: String,
+    #[arg(long, default_value_t = 200)]
+    pub epochs: usize,
+    #[arg(long, default_value_t = 64)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 5e-4)]
+    pub lr: f64,
+    #[arg(long, default_value_t = 64)]
+    pub latent: usize,
+    /// Weight of the KL term.
+    #[arg(long, default_value_t = 1.0)]
+    pub beta: f64,
+    /// `sequences` holds out whole sequences (60/20/20 of them, spread over the objects, every
+    /// held-out object also in training); `frames` is the dissertation's random 60/20/20 of frames.
+    #[arg(long, value_enum, default_value_t = SplitKind::Sequences)]
+    pub split: SplitKind,
+    #[arg(long, default_value_t = DEFAULT_SPLIT_SEED)]
+    pub split_seed: u64,
+    /// `object`: features in the object's own frame; `camera`: the dissertation's camera frame.
+    #[arg(long, value_enum, default_value_t = FeatureFrame::Object)]
+    pub frame: FeatureFrame,
+    /// Seed of the initial weights, batch order and noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Threads of the native engine (each product's output columns are split between them; the
+    /// weights do not depend on the count). Default: the machine's cores, at most 4.
+    #[arg(long, default_value_t = default_training_threads())]
+    pub threads: usize,
+    /// Weight of the coverage term (beside the reconstruction's 1).
+    #[arg(long, default_value_t = 1.0)]
+    pub coverage_weight: f64,
+}
+
+/// The machine's cores, at most 4: at batch 64 a fifth thread's share of each product is too
+/// small to pay for its hand-over.
+fn default_training_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get()).min(4)
+}
+
+/// A run's settings with its engine and coverage term decided.
 #[derive(Debug, Clone, Serialize)]
 pub struct TrainOptions {
-    pub arch: String,
-    pub epochs: usize,
-    pub batch: usize,
-    pub lr: f64,
-    pub latent: usize,
-    pub beta: f64,
-    pub split: SplitKind,
-    pub split_seed: u64,
-    pub frame: FeatureFrame,
-    pub seed: u64,
+    #[serde(flatten)]
+    pub settings: TrainSettings,
     pub engine: EngineKind,
-    /// Threads of the native engine.
-    pub threads: usize,
     /// Prior candidates per row of the coverage term (0: the dissertation's loss alone; see
     /// [`Coverage`]).
     pub coverage_candidates: usize,
-    /// Weight of the coverage term.
-    pub coverage_weight: f64,
 }
 
 /// The coverage term's prior candidates per row for a run: `asked`, or by default
@@ -127,11 +162,26 @@ pub fn coverage_candidates(engine: EngineKind, frame: FeatureFrame, asked: Optio
 }
 
 impl TrainOptions {
+    /// The options of a run of `settings`: the engine asked for or the architecture's own
+    /// ([`EngineKind::for_arch`]), and the coverage candidates asked for or the default
+    /// ([`coverage_candidates`]).
+    pub fn new(
+        settings: TrainSettings,
+        engine: Option<EngineKind>,
+        coverage: Option<usize>,
+    ) -> Result<TrainOptions, TrainError> {
+        let arch = ArchSpec::named(&settings.arch, settings.latent)
+            .ok_or_else(|| TrainError::UnknownArch(settings.arch.clone()))?;
+        let engine = engine.unwrap_or_else(|| EngineKind::for_arch(&arch));
+        let coverage_candidates = coverage_candidates(engine, settings.frame, coverage);
+        Ok(TrainOptions { settings, engine, coverage_candidates })
+    }
+
     /// The coverage term these options ask for, if any.
     pub fn coverage(&self) -> Option<Coverage> {
         (self.coverage_candidates > 0).then_some(Coverage {
             candidates: self.coverage_candidates,
-            weight: self.coverage_weight as f32,
+            weight: self.settings.coverage_weight as f32,
         })
     }
 }
@@ -505,25 +555,32 @@ fn train(
     mut on_epoch: impl FnMut(&EpochMetrics),
 ) -> Result<TrainedWeights, TrainError> {
     flush_denormals_on_this_thread();
-    let arch = ArchSpec::named(&opts.arch, opts.latent)
-        .ok_or_else(|| TrainError::UnknownArch(opts.arch.clone()))?;
-    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    let arch = ArchSpec::named(&opts.settings.arch, opts.settings.latent)
+        .ok_or_else(|| TrainError::UnknownArch(opts.settings.arch.clone()))?;
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.settings.seed);
     let init = initial_weights(&arch, &mut rng);
-    let mut engine =
-        Engine::new(opts.engine, &arch, &init, opts.lr, opts.beta, opts.threads, opts.coverage())?;
+    let mut engine = Engine::new(
+        opts.engine,
+        &arch,
+        &init,
+        opts.settings.lr,
+        opts.settings.beta,
+        opts.settings.threads,
+        opts.coverage(),
+    )?;
     engine.on_every_thread(&flush_denormals_on_this_thread);
     // Validation falls back to the training part when a tiny split has none.
     let val_rows =
         if features.split.val.is_empty() { &features.split.train } else { &features.split.val };
     let started = Instant::now();
-    let mut history = Vec::with_capacity(opts.epochs);
+    let mut history = Vec::with_capacity(opts.settings.epochs);
     let mut best: Option<(f64, usize, NamedTensors)> = None;
     let mut order = features.split.train.clone();
-    for epoch in 1..=opts.epochs {
+    for epoch in 1..=opts.settings.epochs {
         let t0 = Instant::now();
         order.shuffle(&mut rng);
         let mut total = 0f64;
-        for rows in order.chunks(opts.batch) {
+        for rows in order.chunks(opts.settings.batch) {
             let (x, c) = match &features.resizer {
                 Some(resizer) => resizer.batch(rows, &features.scalers, &mut rng),
                 None => (
@@ -531,15 +588,15 @@ fn train(
                     gather(&features.conds, condition::DIM, rows),
                 ),
             };
-            let l = engine.step(&x, &c, rows.len(), opts.beta, &mut rng)?;
+            let l = engine.step(&x, &c, rows.len(), opts.settings.beta, &mut rng)?;
             total += l.reconstruction as f64
-                + opts.beta * l.kl as f64
-                + opts.coverage_weight * l.coverage as f64;
+                + opts.settings.beta * l.kl as f64
+                + opts.settings.coverage_weight * l.coverage as f64;
         }
         let mut m = validate(&mut engine, features, val_rows, opts, epoch)?;
         let weights = engine.weights()?;
         (m.val_mpjpe_mm_k1, m.val_mpjpe_mm_best_of_k) =
-            generation_error(&arch, &weights, features, val_rows, opts.seed)?;
+            generation_error(&arch, &weights, features, val_rows, opts.settings.seed)?;
         m.train_loss = total / order.len() as f64;
         m.seconds = t0.elapsed().as_secs_f64();
         if best.as_ref().is_none_or(|(err, _, _)| m.val_mpjpe_mm_best_of_k < *err) {
@@ -553,7 +610,8 @@ fn train(
 }
 
 /// Validation loss and errors by group, with noise from a per-epoch seed so that the figures of
-/// different epochs differ only by the weights. The loss is computed once (BRIEF.md, flaw 4).
+/// different epochs differ only by the weights. The loss is added once per batch (the
+/// dissertation's loop added it twice).
 fn validate(
     engine: &mut Engine,
     f: &PreparedFeatures,
@@ -561,14 +619,14 @@ fn validate(
     opts: &TrainOptions,
     epoch: usize,
 ) -> Result<EpochMetrics, TrainError> {
-    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5EED_0000 ^ epoch as u64);
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.settings.seed ^ 0x5EED_0000 ^ epoch as u64);
     let (mut loss_sum, mut kl_sum) = (0f64, 0f64);
     let mut sq = [0f64; 4]; // all values, then each hand group
     for chunk in rows.chunks(1024) {
         let x = gather(&f.hands, hand::DIM, chunk);
         let c = gather(&f.conds, condition::DIM, chunk);
         let (l, rec) = engine.evaluate(&x, &c, chunk.len(), &mut rng)?;
-        loss_sum += l.reconstruction as f64 + opts.beta * l.kl as f64;
+        loss_sum += l.reconstruction as f64 + opts.settings.beta * l.kl as f64;
         kl_sum += l.kl as f64;
         for (r, t) in rec.chunks_exact(hand::DIM).zip(x.chunks_exact(hand::DIM)) {
             for (i, (a, b)) in r.iter().zip(t).enumerate() {

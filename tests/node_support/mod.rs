@@ -6,15 +6,16 @@ use std::path::PathBuf;
 use std::sync::OnceLock;
 use std::thread::JoinHandle;
 
-use grasp_pose_gen::ros::args::parse_ros_args;
 pub use grasp_pose_gen::ros::client::{example_pair, reliable, ClientTopics, NodeClient};
+use grasp_pose_gen::ros::graph::args::parse_ros_args;
 
 /// The tests' client: the one `bench-node` uses.
 pub type TestClient = NodeClient;
 use grasp_pose_gen::model_dir::synthetic::save_synthetic_model;
+use grasp_pose_gen::ros::diagnostics::stats::Counters;
+use grasp_pose_gen::ros::graph::NodeSetup;
 use grasp_pose_gen::ros::msgs::*;
-use grasp_pose_gen::ros::node::{load_model, run_node, NodeSetup};
-use grasp_pose_gen::ros::stats::Counters;
+use grasp_pose_gen::ros::node::{load_model, run_node};
 use ros2_client::{MessageTypeName, Name, Publisher, QosProfile, Subscription};
 use serde::Serialize;
 
@@ -80,7 +81,7 @@ pub fn start_node(domain: u16, ros_args: &[&str]) -> RunningNode {
     let mut setup = NodeSetup::from_args(&ros, domain).expect("test arguments resolve");
     // tests talk over loopback only: nothing they send may leave the machine
     setup.localhost_only = true;
-    grasp_pose_gen::ros::logging::init(setup.params.log_level);
+    grasp_pose_gen::ros::diagnostics::logging::init(setup.params.log_level);
     let model = load_model(&setup.params).expect("the test model loads");
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();
     let s = setup.clone();

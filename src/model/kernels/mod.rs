@@ -240,7 +240,7 @@ fn run_layer(
 
 /// A chain of dense layers (ReLU after every layer but the last).
 #[derive(Debug, Clone)]
-pub struct FastMlp {
+pub struct PackedMlp {
     layers: Vec<PackedLinear>,
     isa: Isa,
     chunk_rows: usize,
@@ -288,7 +288,7 @@ fn buffers_for(buffers: &mut Vec<Buffers>, n: usize) -> &mut [Buffers] {
     &mut buffers[..n]
 }
 
-impl FastMlp {
+impl PackedMlp {
     /// Builds the MLP from (weight `[out, in]`, bias `[out]`) pairs, input to output, with the best
     /// instruction set of this CPU. Panics if the shapes do not chain (callers check weights first).
     pub fn new(linears: &[(HostTensor, HostTensor)]) -> Self {
@@ -458,7 +458,7 @@ impl FastMlp {
                     // 16 floats); each group of panels of `dst` is claimed by one thread, and `src` is
                     // complete (its layer's groups are all done) and written by no one meanwhile:
                     // the layer after this one writes it only once this one is complete.
-                    let steps = share(layer.panels.div_ceil(step), groups[l], g);
+                    let steps = contiguous_part(layer.panels.div_ceil(step), groups[l], g);
                     let panels = step * steps.start..layer.panels.min(step * steps.end);
                     unsafe { run_panels(self.isa, layer, io, panels) };
                     done[l].fetch_add(1, Ordering::Release);
@@ -524,9 +524,8 @@ impl FastMlp {
 /// The chunk height for a core with `l2_bytes` of L2 cache (None: unknown). Every chunk streams all
 /// the weights past its rows (3.3 MB for cvae_02_3, more than one core's L2 holds), so taller chunks
 /// stream them fewer times, as long as a chunk's activations come back from the caches in time.
-/// With 2 MB of L2 (the Emerald Rapids Xeons) and panel-major activations, 384 rows measured faster
-/// than 192 and no slower than 288 or 512 (docs/benchmarks/2026-12-21.md); 96 is what the cores with
-/// less (Zen 3: 512 KB) were measured with, before activations were panel-major.
+/// With 2 MB of L2 (the Emerald Rapids Xeons) and panel-major activations, 384 rows beat 192 and
+/// match 288 or 512 (docs/benchmarks/2026-12-21.md); cores with less (Zen 3: 512 KB) use 96.
 pub fn chunk_rows_for_l2(l2_bytes: Option<usize>) -> usize {
     match l2_bytes {
         Some(bytes) if bytes >= LARGE_L2_BYTES => LARGE_L2_CHUNK_ROWS,
@@ -569,7 +568,7 @@ fn piece_rows(rows: usize, threads: usize, tile: usize, chunk_rows: usize) -> us
 }
 
 /// The `t`-th of `parts` near-equal contiguous shares of `0..n`.
-fn share(n: usize, parts: usize, t: usize) -> std::ops::Range<usize> {
+fn contiguous_part(n: usize, parts: usize, t: usize) -> std::ops::Range<usize> {
     (n * t / parts)..(n * (t + 1) / parts)
 }
 

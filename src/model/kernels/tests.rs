@@ -94,7 +94,7 @@ fn every_isa_matches_the_reference_at_every_batch_size() {
     for (s, dims) in SHAPES.iter().enumerate() {
         let linears = random_mlp(dims, s as u64);
         for isa in supported_isas() {
-            let mlp = FastMlp::new(&linears).with_isa(isa);
+            let mlp = PackedMlp::new(&linears).with_isa(isa);
             let mut scratch = Scratch::default();
             for batch in [1, 2, 3, 5, 7, 16, 97, 1024] {
                 let len = batch * dims[0];
@@ -122,7 +122,7 @@ fn the_fma_kernels_sum_each_output_as_one_fused_chain_bit_for_bit() {
     for (s, dims) in SHAPES.iter().enumerate() {
         let linears = random_mlp(dims, 20 + s as u64);
         for isa in supported_isas() {
-            let mlp = FastMlp::new(&linears).with_isa(isa);
+            let mlp = PackedMlp::new(&linears).with_isa(isa);
             if !isa.lanes_and_fma().1 {
                 continue;
             }
@@ -147,7 +147,7 @@ fn the_fma_kernels_sum_each_output_as_one_fused_chain_bit_for_bit() {
 fn threads_agree_with_one_thread_bit_for_bit() {
     let linears = random_mlp(SHAPES[0], 9);
     for isa in supported_isas() {
-        let mlp = FastMlp::new(&linears).with_isa(isa);
+        let mlp = PackedMlp::new(&linears).with_isa(isa);
         for threads in [2, 3] {
             let mut scratch = Scratch::with_threads(threads);
             assert_eq!(scratch.threads(), threads);
@@ -316,7 +316,7 @@ fn an_aligned_buffer_stays_aligned_when_cloned_and_grown() {
 
 #[test]
 fn one_decode_of_the_default_decoder_is_1_63_mflop() {
-    let mlp = FastMlp::new(&random_mlp(SHAPES[0], 1));
+    let mlp = PackedMlp::new(&random_mlp(SHAPES[0], 1));
     assert_eq!(2 * mlp.macs_per_row(), 1_633_792);
 }
 
@@ -328,7 +328,7 @@ fn a_row_does_not_depend_on_the_chunk_it_is_decoded_in() {
         let input = sparse_input(batch * 94, 94, 7);
         let decode = |chunk: usize| {
             let mut out = Vec::new();
-            FastMlp::new(&linears).with_isa(isa).with_chunk_rows(chunk).forward(
+            PackedMlp::new(&linears).with_isa(isa).with_chunk_rows(chunk).forward(
                 &input,
                 batch,
                 &mut Scratch::default(),

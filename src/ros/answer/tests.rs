@@ -1,11 +1,15 @@
+use super::markers::{answer_markers, MarkerThrottle};
+use super::messages::{all_gripper_poses, pair_answer};
 use super::*;
 use crate::geometry::axis_angle_to_rotation;
 use crate::model_dir::quality_calibration::tests::example as example_calibration;
 use crate::quality::ranking::approach;
-use crate::ros::detections::detection_requests;
-use crate::ros::msgs::{BoundingBox3D, Detection3D, Detection3DArray, Pose};
-use crate::ros::validate::build_condition;
-use crate::ros::validate::tests::{box_at, pose_at};
+use crate::ros::input::detections::detection_requests;
+use crate::ros::input::validate::build_condition;
+use crate::ros::input::validate::tests::{box_at, pose_at};
+use crate::ros::msgs::{
+    self, BoundingBox3D, Detection3D, Detection3DArray, HandGrasp, Pose, Quaternion, Time, Vector3,
+};
 use crate::sampler::object_seed;
 
 fn request(centre: [f64; 3], stamp: Time, convention: InputConvention) -> Request {
@@ -66,7 +70,7 @@ fn answers_carry_the_input_header_and_every_sample() {
         .iter()
         .all(|g| g.quality.anatomical == msgs::GraspQuality::ANATOMICAL_UNKNOWN));
     // 2 per hand, 1 gripper per hand, the box
-    assert_eq!(markers(&a, 0.1, false).markers.len(), 3 * 5 + 1);
+    assert_eq!(answer_markers(&a, 0.1, false).markers.len(), 3 * 5 + 1);
     assert_eq!(all_gripper_poses(&a, &h.header).poses.len(), 5);
     assert_ne!(h.grasps[0].joints, h.grasps[1].joints);
 }
@@ -310,10 +314,7 @@ fn detection_request(detections: Vec<Detection3D>) -> Request {
         header: Header { stamp: Time::new(30, 40), frame_id: "cam".into() },
         detections,
     };
-    Request::detections(
-        msg.header.clone(),
-        &detection_requests(&msg, InputConvention::OpenGl, 1.0).unwrap(),
-    )
+    detection_requests(&msg, InputConvention::OpenGl, 1.0).unwrap().request(msg.header.clone())
 }
 
 #[test]
@@ -347,7 +348,7 @@ fn a_detection_batch_equals_its_objects_answered_alone() {
     // distinct objects draw distinct latents even for the same box
     let twins = answer(&model, &s, &detection_request(vec![dets[0].clone(), dets[0].clone()]));
     assert_ne!(twins.objects[0].grasps, twins.objects[1].grasps);
-    let markers = markers(&batch, 0.1, true);
+    let markers = answer_markers(&batch, 0.1, true);
     assert!(markers.markers.iter().any(|m| m.ns == "object_2/object_box"));
     assert_eq!(answer(&model, &s, &detection_request(Vec::new())).objects, Vec::new());
 }

@@ -7,6 +7,7 @@
 //! ones) and `-p` overrides last. Values are parsed as YAML, as rcl does for `-p`.
 
 mod file;
+pub mod services;
 mod value;
 
 use std::path::PathBuf;

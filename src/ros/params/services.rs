@@ -16,7 +16,7 @@ use ros2_client::{
 };
 use tracing::warn;
 
-use super::params::{spec, Rule};
+use super::{spec, Rule};
 
 /// The six servers, on `<node fqn>/<service>` as rclcpp names them.
 pub struct ParameterServices {
@@ -41,49 +41,50 @@ pub struct ParameterServicesError {
 fn server<Req: Message + Clone + 'static, Resp: Message + 'static>(
     node: &mut Node,
     fqn: &str,
+    qos: &QosProfile,
     service: &str,
     type_name: &str,
 ) -> Result<Server<Req, Resp>, ParameterServicesError> {
     let error =
         |problem: String| ParameterServicesError { service: format!("{fqn}/{service}"), problem };
-    // rclcpp's services profile: reliable, volatile, keep last
-    let qos =
-        QosProfile::publisher_default().history(ros2_client::qos::History::KeepLast { depth: 10 });
     let name = Name::new(fqn, service).map_err(|e| error(e.to_string()))?;
     node.create_server(
         ServiceMapping::Enhanced,
         &name,
         &ServiceTypeName::new("rcl_interfaces", type_name),
         qos.clone(),
-        qos,
+        qos.clone(),
     )
     .map_err(|e| error(format!("{e:?}")))
 }
 
 impl ParameterServices {
+    /// The servers of node `fqn`, with the services' QoS `qos`, answering from `values`.
     pub fn new(
         node: &mut Node,
         fqn: &str,
+        qos: &QosProfile,
         values: Vec<(&'static str, ParameterValue)>,
     ) -> Result<Self, ParameterServicesError> {
         Ok(Self {
-            list: server(node, fqn, "list_parameters", "ListParameters")?,
-            get: server(node, fqn, "get_parameters", "GetParameters")?,
-            get_types: server(node, fqn, "get_parameter_types", "GetParameterTypes")?,
-            set: server(node, fqn, "set_parameters", "SetParameters")?,
+            list: server(node, fqn, qos, "list_parameters", "ListParameters")?,
+            get: server(node, fqn, qos, "get_parameters", "GetParameters")?,
+            get_types: server(node, fqn, qos, "get_parameter_types", "GetParameterTypes")?,
+            set: server(node, fqn, qos, "set_parameters", "SetParameters")?,
             set_atomically: server(
                 node,
                 fqn,
+                qos,
                 "set_parameters_atomically",
                 "SetParametersAtomically",
             )?,
-            describe: server(node, fqn, "describe_parameters", "DescribeParameters")?,
+            describe: server(node, fqn, qos, "describe_parameters", "DescribeParameters")?,
             values,
         })
     }
 
     /// Answers requests until the node stops.
-    pub async fn serve(&self) {
+    pub async fn serve(self) {
         let mut list = self.list.receive_request_stream();
         let mut get = self.get.receive_request_stream();
         let mut get_types = self.get_types.receive_request_stream();

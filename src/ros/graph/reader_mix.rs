@@ -9,6 +9,9 @@
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
+use ros2_client::Context;
+use tracing::warn;
+
 /// One discovered reader: its DDS topic name (`rt/grasp/hands`) and whether it is reliable.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct DiscoveredReader {
@@ -88,6 +91,33 @@ impl TopicReaders {
         self.seen_at = seen.then_some(now);
         seen
     }
+}
+
+/// Logs once per output topic that reliable and best-effort subscribers read at once, and what it
+/// costs (`reader_mix`).
+pub fn warn_of_mixed_readers(context: &Context, mix: &mut ReaderMix, output_max_samples: usize) {
+    for topic in mix.newly_mixed(&discovered_readers(context)) {
+        warn!(
+            "{topic}: reliable and best-effort subscribers at once; the writer then keeps up to output_max_samples ({output_max_samples}) answers more, since a best-effort reader never acknowledges (memory, not answers, is what it costs)"
+        );
+    }
+}
+
+/// Every reader discovery knows of, on any topic.
+pub fn discovered_readers(context: &Context) -> Vec<DiscoveredReader> {
+    context
+        .domain_participant()
+        .discovered_readers()
+        .iter()
+        .map(|d| DiscoveredReader {
+            dds_topic: d.subscription_topic_data.topic_name().clone(),
+            // a reader that announces no reliability is best effort, the DDS default for readers
+            reliable: matches!(
+                d.subscription_topic_data.qos().reliability(),
+                Some(rustdds::policy::Reliability::Reliable { .. })
+            ),
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -4,60 +4,12 @@
 
 use nalgebra::{Matrix3, SymmetricEigen, Vector3 as NVector3};
 
-use super::msgs::{ObjectBox, Point, Pose, PoseStamped, Quaternion, Time};
-use super::params::InputConvention;
 use crate::geometry::quaternion_to_axis_angle;
 use crate::layout::NUM_CORNERS;
+use crate::ros::diagnostics::reasons::Reason;
+use crate::ros::msgs::{ObjectBox, Point, Pose, PoseStamped, Quaternion, Time};
+use crate::ros::params::InputConvention;
 use crate::sampler::ObjectCondition;
-
-/// Why an input got no answer. The names are the stats counters.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub enum Reason {
-    /// The message could not be deserialised.
-    Undecodable,
-    NonFinite,
-    BadStamp,
-    ZeroQuaternion,
-    DegenerateBox,
-    BoxTooFar,
-    FrameMismatch,
-    /// A detection's box has a zero or negative extent.
-    NonPositiveSize,
-    /// A detection's box is larger than `max_object_size` along some axis.
-    ObjectTooLarge,
-    /// No transform from the input's frame to `target_frame` at the input's stamp.
-    NoTransform,
-}
-
-impl Reason {
-    pub const ALL: [Reason; 10] = [
-        Reason::Undecodable,
-        Reason::NonFinite,
-        Reason::BadStamp,
-        Reason::ZeroQuaternion,
-        Reason::DegenerateBox,
-        Reason::BoxTooFar,
-        Reason::FrameMismatch,
-        Reason::NonPositiveSize,
-        Reason::ObjectTooLarge,
-        Reason::NoTransform,
-    ];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Reason::Undecodable => "undecodable",
-            Reason::NonFinite => "non_finite",
-            Reason::BadStamp => "bad_stamp",
-            Reason::ZeroQuaternion => "zero_quaternion",
-            Reason::DegenerateBox => "degenerate_box",
-            Reason::BoxTooFar => "box_too_far",
-            Reason::FrameMismatch => "frame_mismatch",
-            Reason::NonPositiveSize => "non_positive_size",
-            Reason::ObjectTooLarge => "object_too_large",
-            Reason::NoTransform => "no_transform",
-        }
-    }
-}
 
 /// A rejected input: the reason and a sentence for the log.
 #[derive(Debug, Clone, PartialEq)]

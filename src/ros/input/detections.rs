@@ -9,14 +9,16 @@
 
 use nalgebra::{Quaternion as NQuaternion, UnitQuaternion, Vector3 as NVector3};
 
-use super::msgs::{Detection3D, Detection3DArray, ObjectHypothesis, Point};
-use super::params::InputConvention;
 use super::validate::{
-    check_pose_values, check_stamp, condition_in_model_frame, finite, invalid, Invalid, Reason,
+    check_pose_values, check_stamp, condition_in_model_frame, finite, invalid, Invalid,
     MIN_BOX_EXTENT,
 };
 use crate::geometry::{OrientedBox, RigidTransform};
 use crate::layout::NUM_CORNERS;
+use crate::ros::answer::{ObjectInput, Request};
+use crate::ros::diagnostics::reasons::Reason;
+use crate::ros::msgs::{Detection3D, Detection3DArray, Header, ObjectHypothesis, Point};
+use crate::ros::params::InputConvention;
 use crate::sampler::ObjectCondition;
 
 /// One good detection, ready for the decoder.
@@ -48,6 +50,23 @@ pub struct SkippedDetection {
 pub struct DetectionBatch {
     pub objects: Vec<ObjectRequest>,
     pub skipped: Vec<SkippedDetection>,
+}
+
+impl DetectionBatch {
+    /// The request that answers the batch's good detections, stamped with `header`.
+    pub fn request(&self, header: Header) -> Request {
+        let objects = self
+            .objects
+            .iter()
+            .map(|o| ObjectInput {
+                detection_id: o.detection_id.clone(),
+                object_name: o.object_name.clone(),
+                condition: o.condition.clone(),
+                corners: o.corners,
+            })
+            .collect();
+        Request { header, objects }
+    }
 }
 
 /// Splits an array into good objects and skipped detections. Only a bad stamp of the array's
@@ -151,11 +170,11 @@ mod tests {
     use crate::data::ho3d::{annotation_path, read_frame, FrameContent, ListEntry};
     use crate::data::pickle::{self, PyValue};
     use crate::geometry::{axis_angle_to_quaternion, to_vec3};
+    use crate::ros::input::validate::build_condition;
     use crate::ros::msgs::{
         BoundingBox3D, Header, ObjectBox, ObjectHypothesisWithPose, Pose, PoseStamped, Quaternion,
         Time, Vector3,
     };
-    use crate::ros::validate::build_condition;
     use std::path::Path;
 
     fn detection(id: &str, centre: [f64; 3], xyzw: [f64; 4], size: [f64; 3]) -> Detection3D {

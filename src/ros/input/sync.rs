@@ -19,7 +19,8 @@
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
-use super::msgs::Time;
+use crate::ros::diagnostics::reasons::{DropReason, Source};
+use crate::ros::msgs::Time;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Topic {
@@ -27,33 +28,11 @@ pub enum Topic {
     Box,
 }
 
-/// Why a message that was itself good was dropped unanswered. The names are the stats counters.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub enum DropReason {
-    /// Its queue was full and it was the oldest.
-    QueueFull,
-    /// No partner came within `sync_timeout`.
-    UnpairedTimeout,
-    /// Paired, but the decoder was `queue_size` pairs behind.
-    DecodeBacklog,
-    /// It waited for a partner when time jumped back, and belonged to the old timeline.
-    TimeJump,
-}
-
-impl DropReason {
-    pub const ALL: [DropReason; 4] = [
-        DropReason::QueueFull,
-        DropReason::UnpairedTimeout,
-        DropReason::DecodeBacklog,
-        DropReason::TimeJump,
-    ];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            DropReason::QueueFull => "queue_full",
-            DropReason::UnpairedTimeout => "unpaired_timeout",
-            DropReason::DecodeBacklog => "decode_backlog",
-            DropReason::TimeJump => "time_jump",
+impl From<Topic> for Source {
+    fn from(t: Topic) -> Self {
+        match t {
+            Topic::Pose => Source::Pose,
+            Topic::Box => Source::Box,
         }
     }
 }

@@ -18,7 +18,8 @@ use tracing_subscriber::filter::{dynamic_filter_fn, EnvFilter};
 use tracing_subscriber::layer::{Context, Layer, SubscriberExt};
 use tracing_subscriber::util::SubscriberInitExt;
 
-use super::params::LogLevel;
+use crate::locks::lock_unpoisoned;
+use crate::ros::params::LogLevel;
 
 const OWN_TARGET: &str = "grasp_pose_gen";
 
@@ -97,13 +98,13 @@ pub struct RosoutRegistration(u64);
 pub fn register_rosout(writer: RosoutWriter, logger_name: String) -> RosoutRegistration {
     static NEXT: AtomicU64 = AtomicU64::new(0);
     let id = NEXT.fetch_add(1, Ordering::Relaxed);
-    sinks().lock().unwrap_or_else(|e| e.into_inner()).push(Sink { id, writer, logger_name });
+    lock_unpoisoned(sinks()).push(Sink { id, writer, logger_name });
     RosoutRegistration(id)
 }
 
 impl Drop for RosoutRegistration {
     fn drop(&mut self) {
-        sinks().lock().unwrap_or_else(|e| e.into_inner()).retain(|s| s.id != self.0);
+        lock_unpoisoned(sinks()).retain(|s| s.id != self.0);
     }
 }
 
@@ -150,7 +151,7 @@ impl<S: Subscriber> Layer<S> for RosoutLayer {
         let mut text = MessageText::default();
         event.record(&mut text);
         let meta = event.metadata();
-        let sinks = sinks().lock().unwrap_or_else(|e| e.into_inner());
+        let sinks = lock_unpoisoned(sinks());
         for sink in sinks.iter() {
             if let Some(writer) = sink.writer.as_ref() {
                 let log = Log {
@@ -169,6 +170,9 @@ impl<S: Subscriber> Layer<S> for RosoutLayer {
     }
 }
 
+/// At most one warning per topic and reason per this long.
+pub const WARN_INTERVAL: Duration = Duration::from_secs(2);
+
 /// At most one warning per key per interval; the ones held back are counted and reported with the
 /// next one that gets through.
 pub struct WarnLimiter {
@@ -181,8 +185,8 @@ impl WarnLimiter {
         Self { interval, last: HashMap::new() }
     }
 
-    /// `Some(suppressed since the last one)` when a warning for `key` may be logged now.
-    pub fn allow(&mut self, key: &str, now: Instant) -> Option<u64> {
+    /// `Some(warnings held back since the last one)` when a warning for `key` may be logged now.
+    pub fn allow(&mut self, key: &str, now: Instant) -> Option<HeldBack> {
         match self.last.get_mut(key) {
             Some((at, held)) if now.duration_since(*at) < self.interval => {
                 *held += 1;
@@ -191,12 +195,26 @@ impl WarnLimiter {
             Some((at, held)) => {
                 let n = *held;
                 (*at, *held) = (now, 0);
-                Some(n)
+                Some(HeldBack(n))
             }
             None => {
                 self.last.insert(key.to_string(), (now, 0));
-                Some(0)
+                Some(HeldBack(0))
             }
+        }
+    }
+}
+
+/// How many warnings like the one being logged were held back since the last; displayed as the
+/// warning's suffix (nothing when none were).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct HeldBack(pub u64);
+
+impl std::fmt::Display for HeldBack {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.0 {
+            0 => Ok(()),
+            n => write!(f, " ({n} more like it held back)"),
         }
     }
 }
@@ -209,12 +227,18 @@ mod tests {
     fn warnings_are_rate_limited_per_key() {
         let mut l = WarnLimiter::new(Duration::from_secs(1));
         let t0 = Instant::now();
-        assert_eq!(l.allow("a", t0), Some(0));
+        assert_eq!(l.allow("a", t0), Some(HeldBack(0)));
         assert_eq!(l.allow("a", t0 + Duration::from_millis(10)), None);
         assert_eq!(l.allow("a", t0 + Duration::from_millis(20)), None);
-        assert_eq!(l.allow("b", t0 + Duration::from_millis(20)), Some(0));
-        assert_eq!(l.allow("a", t0 + Duration::from_millis(1100)), Some(2));
+        assert_eq!(l.allow("b", t0 + Duration::from_millis(20)), Some(HeldBack(0)));
+        assert_eq!(l.allow("a", t0 + Duration::from_millis(1100)), Some(HeldBack(2)));
         assert_eq!(l.allow("a", t0 + Duration::from_millis(1200)), None);
+    }
+
+    #[test]
+    fn held_back_warnings_are_a_suffix() {
+        assert_eq!(format!("w{}", HeldBack(0)), "w");
+        assert_eq!(format!("w{}", HeldBack(3)), "w (3 more like it held back)");
     }
 
     #[test]

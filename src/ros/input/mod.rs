@@ -4,29 +4,36 @@
 //! Nothing here blocks: an input whose transform has not arrived yet waits in a pending queue,
 //! retried whenever TF messages arrive and on the node's tick, until `transform_timeout` passes.
 
+pub mod detections;
+pub mod queue;
+pub mod sync;
+pub mod tf;
+pub mod validate;
+
 use std::collections::VecDeque;
-use std::sync::{Arc, Condvar, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use ros2_client::RmwRequestId;
-use tokio::sync::mpsc::UnboundedSender;
 use tracing::warn;
 
-use super::answer::{AnswerSettings, Placement, Request};
-use super::detections::{detection_requests, DetectionBatch};
-use super::logging::WarnLimiter;
-use super::msgs::{
-    Detection3DArray, DetectionGrasps, GenerateGraspsRequest, GenerateGraspsResponse, Header,
-    ObjectBox, PoseStamped, TFMessage, Time,
-};
-use super::node::{lock, NodeSetup, SharedStats, WARN_INTERVAL};
-use super::params::{InputConvention, MAX_NUM_SAMPLES};
-use super::stats::Source;
-use super::sync::{DropReason, Dropped, Pairer, TimeJump, Timeline};
-use super::tf::{LookupError, TfBuffer, TfTopic};
-use super::validate::{build_condition, check_box, check_pose, Invalid, Reason};
 use crate::quality::ranking::ApproachCone;
 use crate::quality::QualityError;
+use crate::ros::answer::messages::failed_response;
+use crate::ros::answer::{AnswerSettings, Placement, Request};
+use crate::ros::diagnostics::logging::{WarnLimiter, WARN_INTERVAL};
+use crate::ros::diagnostics::reasons::{DropReason, Reason, Source};
+use crate::ros::diagnostics::stats::SharedStats;
+use crate::ros::graph::NodeSetup;
+use crate::ros::msgs::{
+    Detection3DArray, GenerateGraspsRequest, Header, ObjectBox, PoseStamped, TFMessage, Time,
+};
+use crate::ros::params::{InputConvention, MAX_NUM_SAMPLES};
+use detections::{detection_requests, DetectionBatch};
+use queue::{Job, JobQueue, Reply, Responses};
+use sync::{Dropped, Pairer, TimeJump, Timeline};
+use tf::{LookupError, TfBuffer, TfTopic};
+use validate::{build_condition, check_box, check_pose, Invalid};
 
 /// A sample a subscription could not decode, in the reader's words.
 #[derive(Debug, Clone)]
@@ -41,41 +48,6 @@ pub enum RequestError {
     Approach(#[from] QualityError),
 }
 
-/// Where a job's answer goes.
-#[derive(Debug, Clone)]
-pub enum Reply {
-    /// grasp/hands (a pose + box pair).
-    Pair,
-    /// grasp/detection_grasps.
-    Detections { skipped: u32 },
-    /// The response to a generate_grasps request.
-    Service { id: RmwRequestId, skipped: u32 },
-}
-
-/// One input waiting for the decoder, with where and how to answer it.
-pub struct Job {
-    pub request: Request,
-    pub placement: Placement,
-    pub settings: Arc<AnswerSettings>,
-    pub reply: Reply,
-}
-
-/// A service response on its way to the node's loop, which owns the server.
-pub type Responses = UnboundedSender<(RmwRequestId, GenerateGraspsResponse)>;
-
-/// A refused or unanswerable service request's response.
-pub fn failure(header: &Header, model_id: &str, message: String) -> GenerateGraspsResponse {
-    GenerateGraspsResponse {
-        success: false,
-        message,
-        grasps: DetectionGrasps {
-            header: header.clone(),
-            model_id: model_id.to_string(),
-            ..Default::default()
-        },
-    }
-}
-
 /// An input waiting for its transform.
 struct Waiting {
     job: Job,
@@ -83,7 +55,9 @@ struct Waiting {
     deadline: Instant,
 }
 
-pub(crate) struct Intake {
+/// The receive side's state: the pairer, the TF buffer, the inputs waiting for a transform, and
+/// the counters and warnings of what it refuses or drops.
+pub struct Intake {
     pairer: Pairer<PoseStamped, ObjectBox>,
     timeline: Timeline<Source>,
     queue: Arc<JobQueue>,
@@ -96,6 +70,9 @@ pub(crate) struct Intake {
     pose_topic: String,
     box_topic: String,
     detections_topic: String,
+    service_name: String,
+    tf_topic: String,
+    tf_static_topic: String,
     settings: Arc<AnswerSettings>,
     target_frame: String,
     tf: TfBuffer,
@@ -107,7 +84,7 @@ pub(crate) struct Intake {
 }
 
 impl Intake {
-    pub(crate) fn new(
+    pub fn new(
         setup: &NodeSetup,
         settings: Arc<AnswerSettings>,
         queue: Arc<JobQueue>,
@@ -129,6 +106,9 @@ impl Intake {
             pose_topic: setup.pose_topic.clone(),
             box_topic: setup.box_topic.clone(),
             detections_topic: setup.detections_topic.clone(),
+            service_name: setup.service_name.clone(),
+            tf_topic: setup.tf_topic.clone(),
+            tf_static_topic: setup.tf_static_topic.clone(),
             settings,
             target_frame: p.target_frame.clone(),
             tf: TfBuffer::new(Duration::from_secs_f64(p.tf_buffer_duration)),
@@ -146,21 +126,23 @@ impl Intake {
             Source::Box => self.box_topic.clone(),
             Source::Pair => format!("{} + {}", self.pose_topic, self.box_topic),
             Source::Detections => self.detections_topic.clone(),
-            Source::Service => "generate_grasps".into(),
-            Source::Tf => "/tf".into(),
+            Source::Service => self.service_name.clone(),
+            // a TF message names its own topic (see `tf`); this is the dynamic one's
+            Source::Tf => self.tf_topic.clone(),
         }
     }
 
     fn reject(&mut self, source: Source, inv: &Invalid, now: Instant) {
-        lock(&self.stats).counters.count_invalid(source, inv.reason);
         let topic = self.source_name(source);
-        if let Some(held) = self.warnings.allow(&format!("{topic}/{}", inv.reason.name()), now) {
-            warn!(
-                "{topic}: {}: {}; no answer for it{}",
-                inv.reason.name(),
-                inv.detail,
-                held_back(held)
-            );
+        self.reject_from(source, &topic, inv, now);
+    }
+
+    /// [`reject`](Self::reject) of an input from `topic`, counted under `source`.
+    fn reject_from(&mut self, source: Source, topic: &str, inv: &Invalid, now: Instant) {
+        self.stats.lock().counters.count_invalid(source, inv.reason);
+        let reason = inv.reason.name();
+        if let Some(held) = self.warnings.allow(&format!("{topic}/{reason}"), now) {
+            warn!("{topic}: {reason}: {}; no answer for it{held}", inv.detail);
         }
     }
 
@@ -171,14 +153,27 @@ impl Intake {
         source: Source,
         now: Instant,
     ) -> Option<T> {
+        let topic = self.source_name(source);
+        self.decoded_from(msg, source, &topic, now)
+    }
+
+    /// [`decoded`](Self::decoded) of a message from `topic`, counted under `source`.
+    fn decoded_from<T>(
+        &mut self,
+        msg: Result<T, Undecodable>,
+        source: Source,
+        topic: &str,
+        now: Instant,
+    ) -> Option<T> {
         msg.map_err(|e| {
-            self.reject(source, &Invalid { reason: Reason::Undecodable, detail: e.0 }, now)
+            let inv = Invalid { reason: Reason::Undecodable, detail: e.0 };
+            self.reject_from(source, topic, &inv, now)
         })
         .ok()
     }
 
     pub fn pose(&mut self, msg: Result<PoseStamped, Undecodable>, now: Instant) {
-        lock(&self.stats).counters.received_pose += 1;
+        self.stats.lock().counters.received_pose += 1;
         let Some(msg) = self.decoded(msg, Source::Pose, now) else { return };
         match check_pose(&msg) {
             Err(inv) => return self.reject(Source::Pose, &inv, now),
@@ -191,8 +186,8 @@ impl Intake {
         self.pushed(pair, dropped, now);
     }
 
-    pub fn boxed(&mut self, msg: Result<ObjectBox, Undecodable>, now: Instant) {
-        lock(&self.stats).counters.received_box += 1;
+    pub fn object_box(&mut self, msg: Result<ObjectBox, Undecodable>, now: Instant) {
+        self.stats.lock().counters.received_box += 1;
         let Some(msg) = self.decoded(msg, Source::Box, now) else { return };
         if let Err(inv) = check_box(&msg) {
             return self.reject(Source::Box, &inv, now);
@@ -205,7 +200,7 @@ impl Intake {
 
     /// A detection array: its good detections are one job; each bad one is skipped and counted.
     pub fn detections(&mut self, msg: Result<Detection3DArray, Undecodable>, now: Instant) {
-        lock(&self.stats).counters.received_detections += 1;
+        self.stats.lock().counters.received_detections += 1;
         let Some(msg) = self.decoded(msg, Source::Detections, now) else { return };
         let batch = match self.checked_detections(&msg, Source::Detections, now) {
             Ok(b) => b,
@@ -214,7 +209,7 @@ impl Intake {
         self.observe_time(Source::Detections, msg.header.stamp);
         let reply = Reply::Detections { skipped: batch.skipped.len() as u32 };
         let job = Job {
-            request: Request::detections(msg.header, &batch),
+            request: batch.request(msg.header),
             placement: Placement::default(),
             settings: Arc::clone(&self.settings),
             reply,
@@ -250,7 +245,7 @@ impl Intake {
     /// A generate_grasps request: checked here (a bad one is answered at once), then a job like a
     /// detection array's, with the request's overrides of the parameters.
     pub fn service(&mut self, id: RmwRequestId, req: GenerateGraspsRequest, now: Instant) {
-        lock(&self.stats).counters.service_requests += 1;
+        self.stats.lock().counters.service_requests += 1;
         let header = req.detections.header.clone();
         let settings = match self.service_settings(&req) {
             Ok(s) => s,
@@ -268,7 +263,7 @@ impl Intake {
         };
         let reply = Reply::Service { id, skipped: batch.skipped.len() as u32 };
         let job = Job {
-            request: Request::detections(header, &batch),
+            request: batch.request(header),
             placement: Placement::default(),
             settings: Arc::new(settings),
             reply,
@@ -309,24 +304,24 @@ impl Intake {
     }
 
     fn fail(&mut self, id: RmwRequestId, header: &Header, message: String) {
-        lock(&self.stats).counters.service_failures += 1;
-        if let Some(held) = self.warnings.allow("generate_grasps/refused", Instant::now()) {
-            warn!("generate_grasps: request refused: {message}{}", held_back(held));
+        self.stats.lock().counters.service_failures += 1;
+        if let Some(held) = self.warnings.allow("service/refused", Instant::now()) {
+            warn!("{}: request refused: {message}{held}", self.service_name);
         }
         // the loop is gone only at shutdown, when no answer can go out anyway
-        let _ = self.responses.send((id, failure(header, &self.model_id, message)));
+        let _ = self.responses.send((id, failed_response(header, &self.model_id, message)));
     }
 
     /// A TFMessage of `/tf` or `/tf_static`: into the buffer, then the waiting inputs are tried again.
     pub fn tf(&mut self, msg: Result<TFMessage, Undecodable>, topic: TfTopic, now: Instant) {
-        let Some(msg) = self.decoded(msg, Source::Tf, now) else { return };
+        let name = match topic {
+            TfTopic::Static => self.tf_static_topic.clone(),
+            TfTopic::Dynamic => self.tf_topic.clone(),
+        };
+        let Some(msg) = self.decoded_from(msg, Source::Tf, &name, now) else { return };
         for e in self.tf.insert(&msg, topic) {
             if let Some(held) = self.warnings.allow("tf/refused", now) {
-                warn!(
-                    "{}: {e}; the transform is ignored{}",
-                    if topic == TfTopic::Static { "/tf_static" } else { "/tf" },
-                    held_back(held)
-                );
+                warn!("{name}: {e}; the transform is ignored{held}");
             }
         }
         self.retry_waiting(now);
@@ -415,7 +410,7 @@ impl Intake {
     }
 
     fn normalised(&mut self, topic: &str) {
-        lock(&self.stats).counters.normalised_quaternions += 1;
+        self.stats.lock().counters.normalised_quaternions += 1;
         if !self.warned_normalised {
             self.warned_normalised = true;
             warn!("{topic}: orientation is not a unit quaternion; normalising it (warned once)");
@@ -438,11 +433,11 @@ impl Intake {
         let mut cleared = Vec::new();
         self.pairer.drop_old_timeline(self.timeline.new_timeline_ends(jump), &mut cleared);
         self.tf.clear_dynamic();
-        let mut s = lock(&self.stats);
+        let mut s = self.stats.lock();
         s.counters.time_jumps += 1;
         cleared.iter().for_each(|d| s.counters.count_dropped(d.reason));
         drop(s);
-        warn!("time jumped back from {from} to {to} (a looped or replayed bag, or a restarted clock): dropped {} unpaired messages of the old timeline and cleared the /tf history", cleared.len());
+        warn!("time jumped back from {from} to {to} (a looped or replayed bag, or a restarted clock): dropped {} unpaired messages of the old timeline and cleared the {} history", cleared.len(), self.tf_topic);
     }
 
     /// After a pose or box went to the pairer: what it dropped, and the pair it completed.
@@ -466,14 +461,14 @@ impl Intake {
     }
 
     fn dropped(&mut self, topic: &str, reason: DropReason, what: &str, now: Instant) {
-        lock(&self.stats).counters.count_dropped(reason);
+        self.stats.lock().counters.count_dropped(reason);
         if let Some(held) = self.warnings.allow(&format!("{topic}/{}", reason.name()), now) {
-            warn!("{topic}: dropped {what}: {}{}", reason.name(), held_back(held));
+            warn!("{topic}: dropped {what}: {}{}", reason.name(), held);
         }
     }
 
     fn pair(&mut self, pose: PoseStamped, boxed: ObjectBox, now: Instant) {
-        lock(&self.stats).counters.paired += 1;
+        self.stats.lock().counters.paired += 1;
         match build_condition(&pose, &boxed, self.convention, self.max_box_offset) {
             Err(inv) => self.reject(Source::Pair, &inv, now),
             Ok(condition) => {
@@ -503,91 +498,5 @@ fn same_frame(a: &str, b: &str) -> bool {
     a.trim_start_matches('/') == b.trim_start_matches('/')
 }
 
-pub fn held_back(n: u64) -> String {
-    if n == 0 {
-        String::new()
-    } else {
-        format!(" ({n} more like it held back)")
-    }
-}
-
-/// A bounded queue that makes room by dropping its oldest job, so the freshest input is served.
-pub struct JobQueue {
-    state: Mutex<(VecDeque<Job>, bool)>,
-    ready: Condvar,
-    capacity: usize,
-}
-
-impl JobQueue {
-    pub fn new(capacity: usize) -> Self {
-        Self {
-            state: Mutex::new((VecDeque::with_capacity(capacity), false)),
-            ready: Condvar::new(),
-            capacity,
-        }
-    }
-
-    /// Queues a job; returns the one dropped to make room, if any.
-    pub fn push(&self, job: Job) -> Option<Job> {
-        let mut s = self.state.lock().unwrap_or_else(|e| e.into_inner());
-        let dropped = if s.0.len() >= self.capacity { s.0.pop_front() } else { None };
-        s.0.push_back(job);
-        self.ready.notify_one();
-        dropped
-    }
-
-    /// The next job; `None` once closed (jobs still queued are served first).
-    pub fn pop(&self) -> Option<Job> {
-        let mut s = self.state.lock().unwrap_or_else(|e| e.into_inner());
-        loop {
-            if let Some(j) = s.0.pop_front() {
-                return Some(j);
-            }
-            if s.1 {
-                return None;
-            }
-            s = self.ready.wait(s).unwrap_or_else(|e| e.into_inner());
-        }
-    }
-
-    /// Whether no job is waiting.
-    pub fn is_empty(&self) -> bool {
-        self.state.lock().unwrap_or_else(|e| e.into_inner()).0.is_empty()
-    }
-
-    pub fn close(&self) {
-        self.state.lock().unwrap_or_else(|e| e.into_inner()).1 = true;
-        self.ready.notify_all();
-    }
-}
-
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn job(sec: i32) -> Job {
-        use crate::ros::validate::tests::{box_at, pose_at};
-        let pose = pose_at([0.0, 0.0, -0.5], [0.0; 3], Time::new(sec, 0), "c");
-        let object = box_at([0.0, 0.0, -0.5], Time::new(sec, 0), "c");
-        let condition = build_condition(&pose, &object, InputConvention::OpenGl, 0.5).unwrap();
-        let settings = Arc::new(AnswerSettings::new(2, 0));
-        Job {
-            request: Request::pair(pose.header, &object, condition),
-            placement: Placement::default(),
-            settings,
-            reply: Reply::Pair,
-        }
-    }
-
-    #[test]
-    fn the_job_queue_drops_its_oldest_and_drains_after_close() {
-        let q = JobQueue::new(2);
-        assert!(q.push(job(1)).is_none());
-        assert!(q.push(job(2)).is_none());
-        assert_eq!(q.push(job(3)).map(|j| j.request.header.stamp.sec), Some(1));
-        q.close();
-        assert_eq!(q.pop().map(|j| j.request.header.stamp.sec), Some(2));
-        assert_eq!(q.pop().map(|j| j.request.header.stamp.sec), Some(3));
-        assert!(q.pop().is_none());
-    }
-}
+mod tests;

@@ -9,13 +9,6 @@
 
 use std::time::{Duration, Instant};
 
-use super::detections::DetectionBatch;
-use super::markers::{grasp_markers, gripper_markers, gripper_poses};
-use super::msgs::{
-    self, DetectionGrasps, HandGrasp, HandGraspArray, Header, MarkerArray, ObjectBox, Point,
-    PoseArray, Quaternion, Time, Vector3,
-};
-use super::params::InputConvention;
 use crate::geometry::{opengl_from_optical, transform_hand, RigidTransform};
 use crate::gripper::{gripper_grasp, GripperParams};
 use crate::layout::{MANO_BETAS_DIM, NUM_CORNERS, NUM_JOINTS};
@@ -23,10 +16,13 @@ use crate::model::kernels::Scratch;
 use crate::model::pool::{for_each_item, WorkerPool};
 use crate::model_dir::quality_calibration::QualityCalibration;
 use crate::quality::ranking::{select, select_in_cone, ApproachCone};
-use crate::quality::{judge, scores, GraspQuality, JudgedGrasp, QualityError};
+use crate::quality::{judge, scores, JudgedGrasp, QualityError};
+use crate::ros::msgs::{HandGraspArray, Header, ObjectBox, Point};
+use crate::ros::params::InputConvention;
 use crate::sampler::{
     effective_oversample, keep_representatives, GraspModel, HandSample, ObjectCondition,
 };
+use messages::to_grasp;
 
 /// With an approach cone, each object draws this many times more hands than without, and the
 /// published ones are the best of those inside the cone (about half the draws of a
@@ -63,21 +59,6 @@ impl Request {
             corners: object.corners,
         };
         Request { header, objects: vec![input] }
-    }
-
-    /// The request of a detection array's good detections.
-    pub fn detections(header: Header, batch: &DetectionBatch) -> Request {
-        let objects = batch
-            .objects
-            .iter()
-            .map(|o| ObjectInput {
-                detection_id: o.detection_id.clone(),
-                object_name: o.object_name.clone(),
-                condition: o.condition.clone(),
-                corners: o.corners,
-            })
-            .collect();
-        Request { header, objects }
     }
 }
 
@@ -222,13 +203,13 @@ pub fn answer_objects(
 }
 
 /// An object's selected grasps, still in the model's frame, and why fewer than asked.
-struct Choice {
+struct ObjectSelection {
     grasps: Vec<(u32, JudgedGrasp)>,
     notes: Vec<String>,
     cone_short: bool,
 }
 
-type ChoiceResult = Result<Choice, QualityError>;
+type SelectionResult = Result<ObjectSelection, QualityError>;
 
 /// [`choose`] for every object. With a pool the objects are shared between its threads, or, for
 /// one object alone, the judging of its grasps is: each object's choice depends on its own draws
@@ -240,12 +221,12 @@ fn choose_each(
     conds: &[Vec<f32>],
     cone: Option<&ApproachCone>,
     pool: Option<&WorkerPool>,
-) -> Result<Vec<Choice>, QualityError> {
+) -> Result<Vec<ObjectSelection>, QualityError> {
     if draws.len() == 1 {
         let object = draws.into_iter().next().expect("one object");
         return Ok(vec![choose(model, settings, object, &conds[0], cone, pool)?]);
     }
-    let mut objects: Vec<(Vec<HandSample>, Option<ChoiceResult>)> =
+    let mut objects: Vec<(Vec<HandSample>, Option<SelectionResult>)> =
         draws.into_iter().map(|d| (d, None)).collect();
     for_each_item(pool, &mut objects, &|i, (draws, choice)| {
         *choice = Some(choose(model, settings, std::mem::take(draws), &conds[i], cone, None))
@@ -287,7 +268,7 @@ fn choose(
     cond: &[f32],
     cone: Option<&ApproachCone>,
     pool: Option<&WorkerPool>,
-) -> Result<Choice, QualityError> {
+) -> Result<ObjectSelection, QualityError> {
     let k = settings.num_samples;
     let calibration = model.quality_calibration();
     let mut notes = Vec::new();
@@ -342,7 +323,7 @@ fn choose(
     }
     let mut slots: Vec<Option<JudgedGrasp>> = judged.into_iter().map(Some).collect();
     let grasps = order.into_iter().filter_map(|i| slots[i].take().map(|g| (i as u32, g))).collect();
-    Ok(Choice { grasps, notes, cone_short })
+    Ok(ObjectSelection { grasps, notes, cone_short })
 }
 
 /// The map from the model's OpenGL frame to the output frame: the input's convention, then
@@ -364,7 +345,7 @@ fn object_answer(
     settings: &AnswerSettings,
     header: &Header,
     object: &ObjectInput,
-    choice: Choice,
+    choice: ObjectSelection,
     output_from_gl: &RigidTransform,
 ) -> HandGraspArray {
     let moves = *output_from_gl != RigidTransform::identity();
@@ -407,140 +388,8 @@ fn object_answer(
     }
 }
 
-/// A published HandGrasp: the hand in the output frame, its score (-1 without one), its quality
-/// and its gripper grasp.
-pub fn to_grasp(
-    s: &HandSample,
-    betas: &[f32; MANO_BETAS_DIM],
-    sample_index: u32,
-    score: Option<f64>,
-    q: &GraspQuality,
-    g: &crate::gripper::GripperGrasp,
-) -> HandGrasp {
-    let t = s.mano_trans;
-    HandGrasp {
-        joints: s.joints.map(Point::from_f32),
-        mano_pose: s.mano_pose,
-        mano_trans: Vector3 { x: t[0] as f64, y: t[1] as f64, z: t[2] as f64 },
-        mano_betas: *betas,
-        sample_index,
-        score: score.map_or(-1.0, |s| s as f32),
-        quality: quality_msg(q),
-        gripper: gripper_msg(g),
-    }
-}
-
-fn quality_msg(q: &GraspQuality) -> msgs::GraspQuality {
-    msgs::GraspQuality {
-        penetration_depth: q.penetration_depth_m as f32,
-        fingertip_contact: q.fingertip_contact,
-        thumb_opposed: q.thumb_opposed,
-        anatomical: match q.anatomical {
-            None => msgs::GraspQuality::ANATOMICAL_UNKNOWN,
-            Some(true) => msgs::GraspQuality::ANATOMICAL_PLAUSIBLE,
-            Some(false) => msgs::GraspQuality::ANATOMICAL_IMPLAUSIBLE,
-        },
-    }
-}
-
-fn gripper_msg(g: &crate::gripper::GripperGrasp) -> msgs::GripperGrasp {
-    let pose = |p: &crate::gripper::Pose| {
-        let [x, y, z, w] = p.orientation;
-        msgs::Pose {
-            position: Point { x: p.position[0], y: p.position[1], z: p.position[2] },
-            orientation: Quaternion { x, y, z, w },
-        }
-    };
-    let [x, y, z] = g.approach;
-    msgs::GripperGrasp {
-        pose: pose(&g.pose),
-        pregrasp_pose: pose(&g.pregrasp_pose),
-        approach: Vector3 { x, y, z },
-        width: g.width,
-        mode: g.mode as u8,
-        feasible: g.feasible,
-    }
-}
-
-/// The answer to one pose + box pair (grasp/hands).
-pub fn pair_answer(answered: &Answered) -> HandGraspArray {
-    answered.objects.first().cloned().unwrap_or_default()
-}
-
-/// The answer to one detection array (grasp/detection_grasps, the service's grasps).
-pub fn detection_answer(
-    model: &GraspModel,
-    answered: &Answered,
-    header: &Header,
-    skipped: u32,
-) -> DetectionGrasps {
-    DetectionGrasps {
-        header: header.clone(),
-        model_id: model.model_id().to_string(),
-        objects: answered.objects.clone(),
-        skipped,
-    }
-}
-
-/// The markers of an answer: every object's hands, gripper outlines and box. A detection array's
-/// objects get namespaces prefixed `object_<i>/`, so that their grasps' markers do not replace
-/// each other.
-pub fn markers(answered: &Answered, tcp_offset: f64, prefixed: bool) -> MarkerArray {
-    let mut all = Vec::new();
-    for (i, (hands, corners)) in answered.objects.iter().zip(&answered.corners).enumerate() {
-        let object = ObjectBox {
-            header: hands.header.clone(),
-            object_name: hands.object_name.clone(),
-            corners: *corners,
-        };
-        let mut m = grasp_markers(&hands.header, &hands.grasps, Some(&object)).markers;
-        let grippers: Vec<Option<msgs::GripperGrasp>> =
-            hands.grasps.iter().map(|g| Some(g.gripper)).collect();
-        m.extend(gripper_markers(&hands.header, &hands.grasps, &grippers, tcp_offset));
-        if prefixed {
-            m.iter_mut().for_each(|marker| marker.ns = format!("object_{i}/{}", marker.ns));
-        }
-        all.extend(m);
-    }
-    MarkerArray { markers: all }
-}
-
-/// Every gripper pose of an answer, object by object, each object's best first
-/// (grasp/gripper_poses).
-pub fn all_gripper_poses(answered: &Answered, header: &Header) -> PoseArray {
-    gripper_poses(header, answered.objects.iter().flat_map(|o| o.grasps.iter().map(|g| &g.gripper)))
-}
-
-/// Which answers get markers: at most one per `1 / markers_max_rate` seconds of *input stamp* time,
-/// so that a replay, at any speed, draws markers for the same answers.
-#[derive(Debug, Clone)]
-pub struct MarkerThrottle {
-    /// None: every answer.
-    period_ns: Option<i64>,
-    last_ns: Option<i64>,
-}
-
-impl MarkerThrottle {
-    pub fn new(max_rate_hz: f64) -> MarkerThrottle {
-        // 1 % slack, so that 30 fps stamps (33,333,333 ns apart after rounding) pass at 30 Hz
-        let period_ns = (max_rate_hz > 0.0).then(|| (0.99e9 / max_rate_hz) as i64);
-        MarkerThrottle { period_ns, last_ns: None }
-    }
-
-    /// Whether the answer for `stamp` gets markers (and, if so, counts it as drawn). A stamp before
-    /// the last drawn one (a bag started again) draws at once.
-    pub fn admit(&mut self, stamp: Time) -> bool {
-        let ns = stamp.sec as i64 * 1_000_000_000 + stamp.nanosec as i64;
-        let due = match (self.period_ns, self.last_ns) {
-            (None, _) | (_, None) => true,
-            (Some(period), Some(last)) => ns < last || ns - last >= period,
-        };
-        if due {
-            self.last_ns = Some(ns);
-        }
-        due
-    }
-}
+pub mod markers;
+pub mod messages;
 
 #[cfg(test)]
 mod tests;

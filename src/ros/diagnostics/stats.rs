@@ -1,46 +1,11 @@
 //! The node's counters and decode timings, and the periodic stats line.
 
 use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
-use super::sync::{DropReason, Topic};
-use super::validate::Reason;
-
-/// Where a rejected input came from: one topic, or the pair (frame and box-offset checks).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub enum Source {
-    Pose,
-    Box,
-    Pair,
-    /// A detection array (one of its detections, or the whole message).
-    Detections,
-    /// A generate_grasps request.
-    Service,
-    /// `/tf` or `/tf_static`.
-    Tf,
-}
-
-impl From<Topic> for Source {
-    fn from(t: Topic) -> Self {
-        match t {
-            Topic::Pose => Source::Pose,
-            Topic::Box => Source::Box,
-        }
-    }
-}
-
-impl Source {
-    pub fn name(self) -> &'static str {
-        match self {
-            Source::Pose => "pose",
-            Source::Box => "box",
-            Source::Pair => "pair",
-            Source::Detections => "detections",
-            Source::Service => "service",
-            Source::Tf => "tf",
-        }
-    }
-}
+use super::reasons::{DropReason, Reason, Source};
+use crate::locks::lock_unpoisoned;
 
 /// Everything the node counts, since start-up.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -204,6 +169,32 @@ pub fn stats_line(c: &Counters, t: &PeriodTimings) -> String {
         timing("markers", &t.markers),
         t.decode.len(),
     )
+}
+
+/// What the receive loop and the decode worker both record: the counters since start-up and the
+/// timings of the current stats period.
+#[derive(Debug, Default)]
+pub struct NodeStats {
+    pub counters: Counters,
+    pub timings: PeriodTimings,
+}
+
+/// The node's one [`NodeStats`], shared by the receive loop and the decode worker.
+#[derive(Debug, Clone, Default)]
+pub struct SharedStats(Arc<Mutex<NodeStats>>);
+
+impl SharedStats {
+    /// The stats, locked; a panic elsewhere does not stop the counting.
+    pub fn lock(&self) -> MutexGuard<'_, NodeStats> {
+        lock_unpoisoned(&self.0)
+    }
+
+    /// Logs the stats line and starts a new period.
+    pub fn log_period(&self) {
+        let mut s = self.lock();
+        tracing::info!("{}", stats_line(&s.counters, &s.timings));
+        s.timings.clear();
+    }
 }
 
 #[cfg(test)]

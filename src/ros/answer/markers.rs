@@ -4,11 +4,12 @@
 
 use nalgebra::{Quaternion as NQuaternion, UnitQuaternion, Vector3 as NVector3};
 
-use super::msgs::{
-    ColorRGBA, GripperGrasp, HandGrasp, Header, Marker, MarkerArray, ObjectBox, Point, Pose,
-    PoseArray, Vector3,
-};
+use super::Answered;
 use crate::layout::{skeleton_edges, NUM_CORNERS};
+use crate::ros::msgs::{
+    ColorRGBA, GripperGrasp, HandGrasp, Header, Marker, MarkerArray, ObjectBox, Point, Pose,
+    PoseArray, Time, Vector3,
+};
 
 /// Line width of bones and box edges, metres.
 const LINE_WIDTH: f64 = 0.002;
@@ -193,12 +194,66 @@ fn norm(v: [f64; 3]) -> f64 {
     (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
 }
 
+/// The markers of an answer: every object's hands, gripper outlines and box. A detection array's
+/// objects get namespaces prefixed `object_<i>/`, so that their grasps' markers do not replace
+/// each other.
+pub fn answer_markers(answered: &Answered, tcp_offset: f64, prefixed: bool) -> MarkerArray {
+    let mut all = Vec::new();
+    for (i, (hands, corners)) in answered.objects.iter().zip(&answered.corners).enumerate() {
+        let object = ObjectBox {
+            header: hands.header.clone(),
+            object_name: hands.object_name.clone(),
+            corners: *corners,
+        };
+        let mut m = grasp_markers(&hands.header, &hands.grasps, Some(&object)).markers;
+        let grippers: Vec<Option<GripperGrasp>> =
+            hands.grasps.iter().map(|g| Some(g.gripper)).collect();
+        m.extend(gripper_markers(&hands.header, &hands.grasps, &grippers, tcp_offset));
+        if prefixed {
+            m.iter_mut().for_each(|marker| marker.ns = format!("object_{i}/{}", marker.ns));
+        }
+        all.extend(m);
+    }
+    MarkerArray { markers: all }
+}
+
+/// Which answers get markers: at most one per `1 / markers_max_rate` seconds of *input stamp* time,
+/// so that a replay, at any speed, draws markers for the same answers.
+#[derive(Debug, Clone)]
+pub struct MarkerThrottle {
+    /// None: every answer.
+    period_ns: Option<i64>,
+    last_ns: Option<i64>,
+}
+
+impl MarkerThrottle {
+    pub fn new(max_rate_hz: f64) -> MarkerThrottle {
+        // 1 % slack, so that 30 fps stamps (33,333,333 ns apart after rounding) pass at 30 Hz
+        let period_ns = (max_rate_hz > 0.0).then(|| (0.99e9 / max_rate_hz) as i64);
+        MarkerThrottle { period_ns, last_ns: None }
+    }
+
+    /// Whether the answer for `stamp` gets markers (and, if so, counts it as drawn). A stamp before
+    /// the last drawn one (a bag started again) draws at once.
+    pub fn admit(&mut self, stamp: Time) -> bool {
+        let ns = stamp.sec as i64 * 1_000_000_000 + stamp.nanosec as i64;
+        let due = match (self.period_ns, self.last_ns) {
+            (None, _) | (_, None) => true,
+            (Some(period), Some(last)) => ns < last || ns - last >= period,
+        };
+        if due {
+            self.last_ns = Some(ns);
+        }
+        due
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::geometry::RigidTransform;
+    use crate::ros::input::validate::tests::box_at;
     use crate::ros::msgs::{Quaternion, Time, Vector3};
-    use crate::ros::validate::tests::box_at;
 
     fn grasp(index: u32) -> HandGrasp {
         HandGrasp {

@@ -18,8 +18,8 @@ use transforms::geometry::{
 use transforms::time::{Stamp, TimePoint};
 use transforms::Registry;
 
-use super::msgs::{TFMessage, Time, TransformStamped};
 use crate::geometry::RigidTransform;
+use crate::ros::msgs::{TFMessage, Time, TransformStamped};
 
 /// tf2 rejects a rotation whose squared norm is further than this from 1
 /// (`QUATERNION_NORMALIZATION_TOLERANCE`); nearer ones are normalised here.

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use super::params::{self, Choice, LogLevel, NodeParams, Override, ParamError};
+use crate::ros::params::{self, Choice, LogLevel, NodeParams, Override, ParamError};
 
 /// Why a command line or a name was refused.
 #[derive(Debug, thiserror::Error)]

@@ -1,0 +1,6 @@
+//! What the node knows of its own health: why inputs go unanswered, the counters and timings of
+//! the stats line, and the log (stderr, /rosout, rate-limited warnings).
+
+pub mod logging;
+pub mod reasons;
+pub mod stats;

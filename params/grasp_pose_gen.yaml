@@ -38,6 +38,8 @@
     max_box_offset: 0.5
     # Seconds between stats lines; 0 turns them off. (>= 0)
     stats_period: 10.0
+    # /diagnostics turns WARN when the p99 latency of a period's answers (input accepted to answer handed to DDS) passes this many seconds. (> 0)
+    diagnostics_max_latency: 0.1
     # Most grasp/markers messages per second of input stamp time (a replay draws the same ones); 0 draws every answer. (>= 0)
     markers_max_rate: 30.0
     # Publish each object's grasps best first by score; false: in draw order. Without the model's quality calibration the draw order is kept. (true | false)

@@ -5,7 +5,8 @@
 //!    rcl_interfaces parameter services;
 //! 3. [`graph`]: the node in the ROS graph: `--ros-args`, resolved names, the DDS context, QoS,
 //!    what discovery shows of the readers;
-//! 4. [`diagnostics`]: why inputs go unanswered, counters and timings, the log;
+//! 4. [`diagnostics`]: why inputs go unanswered, counters and timings, the /diagnostics report,
+//!    the log;
 //! 5. [`answer`]: from checked inputs to the published answer, its messages and markers;
 //! 6. [`input`]: what comes in: validation, pairing, detections, TF, the intake, the queue;
 //! 7. [`node`]: the running node in the steps of its life (configure, activate, serve, stop) and

@@ -2,7 +2,7 @@
 
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use super::reasons::{DropReason, Reason, Source};
 use crate::locks::lock_unpoisoned;
@@ -177,6 +177,10 @@ pub fn stats_line(c: &Counters, t: &PeriodTimings) -> String {
 pub struct NodeStats {
     pub counters: Counters,
     pub timings: PeriodTimings,
+    /// Input accepted to answer handed to DDS, per answer, since the last /diagnostics report.
+    pub latency: Timings,
+    /// When the decode worker took the input it is on, if it is on one.
+    pub decoding_since: Option<Instant>,
 }
 
 /// The node's one [`NodeStats`], shared by the receive loop and the decode worker.

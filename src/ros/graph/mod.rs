@@ -22,6 +22,8 @@ pub const SERVICE_NAME: &str = "~/generate_grasps";
 /// tf2_ros's topics; absolute, so a namespace does not move them (a remap does).
 pub const TF_TOPIC: &str = "/tf";
 pub const TF_STATIC_TOPIC: &str = "/tf_static";
+/// diagnostic_updater's topic; absolute, as `/tf` is.
+pub const DIAGNOSTICS_TOPIC: &str = "/diagnostics";
 
 /// The node's resolved names and parameters.
 #[derive(Debug, Clone)]
@@ -40,6 +42,7 @@ pub struct NodeSetup {
     /// tf2_ros's `/tf` and `/tf_static`, after remapping.
     pub tf_topic: String,
     pub tf_static_topic: String,
+    pub diagnostics_topic: String,
     pub rosout: bool,
     pub domain_id: u16,
     /// DDS discovery and multicast on the loopback interface only (ROS_AUTOMATIC_DISCOVERY_RANGE).
@@ -63,6 +66,7 @@ impl NodeSetup {
             service_name: args.resolve_topic(SERVICE_NAME)?,
             tf_topic: args.resolve_topic(TF_TOPIC)?,
             tf_static_topic: args.resolve_topic(TF_STATIC_TOPIC)?,
+            diagnostics_topic: args.resolve_topic(DIAGNOSTICS_TOPIC)?,
             rosout: !args.disable_rosout,
             domain_id,
             localhost_only: localhost_only_from_env(),

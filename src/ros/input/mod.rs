@@ -210,6 +210,7 @@ impl Intake {
         let reply = Reply::Detections { skipped: batch.skipped.len() as u32 };
         let job = Job {
             request: batch.request(msg.header),
+            accepted: now,
             placement: Placement::default(),
             settings: Arc::clone(&self.settings),
             reply,
@@ -264,6 +265,7 @@ impl Intake {
         let reply = Reply::Service { id, skipped: batch.skipped.len() as u32 };
         let job = Job {
             request: batch.request(header),
+            accepted: now,
             placement: Placement::default(),
             settings: Arc::new(settings),
             reply,
@@ -474,6 +476,7 @@ impl Intake {
             Ok(condition) => {
                 let job = Job {
                     request: Request::pair(pose.header, &boxed, condition),
+                    accepted: now,
                     placement: Placement::default(),
                     settings: Arc::clone(&self.settings),
                     reply: Reply::Pair,

@@ -3,6 +3,7 @@
 
 use std::collections::VecDeque;
 use std::sync::{Arc, Condvar, Mutex};
+use std::time::Instant;
 
 use ros2_client::RmwRequestId;
 use tokio::sync::mpsc::UnboundedSender;
@@ -25,6 +26,8 @@ pub enum Reply {
 /// One input waiting for the decoder, with where and how to answer it.
 pub struct Job {
     pub request: Request,
+    /// When the intake accepted the input (the start of the latency /diagnostics reports).
+    pub accepted: Instant,
     pub placement: Placement,
     pub settings: Arc<AnswerSettings>,
     pub reply: Reply,
@@ -73,6 +76,10 @@ impl JobQueue {
     }
 
     /// Whether no job is waiting.
+    pub fn len(&self) -> usize {
+        lock_unpoisoned(&self.state).0.len()
+    }
+
     pub fn is_empty(&self) -> bool {
         lock_unpoisoned(&self.state).0.is_empty()
     }
@@ -97,6 +104,7 @@ mod tests {
         let condition = build_condition(&pose, &object, InputConvention::OpenGl, 0.5).unwrap();
         let settings = Arc::new(AnswerSettings::new(2, 0));
         Job {
+            accepted: Instant::now(),
             request: Request::pair(pose.header, &object, condition),
             placement: Placement::default(),
             settings,

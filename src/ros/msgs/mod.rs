@@ -13,6 +13,7 @@
 use ros2_client::{MessageTypeName, ServiceTypeName};
 
 pub mod builtin_interfaces;
+pub mod diagnostic_msgs;
 pub mod geometry_msgs;
 pub mod grasp_pose_msgs;
 pub mod std_msgs;
@@ -21,6 +22,7 @@ pub mod vision_msgs;
 pub mod visualization_msgs;
 
 pub use builtin_interfaces::{Duration, Time};
+pub use diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 pub use geometry_msgs::{
     Point, Pose, PoseArray, PoseStamped, PoseWithCovariance, Quaternion, Transform,
     TransformStamped, Vector3,
@@ -54,6 +56,9 @@ pub mod type_names {
     }
     pub fn detection_grasps() -> MessageTypeName {
         MessageTypeName::new("grasp_pose_msgs", "DetectionGrasps")
+    }
+    pub fn diagnostic_array() -> MessageTypeName {
+        MessageTypeName::new("diagnostic_msgs", "DiagnosticArray")
     }
     pub fn marker_array() -> MessageTypeName {
         MessageTypeName::new("visualization_msgs", "MarkerArray")

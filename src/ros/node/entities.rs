@@ -3,7 +3,7 @@
 
 use anyhow::{anyhow, Result};
 use ros2_client::{
-    Context, MessageTypeName, Name, Node, NodeName, QosProfile, Server, ServiceMapping,
+    Context, MessageTypeName, Name, Node, NodeName, Publisher, QosProfile, Server, ServiceMapping,
     Subscription,
 };
 
@@ -12,9 +12,11 @@ use crate::ros::graph::qos::{output_policies, service_qos, tf_qos, topic_qos};
 use crate::ros::graph::reader_mix::TopicReaders;
 use crate::ros::graph::NodeSetup;
 use crate::ros::msgs::{
-    type_names, Detection3DArray, DetectionGrasps, GenerateGraspsRequest, GenerateGraspsResponse,
-    HandGraspArray, MarkerArray, ObjectBox, PoseArray, PoseStamped, TFMessage,
+    type_names, Detection3DArray, DetectionGrasps, DiagnosticArray, GenerateGraspsRequest,
+    GenerateGraspsResponse, HandGraspArray, MarkerArray, ObjectBox, PoseArray, PoseStamped,
+    TFMessage,
 };
+use crate::ros::params::QosReliability;
 
 /// What the node reads: its three input topics, tf2_ros's two, and the generate_grasps server.
 pub(super) struct Inputs {
@@ -103,6 +105,16 @@ fn node_topic(
 ) -> Result<rustdds::Topic> {
     let name = Name::parse(fqn).map_err(|e| anyhow!("topic {fqn}: {e}"))?;
     node.create_topic(&name, type_name, qos).map_err(|e| anyhow!("topic {fqn}: {e:?}"))
+}
+
+/// The /diagnostics publisher: reliable, volatile, keep last 1, as diagnostic_updater's.
+pub(super) fn create_diagnostics(
+    node: &mut Node,
+    setup: &NodeSetup,
+) -> Result<Publisher<DiagnosticArray>> {
+    let qos = topic_qos(QosReliability::Reliable, 1);
+    let topic = node_topic(node, &setup.diagnostics_topic, type_names::diagnostic_array(), &qos)?;
+    node.create_publisher::<DiagnosticArray>(&topic, Some(qos)).map_err(dds)
 }
 
 /// An output topic with [`output_policies`]. The writer the node creates on it inherits the

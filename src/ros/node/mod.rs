@@ -26,11 +26,14 @@ use ros2_client::{Context, NodeName, NodeOptions, RmwRequestId, RosoutRaw};
 use tokio::sync::mpsc::{unbounded_channel, UnboundedReceiver};
 use tracing::{error, info, warn};
 
+use crate::data::prepared::file_sha256;
 use crate::gripper::GripperParams;
 use crate::model::kernels::Scratch;
+use crate::model_dir::WEIGHTS_FILE;
 use crate::quality::ranking::ApproachCone;
 use crate::ros::answer::markers::MarkerThrottle;
 use crate::ros::answer::AnswerSettings;
+use crate::ros::diagnostics::health::{Identity, Reporter, Thresholds};
 use crate::ros::diagnostics::logging::{self, RosoutRegistration};
 use crate::ros::diagnostics::stats::{Counters, SharedStats};
 use crate::ros::graph::context::dds_context;
@@ -40,16 +43,21 @@ use crate::ros::graph::NodeSetup;
 use crate::ros::input::queue::JobQueue;
 use crate::ros::input::tf::TfTopic;
 use crate::ros::input::{Intake, Undecodable};
-use crate::ros::msgs::GenerateGraspsResponse;
+use crate::ros::msgs::{DiagnosticArray, GenerateGraspsResponse, Header, Time};
 use crate::ros::params::services::ParameterServices;
 use crate::ros::params::{Choice, NodeParams};
 use crate::sampler::GraspModel;
-use entities::{create_outputs, Inputs};
+use entities::{create_diagnostics, create_outputs, Inputs};
 
 /// How often queued messages are checked against `sync_timeout`.
 const EXPIRY_TICK: Duration = Duration::from_millis(20);
 /// How often the output topics' discovered readers are looked at (see `reader_mix`).
 const READER_CHECK_PERIOD: Duration = Duration::from_secs(1);
+/// How often /diagnostics is published (diagnostic_updater's default period).
+const DIAGNOSTICS_PERIOD: Duration = Duration::from_secs(1);
+/// A decode of one input longer than this is a stuck worker (ERROR on /diagnostics): the
+/// largest answers (1,024 grasps of several detections, refined) take well under a second.
+const STUCK_AFTER: Duration = Duration::from_secs(5);
 
 /// Loads the model named by the parameters; the error names the file and what was wrong.
 pub fn load_model(p: &NodeParams) -> Result<GraspModel> {
@@ -186,6 +194,8 @@ pub struct Active {
     queue: Arc<JobQueue>,
     worker: JoinHandle<GraspModel>,
     responses: UnboundedReceiver<Response>,
+    diagnostics: ros2_client::Publisher<DiagnosticArray>,
+    health: Reporter,
     /// Given back with the model when the node stops.
     settings: Arc<AnswerSettings>,
 }
@@ -202,6 +212,8 @@ impl Active {
         let p = &setup.params;
         let Configured { model, settings } = configured;
         let inputs = Inputs::create(&mut participant.node, setup)?;
+        let diagnostics = create_diagnostics(&mut participant.node, setup)?;
+        let health = Reporter::new(identity(setup, &model), thresholds(p), Instant::now());
         let outputs = create_outputs(
             &participant.context,
             &mut participant.node,
@@ -235,7 +247,7 @@ impl Active {
                 )
             })
             .context("cannot start the decoder thread")?;
-        Ok(Active { inputs, intake, queue, worker, responses, settings })
+        Ok(Active { inputs, intake, queue, worker, responses, diagnostics, health, settings })
     }
 
     /// The receive loop: takes every input as it arrives, sends the responses the worker made,
@@ -250,7 +262,7 @@ impl Active {
         shutdown: impl Future<Output = ()> + Unpin,
     ) {
         let p = &setup.params;
-        let Active { inputs, intake, responses, .. } = self;
+        let Active { inputs, intake, responses, queue, diagnostics, health, .. } = self;
         let pose_stream = inputs.pose.async_stream();
         let box_stream = inputs.object_box.async_stream();
         let detections_stream = inputs.detections.async_stream();
@@ -279,6 +291,8 @@ impl Active {
             .map(String::as_str),
         );
         let mut last_reader_check = Instant::now();
+        let mut diagnostics_tick = tokio::time::interval(DIAGNOSTICS_PERIOD);
+        diagnostics_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         let text = |e: ros2_client::ReadError| Undecodable(format!("{e:?}"));
         loop {
             tokio::select! {
@@ -302,6 +316,13 @@ impl Active {
                         warn!("{}: cannot send a response: {e:?}", setup.service_name);
                     }
                 }
+                _ = diagnostics_tick.tick() => {
+                    let status = health.report(&mut stats.lock(), queue.len(), "active", Instant::now());
+                    let array = DiagnosticArray { header: Header { stamp: wall_clock(), frame_id: String::new() }, status: vec![status] };
+                    if let Err(e) = diagnostics.publish(array) {
+                        warn!("{}: cannot publish: {e:?}", setup.diagnostics_topic);
+                    }
+                }
                 _ = tick.tick() => {
                     let now = Instant::now();
                     intake.expire(now);
@@ -321,7 +342,7 @@ impl Active {
     /// Takes no more inputs, answers every queued one (responses included), and gives the model
     /// and its settings back.
     pub fn stop(self) -> Result<Configured> {
-        let Active { inputs, intake, queue, worker, mut responses, settings } = self;
+        let Active { inputs, intake, queue, worker, mut responses, settings, .. } = self;
         queue.close();
         let model = worker.join().map_err(|_| anyhow!("the decoder thread panicked"))?;
         while let Ok((id, resp)) = responses.try_recv() {
@@ -330,6 +351,39 @@ impl Active {
         drop(intake);
         Ok(Configured { model, settings })
     }
+}
+
+/// What /diagnostics says of the node in every report.
+fn identity(setup: &NodeSetup, model: &GraspModel) -> Identity {
+    let p = &setup.params;
+    let weights = p.model_path.join(WEIGHTS_FILE);
+    Identity {
+        node: setup.node_fqn(),
+        hardware_id: std::fs::read_to_string("/proc/sys/kernel/hostname")
+            .map(|h| h.trim().to_string())
+            .unwrap_or_default(),
+        kernel: model.kernel_name().to_string(),
+        decode_threads: p.decode_threads,
+        model_path: p.model_path.display().to_string(),
+        model_sha256: file_sha256(&weights)
+            .unwrap_or_else(|e| format!("unknown ({}: {e})", weights.display())),
+        model_id: model.model_id().to_string(),
+        output_max_samples: p.output_max_samples,
+    }
+}
+
+fn thresholds(p: &NodeParams) -> Thresholds {
+    Thresholds {
+        max_latency: Duration::from_secs_f64(p.diagnostics_max_latency),
+        stuck_after: STUCK_AFTER,
+    }
+}
+
+/// The wall clock as a ROS stamp (the node keeps no ROS clock: its answers carry input stamps).
+fn wall_clock() -> Time {
+    let since_epoch =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+    Time::new(since_epoch.as_secs() as i32, since_epoch.subsec_nanos())
 }
 
 /// The start-up lines: the model and how it serves, the names, the ranking and the output frame.

@@ -49,7 +49,8 @@ pub(super) fn decode_worker(
     let mut warnings = WarnLimiter::new(WARN_INTERVAL);
     let mut solo = Scratch::default();
     while let Some(job) = queue.pop() {
-        let Job { request, placement, settings, reply } = job;
+        let Job { request, accepted, placement, settings, reply } = job;
+        stats.lock().decoding_since = Some(Instant::now());
         // With inputs waiting, an answer on one thread: sharing one costs more CPU in all (both
         // cores stream the weights), and the other core is needed by DDS. The answer is the same.
         let scratch = if queue.is_empty() { &mut shared } else { &mut solo };
@@ -64,6 +65,7 @@ pub(super) fn decode_worker(
                         failed_response(&request.header, model.model_id(), e.to_string()),
                     ));
                 }
+                stats.lock().decoding_since = None;
                 continue;
             }
         };
@@ -113,6 +115,8 @@ pub(super) fn decode_worker(
         };
         let drawing = started.elapsed() - publish;
         let mut s = stats.lock();
+        s.decoding_since = None;
+        s.latency.record(accepted.elapsed());
         s.timings.decode.record(answered.times.decode);
         s.timings.quality.record(answered.times.quality);
         s.timings.gripper.record(answered.times.gripper);

@@ -185,6 +185,8 @@ node_parameters! {
     max_box_offset: f64 = 0.5, POSITIVE;
     /// Seconds between stats lines; 0 turns them off.
     stats_period: f64 = 10.0, NON_NEGATIVE;
+    /// /diagnostics turns WARN when the p99 latency of a period's answers (input accepted to answer handed to DDS) passes this many seconds.
+    diagnostics_max_latency: f64 = 0.1, POSITIVE;
     /// Most grasp/markers messages per second of input stamp time (a replay draws the same ones); 0 draws every answer.
     markers_max_rate: f64 = 30.0, NON_NEGATIVE;
     /// Publish each object's grasps best first by score; false: in draw order. Without the model's quality calibration the draw order is kept.

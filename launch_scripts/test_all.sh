@@ -24,6 +24,11 @@ if [ "$run_python" = 1 ]; then
   launch_scripts/setup_env.sh
 fi
 
+# The patched RustDDS the build uses must be the 0.15.1 release plus third_party/patches/rustdds
+# and nothing else (third_party/README.md); its own unit tests of the patched modules with it.
+step "third_party/rustdds = release + patches"
+launch_scripts/check_third_party.sh $([ "$run_rust" = 1 ] && echo --unit-tests)
+
 step "cargo build --release"
 cargo build --release --locked --bins
 
@@ -64,7 +69,8 @@ if [ "$run_python" = 1 ]; then
   # shellcheck disable=SC1091
   source install/setup_env.bash
   set +e
-  python -m pytest -q tests/python
+  # -rs: a skipped test says why (the two-host test where namespaces or nft are missing)
+  python -m pytest -q -rs tests/python
   status=$?
   set -e
   # pytest's 5 means no test ran: a broken suite, not a pass

@@ -206,9 +206,8 @@ def test_a_missing_transform_is_counted_and_named(start_node, planner_factory, h
 
 
 def test_the_service_answers_a_good_request_and_refuses_a_bad_one(start_node, planner_factory, ho3d_mini_frames):
-    """From rclpy (Fast DDS) with answers that fit one datagram: one detection, one grasp. A larger
-    one is lost on the way (test_a_fragmented_service_response_reaches_rclpy); Rust clients get
-    every size (tests/detections_dds.rs)."""
+    """From rclpy (Fast DDS), one detection and one grasp: an answer of one datagram (larger ones:
+    test_node_service_sizes.py)."""
     from grasp_pose_msgs.srv import GenerateGrasps
     frames = [ho3d_mini_frames[30]]
     node, planner = _connect(start_node, planner_factory, {"num_samples": 1})
@@ -312,13 +311,9 @@ def test_the_probe_of_poses_and_raw_hands_times_every_pair(ho3d_mini_frames, ans
     assert (wrong["answered"], wrong["missing"], wrong["malformed"]) == (0, 0, 3), wrong
 
 
-@pytest.mark.xfail(strict=True, reason="RustDDS 0.15.1 writes a stray Option tag byte before the inline QoS of "
-                   "DATA_FRAG submessages (src/messages/submessages/data_frag.rs, write_value(&self.inline_qos)); "
-                   "that inline QoS names the request answered, and Fast DDS drops the response. Strict: once a "
-                   "RustDDS release fixes it, this passes and the xfail (and the README's known limit) must go.")
 def test_a_fragmented_service_response_reaches_rclpy(start_node, planner_factory, ho3d_mini_frames):
-    """Three detections of K grasps: a response of several datagrams of the host's interface (the
-    client's default set-up; on loopback alone it fits one, see the test below)."""
+    """Three detections of K grasps: a response of several datagrams of the host's interface, which
+    RustDDS sends in DATA_FRAG submessages (third_party/patches/rustdds/0001)."""
     from grasp_pose_msgs.srv import GenerateGrasps
     node, planner = _connect(start_node, planner_factory, {})
     assert planner.service.wait_for_service(timeout_sec=CONNECT_TIMEOUT_S), "no generate_grasps service"
@@ -328,52 +323,6 @@ def test_a_fragmented_service_response_reaches_rclpy(start_node, planner_factory
     assert node.alive()
     assert response is not None, "the response never reached the rclpy client"
     assert response.success and [len(o.grasps) for o in response.grasps.objects] == [K, K, K]
-
-
-def _same_host_client_env(domain_id: int) -> dict[str, str]:
-    """This process's environment for an rclpy client process of its own on `domain_id`, on the
-    same-host Fast DDS profile."""
-    import os
-    from grasp_harness.env import SAME_HOST_DDS_ENV
-    return {**os.environ, "ROS_DOMAIN_ID": str(domain_id), **SAME_HOST_DDS_ENV}
-
-
-def _call_in_own_process(request, env: dict[str, str], tmp_path):
-    """The service called once by `python -m grasp_harness.service_call` in a process with `env`:
-    (exit status, response or None, stderr)."""
-    import subprocess
-    import sys
-    from grasp_pose_msgs.srv import GenerateGrasps
-    from rclpy.serialization import deserialize_message, serialize_message
-    request_file, response_file = tmp_path / "request.cdr", tmp_path / "response.cdr"
-    request_file.write_bytes(serialize_message(request))
-    done = subprocess.run([sys.executable, "-m", "grasp_harness.service_call", str(request_file),
-                           str(response_file), "--timeout", str(CONNECT_TIMEOUT_S)],
-                          env=env, capture_output=True, text=True, timeout=3 * CONNECT_TIMEOUT_S)
-    response = deserialize_message(response_file.read_bytes(), GenerateGrasps.Response) \
-        if done.returncode == 0 else None
-    return done.returncode, response, done.stderr
-
-
-@pytest.mark.parametrize("objects", [3, 4])
-def test_a_same_host_client_on_the_loopback_profile_gets_a_response_of_many_kilobytes(
-        start_node, domain_id, tmp_path, ho3d_mini_frames, objects):
-    """The README's work-around for the RustDDS defect above: an rclpy client whose Fast DDS
-    participant talks over 127.0.0.1 only (params/fastdds_same_host.xml) gets responses of up to
-    one loopback datagram (about 64 KB) whole, here 3 and 4 objects x 16 grasps (44 and 59 KB)."""
-    from grasp_pose_msgs.srv import GenerateGrasps
-    from rclpy.serialization import serialize_message
-    node = start_node({"num_samples": 16, "seed": 3})
-    request = GenerateGrasps.Request(detections=_detections(ho3d_mini_frames[30:30 + objects], 42_000_000_000),
-                                     num_samples=0)
-    status, response, stderr = _call_in_own_process(request, _same_host_client_env(domain_id), tmp_path)
-    assert node.alive(), node.log_text()
-    assert status == 0, stderr
-    assert response.success, response.message
-    assert [o.detection_id for o in response.grasps.objects] == [f"det{i}" for i in range(objects)]
-    assert [len(o.grasps) for o in response.grasps.objects] == [16] * objects
-    # far more than one datagram of an interface (eth0: 1,400 bytes): what the default set-up loses
-    assert len(serialize_message(response)) > 40_000
 
 
 README_SNIPPET_MARKER = "<!-- run by tests/python/test_node_planner.py::test_the_readme_service_snippet_picks_the_best_feasible_grasp -->"
@@ -412,9 +361,9 @@ def _readme_service_snippet() -> str:
 
 def test_the_readme_service_snippet_picks_the_best_feasible_grasp(start_node, planner_factory, domain_id,
                                                                   tmp_path, ho3d_mini_frames):
-    """The README's rclpy service snippet, run as written in a process of its own on the Fast DDS
-    profile it names, picks the highest-scoring feasible gripper grasp of the answer the node gives
-    the same detections on the topic."""
+    """The README's rclpy service snippet, run as written in a process of its own, picks the
+    highest-scoring feasible gripper grasp of the answer the node gives the same detections on the
+    topic (four detections of 16 grasps: a response of many fragments)."""
     import json
     import subprocess
     import sys
@@ -430,7 +379,8 @@ def test_the_readme_service_snippet_picks_the_best_feasible_grasp(start_node, pl
     script, detections_file = tmp_path / "snippet.py", tmp_path / "detections.cdr"
     script.write_text(_readme_service_snippet() + SNIPPET_DRIVER)
     detections_file.write_bytes(serialize_message(detections))
-    env = _same_host_client_env(domain_id)
+    import os
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
     # the snippet waits 2 s for its answer; a client that has just appeared may need a second call
     # (the driver makes up to three) while the node's RustDDS matches it, and under load another
     # process

@@ -148,9 +148,10 @@ def _add_rclpy_compare_arguments(c: argparse.ArgumentParser) -> None:
                    help="torch threads of the anchor node (0: torch's default)")
     c.add_argument("--service-calls", type=int, default=200,
                    help="timed generate_grasps calls of our node, one detection each (0: none)")
-    c.add_argument("--service-k", type=_positive_int, default=1,
-                   help="grasps per service call: 1 fits the one datagram a default Fast DDS client "
-                        "takes; 16 needs params/fastdds_same_host.xml (README)")
+    c.add_argument("--service-k", type=_positive_int, default=1, help="grasps per detection of a service call")
+    c.add_argument("--service-objects", type=_positive_int, default=1, help="detections per service call")
+    c.add_argument("--only-service", action="store_true",
+                   help="time the service alone: no anchor (no torch needed), no topic latencies")
     c.add_argument("--deserialise-repeats", type=_positive_int, default=2000,
                    help="timed rclpy deserialisations of one answer")
     c.add_argument("--timeout", type=_positive_float, default=10.0,
@@ -293,6 +294,16 @@ def run_rclpy_compare(args) -> int:
     if not frames:
         print(f"error: no annotated frames in {args.ho3d}", file=sys.stderr)
         return 1
+    if args.only_service:
+        if args.service_calls <= 0:
+            print("error: --only-service needs --service-calls above 0", file=sys.stderr)
+            return 1
+        figures = {"service": rc.service_round_trip(frames, args.service_calls, args.service_k, args.timeout,
+                                                    parse_node_cmd(args.node_cmd), args.service_objects)}
+        print(rc.format_service(figures["service"]))
+        if args.json:
+            write_json(figures, Path(args.json))
+        return 0 if figures["service"]["failed"] == 0 else 3
     settings = rc.CompareSettings(k=args.k, pairs=args.pairs, rounds=args.rounds,
                                   anchor_threads=args.anchor_threads, timeout_s=args.timeout,
                                   our_command=parse_node_cmd(args.node_cmd))
@@ -300,7 +311,7 @@ def run_rclpy_compare(args) -> int:
                "deserialise": rc.deserialise_cost((1, args.k), args.deserialise_repeats)}
     if args.service_calls > 0:
         figures["service"] = rc.service_round_trip(frames, args.service_calls, args.service_k, args.timeout,
-                                                   parse_node_cmd(args.node_cmd))
+                                                   parse_node_cmd(args.node_cmd), args.service_objects)
     print(rc.format_comparison(figures))
     if args.json:
         write_json(figures, Path(args.json))

@@ -25,10 +25,6 @@ HO3D_MINI = REPO / "tests" / "fixtures" / "ho3d_mini"
 NODE_BINARY = Path(os.environ.get("GRASP_NODE_BINARY") or REPO / "target" / "release" / "grasp_pose_gen")
 PARAMS_FILE = Path(os.environ.get("GRASP_NODE_PARAMS") or REPO / "params" / "grasp_pose_gen.yaml")
 DEFAULT_MODEL = Path(os.environ.get("GRASP_MODEL") or REPO / "models" / "default")
-# the Fast DDS profile of a same-host rclpy client (README, "Known limits"), and the discovery range
-# it needs: rmw_fastrtps sets transports of its own for LOCALHOST
-SAME_HOST_DDS_ENV = {"FASTRTPS_DEFAULT_PROFILES_FILE": str(REPO / "params" / "fastdds_same_host.xml"),
-                     "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}
 
 # ROS_DOMAIN_IDs whose DDS ports stay inside the range Linux leaves for fixed ports; 0 is left
 # alone because it is everybody's default.

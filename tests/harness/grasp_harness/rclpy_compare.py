@@ -12,10 +12,9 @@ client takes its answers one way, from a node of its own (probe_answers for the 
 - only grasp/gripper_poses, from ours: what a planner that needs the gripper poses alone waits (the
   anchor publishes none, so there is nothing to compare).
 
-service_round_trip: calls of our node's generate_grasps service from an rclpy client, one detection
-each and one call in flight, timed from call_async to the response. Responses must fit one
-datagram for a Fast DDS client (README, "Known limits"): K = 1 by default; K = 16 with the same-host
-profile params/fastdds_same_host.xml set in this process's environment.
+service_round_trip: calls of our node's generate_grasps service from an rclpy client, `objects`
+detections of K grasps each and one call in flight, timed from call_async to the response; a call
+counts as answered only with success and K grasps for every detection.
 
 deserialise_cost: what rclpy spends turning one answer (a HandGraspArray of K grasps, 21 Points
 each, and the PoseArray of its gripper poses) into Python objects, rclpy.serialization.
@@ -170,9 +169,9 @@ SERVICE_WARM_UP_CALLS = 10
 
 
 def service_round_trip(frames: list[Frame], calls: int, k: int, timeout_s: float,
-                       our_command: list[str] | None = None) -> dict:
-    """p50/p99 of `calls` generate_grasps calls of one detection and `k` grasps, after a warm-up,
-    from a client of a node started here."""
+                       our_command: list[str] | None = None, objects: int = 1) -> dict:
+    """p50/p99 of `calls` generate_grasps calls of `objects` detections and `k` grasps each, after
+    a warm-up, from a client of a node started here."""
     with lease_domain() as lease:
         node = NodeProcess(node_command(our_command, {"num_samples": k}), lease.domain_id,
                            OUT_DIR / "compare_service.log")
@@ -183,28 +182,31 @@ def service_round_trip(frames: list[Frame], calls: int, k: int, timeout_s: float
                     if not planner.service.wait_for_service(timeout_sec=timeout_s):
                         raise RuntimeError(f"the node's generate_grasps service never appeared:\n{node.log_text()}")
                     time.sleep(MATCH_SETTLE_S)
-                    _timed_calls(planner, frames, SERVICE_WARM_UP_CALLS, timeout_s, first_stamp=0)
+                    _timed_calls(planner, frames, SERVICE_WARM_UP_CALLS, timeout_s, 0, objects, k)
                     latencies, failed = _timed_calls(planner, frames, calls, timeout_s,
-                                                     first_stamp=SERVICE_WARM_UP_CALLS)
+                                                     SERVICE_WARM_UP_CALLS, objects, k)
                 finally:
                     planner.close()
         finally:
             node.stop()
-    return {"k": k, "calls": calls, "failed": failed, **_percentiles_ms(latencies)}
+    return {"k": k, "objects": objects, "calls": calls, "failed": failed, **_percentiles_ms(latencies)}
 
 
 def _timed_calls(planner: PlannerClient, frames: list[Frame], calls: int, timeout_s: float,
-                 first_stamp: int) -> tuple[list[float], int]:
-    """Milliseconds of each successful call, and the count of the others; call i asks for stamp
+                 first_stamp: int, objects: int, k: int) -> tuple[list[float], int]:
+    """Milliseconds of each complete answer, and the count of the others; call i asks for stamp
     first_stamp + i + 1 s, so none is the repeat of an earlier request."""
     from grasp_pose_msgs.srv import GenerateGrasps
     latencies, failed = [], 0
     for i in range(calls):
-        detection = detection_from_frame(frames[i % len(frames)], "det0", "opengl")
-        request = GenerateGrasps.Request(detections=detection_array([detection], (first_stamp + i + 1) * 10**9, "camera"))
+        detections = [detection_from_frame(frames[(i * objects + j) % len(frames)], f"det{j}", "opengl")
+                      for j in range(objects)]
+        request = GenerateGrasps.Request(detections=detection_array(detections, (first_stamp + i + 1) * 10**9, "camera"),
+                                         num_samples=k)
         started = time.perf_counter_ns()
         response = planner.call(request, timeout_s)
-        if response is None or not response.success:
+        if response is None or not response.success \
+                or [len(o.grasps) for o in response.grasps.objects] != [k] * objects:
             failed += 1
         else:
             latencies.append((time.perf_counter_ns() - started) / 1e6)
@@ -291,13 +293,16 @@ def format_comparison(figures: dict) -> str:
                  "a client of our grasp/gripper_poses alone, no ratio: the anchor publishes no gripper poses)")
     for name, gap in lat["objects_over_raw_ms_p50"].items():
         lines.append(f"the answers as rclpy objects, not read raw, came {gap:.2f} ms later (p50) from {name}")
-    service = figures.get("service")
-    if service:
-        lines.append(f"service round trip from rclpy, one detection, K = {service['k']}, one call in flight: "
-                     f"p50 {_ms(service['latency_ms_p50'])} ms, p99 {_ms(service['latency_ms_p99'])} ms "
-                     f"({service['answered']} of {service['calls']} answered)")
+    if figures.get("service"):
+        lines.append(format_service(figures["service"]))
     lines.append("taking one answer, in a loop: rclpy.serialization.deserialize_message, or raw_answers reading its bytes:")
     for f in figures["deserialise"].values():
         lines.append(f"  {f['message']:<14} K = {f['k']:>3}: {f['bytes']:>6} bytes, p50 {f['p50_us']:.0f} us, "
                      f"p99 {f['p99_us']:.0f} us ({f['repeats']} runs)")
     return "\n".join(lines)
+
+
+def format_service(service: dict) -> str:
+    return (f"service round trip from rclpy, {service['objects']} detection(s) x K = {service['k']}, one call "
+            f"in flight: p50 {_ms(service['latency_ms_p50'])} ms, p99 {_ms(service['latency_ms_p99'])} ms "
+            f"({service['answered']} of {service['calls']} answered)")

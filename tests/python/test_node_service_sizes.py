@@ -183,16 +183,18 @@ with ros_context(None) as context:
 
 def test_a_client_that_leaves_mid_call_harms_nobody(start_node, planner_factory, domain_id, tmp_path,
                                                     ho3d_mini_frames):
-    """A client process asks for 10 x 1,024 grasps (seconds of work, about 10 MB of response) and
-    is killed as soon as it has sent the request: another client's calls before, and while the
-    node works on and sends that response, are all answered in time, and the node stays up."""
+    """A client process asks for 4 x 256 grasps (a second or more of work, about 1 MB of response)
+    and is killed as soon as it has sent the request: another client's calls before, and while the
+    node works on and sends that response, are all answered, those after it at once, and the node
+    stays up. (Every client of the service receives every response and keeps its own, so a large
+    response delays the next ones of all clients while it travels: README, "Known limits".)"""
     from grasp_pose_msgs.srv import GenerateGrasps
     from rclpy.serialization import serialize_message
     node, planner = _ready_planner(start_node, planner_factory, {"num_samples": 16})
     small = GenerateGrasps.Request(detections=_detections(ho3d_mini_frames[60:62], 44_000_000_000), num_samples=0)
     _check_response(planner.call(small, ANSWER_TIMEOUT_S), 2, 16)
 
-    big = GenerateGrasps.Request(detections=_detections(ho3d_mini_frames[62:72], 44_000_000_001), num_samples=1024)
+    big = GenerateGrasps.Request(detections=_detections(ho3d_mini_frames[62:66], 44_000_000_001), num_samples=256)
     request_file = tmp_path / "big.cdr"
     request_file.write_bytes(serialize_message(big))
     leaver = subprocess.Popen([sys.executable, "-c", LEAVER, str(request_file)],
@@ -215,4 +217,6 @@ def test_a_client_that_leaves_mid_call_harms_nobody(start_node, planner_factory,
         assert response is not None, \
             f"call {i} after the client left: no response in {time.monotonic() - started:.1f} s\n{node.log_text()}"
         _check_response(response, 2, 16)
+        if i > 0:  # the first may wait for the large response ahead of it
+            assert time.monotonic() - started < 2.0, f"call {i}: {time.monotonic() - started:.1f} s"
     assert node.alive(), node.log_text()

@@ -20,6 +20,8 @@ NODE_ADDRESS, PLANNER_ADDRESS = "198.51.100.1", "198.51.100.2"
 K = 16
 # 2 % of UDP datagrams, each way (netem would do it where the kernel has it); counted
 LOSS_RULE = "meta l4proto udp numgen random mod 50 == 0 counter drop"
+# above the 3 s HEARTBEAT period of rclpy's (Fast DDS) writers, which paces the repair of a loss
+SYNC_TIMEOUT_S = 8.0
 
 
 def _why_not() -> str | None:
@@ -121,7 +123,11 @@ def test_node_and_planner_on_two_hosts_with_and_without_loss(two_hosts, start_no
         from grasp_harness.env import NODE_BINARY, PARAMS_FILE
         node = start_node(command=["ip", "netns", "exec", node_ns, str(NODE_BINARY), "node", "--ros-args",
                                    "--params-file", str(PARAMS_FILE)],
-                          params={"num_samples": K, "target_frame": "base_link", "stats_period": 5.0})
+                          params={"num_samples": K, "target_frame": "base_link", "stats_period": 5.0,
+                                  # on a lossy link a lost datagram is repaired at the writer's next
+                                  # HEARTBEAT (Fast DDS: every 3 s), and the topic's later samples wait
+                                  # for it: a pose may wait that long for its box (README)
+                                  "sync_timeout": SYNC_TIMEOUT_S, "queue_size": 1024})
         basic = lines.next("the first round", 180.0)
         assert basic["phase"] == "basic"
         assert basic["failures"] == [], (basic, node.log_text())

@@ -73,7 +73,8 @@ def run_round(planner: PlannerClient, pairs: GraspClient, frames, k: int, timeou
         time.sleep(0.01)
     missing = pairs.wait_for_stamps(pair_stamps, timeout_s)
     wrong = [s for s in pair_stamps - missing
-             if pairs.answers_for(s)[0].msg.header.frame_id != "base_link" or len(pairs.answers_for(s)[0].msg.grasps) != k]
+             if pairs.answers_for(s)[0].message.header.frame_id != "base_link"
+             or len(pairs.answers_for(s)[0].message.grasps) != k]
     if missing or wrong:
         failures.append(f"pairs: {len(missing)} of {pair_count} unanswered, {len(wrong)} wrong")
     # the service, one call in flight

@@ -44,12 +44,15 @@ def _ip(*args: str, ns: str | None = None) -> None:
         raise RuntimeError(f"{' '.join(command)}: {done.stderr.strip()}")
 
 
-@pytest.fixture
-def two_hosts():
-    """(node namespace, planner namespace); both deleted afterwards, whatever happened."""
+def _make_hosts(multicast: bool):
+    """(node namespace, planner namespace), joined; without `multicast`, no multicast route and
+    every multicast datagram dropped on the way out (needs nft). Both deleted afterwards, whatever
+    happened."""
     reason = _why_not()
     if reason:
         pytest.skip(f"two-host test skipped: {reason}")
+    if not multicast and shutil.which("nft") is None:
+        pytest.skip("two-host test skipped: no nft (apt-get install nftables) to block multicast")
     tag = uuid.uuid4().hex[:6]
     node_ns, planner_ns = f"gpg-node-{tag}", f"gpg-plan-{tag}"
     made = []
@@ -64,11 +67,27 @@ def two_hosts():
             _ip("ip", "link", "set", "lo", "up", ns=ns)
             _ip("ip", "link", "set", dev, "mtu", "1500", "up", ns=ns)
             _ip("ip", "addr", "add", f"{address}/24", "dev", dev, ns=ns)
-            _ip("ip", "route", "add", "224.0.0.0/4", "dev", dev, ns=ns)
+            if multicast:
+                _ip("ip", "route", "add", "224.0.0.0/4", "dev", dev, ns=ns)
+            else:
+                _ip("nft", "add", "table", "inet", "nomc", ns=ns)
+                _ip("nft", "add", "chain", "inet", "nomc", "output", "{ type filter hook output priority 0 ; }", ns=ns)
+                _ip("nft", "add", "rule", "inet", "nomc", "output", "ip", "daddr", "224.0.0.0/4", "counter", "drop",
+                    ns=ns)
         yield node_ns, planner_ns
     finally:
         for ns in made:  # deleting a namespace deletes its end of the veth pair, and so the pair
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+@pytest.fixture
+def two_hosts():
+    yield from _make_hosts(multicast=True)
+
+
+@pytest.fixture
+def two_hosts_without_multicast():
+    yield from _make_hosts(multicast=False)
 
 
 def _rss_kb(pid: int) -> int:
@@ -178,3 +197,40 @@ def test_node_and_planner_on_two_hosts_with_and_without_loss(two_hosts, start_no
             planner.kill()
             planner.wait()
         planner_log.close()
+
+
+def test_without_multicast_a_planner_that_names_the_node_host_gets_answers(two_hosts_without_multicast, start_node,
+                                                                           domain_id, monkeypatch, tmp_path,
+                                                                           ho3d_mini_frames):
+    """No multicast on the link at all. RustDDS (so the node) has no list of static peers, but it
+    answers the participants that announce themselves to it: an rclpy planner with
+    ROS_STATIC_PEERS=<the node's address> discovers the node and gets a 10 x 16 answer; without it
+    the service never appears."""
+    from grasp_pose_msgs.srv import GenerateGrasps
+    from rclpy.serialization import deserialize_message, serialize_message
+    node_ns, planner_ns = two_hosts_without_multicast
+    for name in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOCALHOST_ONLY", "ROS_STATIC_PEERS"):
+        monkeypatch.delenv(name, raising=False)
+    from grasp_harness.env import NODE_BINARY, PARAMS_FILE
+    from grasp_harness.planner import detection_array, detection_from_frame
+    node = start_node(command=["ip", "netns", "exec", node_ns, str(NODE_BINARY), "node", "--ros-args",
+                               "--params-file", str(PARAMS_FILE)], params={"num_samples": K})
+    request = GenerateGrasps.Request(detections=detection_array(
+        [detection_from_frame(f, f"det{i}", "opengl") for i, f in enumerate(ho3d_mini_frames[30:40])],
+        5_000_000_000, "camera"), num_samples=K)
+    request_file, response_file = tmp_path / "request.cdr", tmp_path / "response.cdr"
+    request_file.write_bytes(serialize_message(request))
+
+    def call(extra_env: dict, timeout_s: float) -> subprocess.CompletedProcess:
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), **extra_env)
+        return subprocess.run(["ip", "netns", "exec", planner_ns, sys.executable, "-m", "grasp_harness.service_call",
+                               str(request_file), str(response_file), "--timeout", str(timeout_s)],
+                              env=env, capture_output=True, text=True, timeout=4 * timeout_s)
+
+    unseen = call({}, 10.0)
+    assert unseen.returncode == 3, f"without multicast or peers the service should not appear ({unseen.returncode})"
+    named = call({"ROS_STATIC_PEERS": NODE_ADDRESS}, 30.0)
+    assert named.returncode == 0, (named.returncode, named.stderr[-2000:], node.log_text())
+    response = deserialize_message(response_file.read_bytes(), GenerateGrasps.Response)
+    assert response.success and [len(o.grasps) for o in response.grasps.objects] == [K] * 10
+    assert node.alive()

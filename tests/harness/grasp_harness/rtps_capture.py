@@ -1,6 +1,7 @@
 """A small RTPS capture for diagnosing DDS interop (no tcpdump or Wireshark needed): reads every
 UDP datagram on one interface with a raw AF_PACKET socket (root) and prints, one line each, the
-reliability submessages between user endpoints (DATA, DATA_FRAG, HEARTBEAT, ACKNACK, GAP) with
+reliability submessages between user endpoints (DATA, DATA_FRAG, HEARTBEAT, ACKNACK, GAP,
+NACK_FRAG) with
 the time since the capture started, the sender's GUID prefix and the entity ids; built-in (discovery)
 endpoints are left out unless --builtin.
 
@@ -70,6 +71,11 @@ def describe(kind: int, flags: int, fmt: str, body: bytes) -> tuple[str, bool] |
             return (f"HEARTBEAT writer {_entity(writer)} -> reader {_entity(reader)} first {first} last {last} "
                     f"final {bool(flags & 2)}"), builtin
         return f"GAP       writer {_entity(writer)} -> reader {_entity(reader)} start {_sn(body, 8, fmt)}", builtin
+    if name == "NACK_FRAG" and len(body) >= 28:
+        reader, writer = body[0:4], body[4:8]
+        (base, num_bits) = struct.unpack_from(fmt + "II", body, 16)
+        return (f"NACK_FRAG reader {_entity(reader)} -> writer {_entity(writer)} sn {_sn(body, 8, fmt)} "
+                f"fragments from {base}, {num_bits} bits"), _builtin(reader) or _builtin(writer)
     if name in ("DATA", "DATA_FRAG") and len(body) >= 20:
         reader, writer = body[4:8], body[8:12]
         return (f"{name:<9} writer {_entity(writer)} -> reader {_entity(reader)} sn {_sn(body, 12, fmt)} "

@@ -5,8 +5,8 @@
 # the result must equal the folder byte for byte, file modes included. Any other difference fails.
 #
 #   launch_scripts/check_third_party.sh               # the check
-#   launch_scripts/check_third_party.sh --unit-tests  # and RustDDS's own unit tests of the patched
-#                                                     # modules, built from the folder
+#   launch_scripts/check_third_party.sh --unit-tests  # and RustDDS's own unit tests (the whole
+#                                                     # library's), built from the folder
 #
 # Works on a fresh machine: where cargo's cache lacks the .crate (the [patch] means a normal build
 # never downloads it), a throw-away package that depends on the release makes `cargo fetch` get it.
@@ -75,9 +75,9 @@ fi
 echo "check_third_party.sh: third_party/$crate = $crate $version (sha256 ${sha256:0:12}…) + $applied patch(es), byte for byte"
 
 if [ "$unit_tests" = 1 ]; then
-  # The modules the patches touch; the crate's own lock file and a target folder of its own, so
-  # nothing is written into the vendored folder.
+  # All of the library's unit tests (708, some seconds; those of the patched modules among them),
+  # with the crate's own lock file and a target folder of its own, so nothing is written into the
+  # vendored folder.
   cd "$vendored"
-  CARGO_TARGET_DIR="$repo/target/third_party_$crate" cargo test --locked --lib -- \
-    messages::submessages::data_frag network::udp_listener rtps::reader
+  CARGO_TARGET_DIR="$repo/target/third_party_$crate" cargo test --locked --lib
 fi

@@ -25,7 +25,7 @@ if [ "$run_python" = 1 ]; then
 fi
 
 # The patched RustDDS the build uses must be the 0.15.1 release plus third_party/patches/rustdds
-# and nothing else (third_party/README.md); its own unit tests of the patched modules with it.
+# and nothing else (third_party/README.md); and RustDDS's own unit tests with the patches.
 step "third_party/rustdds = release + patches"
 launch_scripts/check_third_party.sh $([ "$run_rust" = 1 ] && echo --unit-tests)
 

@@ -1,9 +1,8 @@
 """A small RTPS capture for diagnosing DDS interop (no tcpdump or Wireshark needed): reads every
 UDP datagram on one interface with a raw AF_PACKET socket (root) and prints, one line each, the
 reliability submessages between user endpoints (DATA, DATA_FRAG, HEARTBEAT, ACKNACK, GAP,
-NACK_FRAG) with
-the time since the capture started, the sender's GUID prefix and the entity ids; built-in (discovery)
-endpoints are left out unless --builtin.
+NACK_FRAG) with the time since the capture started, the sender's GUID prefix and the entity ids;
+built-in (discovery) endpoints are left out unless --builtin.
 
     sudo python -m grasp_harness.rtps_capture [--iface lo] [--seconds 10] [--builtin]
 

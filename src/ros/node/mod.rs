@@ -148,13 +148,16 @@ async fn serve(
 
 /// The node in the ROS graph, in every state of its life: the DDS context, the ROS node, its
 /// /rosout writer and its parameter services.
+///
+/// Fields drop in this order: the /rosout writer's registration and the node go before the DDS
+/// context they were made in (a writer removed after it logs an ERROR).
 pub struct Participant {
-    context: Context,
+    _rosout: Option<RosoutRegistration>,
     node: ros2_client::Node,
     node_name: NodeName,
     spinner: ros2_client::Spinner,
     parameters: ParameterServices,
-    _rosout: Option<RosoutRegistration>,
+    context: Context,
 }
 
 impl Participant {
@@ -180,7 +183,7 @@ impl Participant {
             &service_qos(),
             setup.params.to_ros_parameters(),
         )?;
-        Ok(Participant { context, node, node_name, spinner, parameters, _rosout: rosout })
+        Ok(Participant { _rosout: rosout, node, node_name, spinner, parameters, context })
     }
 }
 

@@ -167,6 +167,23 @@ def client_factory(ros_context):
         client.close()
 
 
+@pytest.fixture
+def planner_factory(ros_context):
+    """planner(namespace='', node_name='planner_client') -> PlannerClient on the test's context
+    (detections and TF out, answers in, the service); closed after."""
+    from grasp_harness.planner import PlannerClient
+    made = []
+
+    def make(namespace: str = "", node_name: str = "planner_client"):
+        client = PlannerClient(ros_context, namespace=namespace, node_name=node_name)
+        made.append(client)
+        return client
+
+    yield make
+    for client in made:
+        client.close()
+
+
 @pytest.fixture(scope="session")
 def ho3d_mini_frames(ros_available):
     """The committed synthetic HO-3D fixture's annotated frames (270)."""

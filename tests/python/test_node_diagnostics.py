@@ -60,11 +60,8 @@ def listener(ros_context):
 
 
 @pytest.fixture
-def planner(ros_context):
-    from grasp_harness.planner import PlannerClient
-    made = PlannerClient(ros_context)
-    yield made
-    made.close()
+def planner(planner_factory):
+    return planner_factory()
 
 
 def _values(status) -> dict[str, str]:

@@ -18,21 +18,6 @@ PREGRASP = 0.1
 MAX_WIDTH = 0.08
 
 
-@pytest.fixture
-def planner_factory(ros_context):
-    from grasp_harness.planner import PlannerClient
-    made = []
-
-    def make(namespace: str = ""):
-        client = PlannerClient(ros_context, namespace=namespace)
-        made.append(client)
-        return client
-
-    yield make
-    for client in made:
-        client.close()
-
-
 def _connect(start_node, planner_factory, params):
     from grasp_harness.env import wait_until
     node = start_node({"num_samples": K, "seed": 3, **params})

@@ -49,21 +49,6 @@ def _check_response(response, objects: int, k: int) -> int:
     return len(serialize_message(response))
 
 
-@pytest.fixture
-def planner_factory(ros_context):
-    from grasp_harness.planner import PlannerClient
-    made = []
-
-    def make(node_name: str = "planner_client"):
-        client = PlannerClient(ros_context, node_name=node_name)
-        made.append(client)
-        return client
-
-    yield make
-    for client in made:
-        client.close()
-
-
 # 1 x 1024: num_samples at its most (MAX_NUM_SAMPLES), about 1 MB of response; the node takes any
 # number of detections
 SIZES = [(1, 1), (1, 16), (10, 16), (1, 1024)]
@@ -132,7 +117,7 @@ def test_several_clients_get_large_responses_at_once(start_node, planner_factory
     from grasp_pose_msgs.srv import GenerateGrasps
     frames = ho3d_mini_frames[50:60]
     node, first = _ready_planner(start_node, planner_factory, {"num_samples": 16})
-    clients = [first] + [planner_factory(f"planner_client_{i}") for i in (1, 2)]
+    clients = [first] + [planner_factory(node_name=f"planner_client_{i}") for i in (1, 2)]
     for c in clients[1:]:
         assert c.service.wait_for_service(timeout_sec=CONNECT_TIMEOUT_S)
     time.sleep(2.0)

@@ -130,19 +130,23 @@ fn parameters_are_listed_read_and_protected() {
         );
         assert_eq!(values[2], ParameterValue::String("opengl".into()));
         assert_eq!(values[3], ParameterValue::NotSet);
-        let change = ros2_client::Parameter {
-            name: "num_samples".into(),
-            value: ParameterValue::Integer(3),
-        };
+        // `ros2 param set`: a live parameter changes, one read at start-up is refused, in order
+        let change = |name: &str, value| ros2_client::Parameter { name: name.into(), value }.into();
         let result = with_timeout(
             "set",
-            set.async_call_service(SetParametersRequest { parameter: vec![change.into()] }),
+            set.async_call_service(SetParametersRequest {
+                parameter: vec![
+                    change("num_samples", ParameterValue::Integer(3)),
+                    change("queue_size", ParameterValue::Integer(3)),
+                ],
+            }),
         )
         .await
         .unwrap()
         .results;
-        assert!(!result[0].successful, "a change at run time was accepted");
-        assert!(result[0].reason.contains("start-up"), "{}", result[0].reason);
+        assert!(result[0].successful, "{}", result[0].reason);
+        assert!(!result[1].successful, "a change of queue_size at run time was accepted");
+        assert!(result[1].reason.contains("start-up"), "{}", result[1].reason);
         // `ros2 param describe`: the declaration's description and range, read-only
         let names = vec!["num_samples".to_string(), "input_convention".into()];
         let described = with_timeout(
@@ -154,7 +158,8 @@ fn parameters_are_listed_read_and_protected() {
         .values;
         let spec = grasp_pose_gen::ros::params::spec("num_samples").unwrap();
         assert_eq!(described[0].description, spec.description);
-        assert!(described[0].read_only);
+        assert!(!described[0].read_only, "num_samples is live");
+        assert!(described[1].read_only, "input_convention is read at start-up");
         assert_eq!(
             (described[0].integer_range[0].from_value, described[0].integer_range[0].to_value),
             (1, 1024)

@@ -1,8 +1,8 @@
 //! ROS 2 glue, in parts layered as the crate is (`tests/layers.rs` checks it); a part uses its own
 //! files and the parts above it in this list, never one below:
 //! 1. [`msgs`]: the message types (CDR), by package;
-//! 2. [`params`]: the node's parameters, each declared once; the parameters file; the
-//!    rcl_interfaces parameter services;
+//! 2. [`params`]: the node's parameters, each declared once (and whether it is live); the
+//!    parameters file; the rcl_interfaces parameter services, `set` and /parameter_events;
 //! 3. [`graph`]: the node in the ROS graph: `--ros-args`, resolved names, the DDS context, QoS,
 //!    what discovery shows of the readers;
 //! 4. [`diagnostics`]: why inputs go unanswered, counters and timings, the /diagnostics report,

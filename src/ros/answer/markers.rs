@@ -233,6 +233,11 @@ impl MarkerThrottle {
         MarkerThrottle { period_ns, last_ns: None }
     }
 
+    /// Follows a changed `markers_max_rate`; the last drawn stamp is kept.
+    pub fn set_rate(&mut self, max_rate_hz: f64) {
+        self.period_ns = MarkerThrottle::new(max_rate_hz).period_ns;
+    }
+
     /// Whether the answer for `stamp` gets markers (and, if so, counts it as drawn). A stamp before
     /// the last drawn one (a bag started again) draws at once.
     pub fn admit(&mut self, stamp: Time) -> bool {

@@ -95,6 +95,8 @@ pub struct AnswerSettings {
     pub gripper: GripperParams,
     /// Leave out grasps wider than the gripper opens (else they are published, marked infeasible).
     pub drop_infeasible: bool,
+    /// Most answers drawn on grasp/markers per second of input stamp time (0: every answer).
+    pub markers_max_rate: f64,
 }
 
 impl AnswerSettings {
@@ -112,13 +114,18 @@ impl AnswerSettings {
             refine_steps: 0,
             gripper: GripperParams::default(),
             drop_infeasible: false,
+            markers_max_rate: 0.0,
         }
     }
 
     /// Whether these settings can answer with this model: a positive `min_score` needs scores.
     pub fn check(&self, model: &GraspModel) -> Result<(), QualityError> {
-        select(model.quality_calibration().map(|_| &[][..]), self.rank, self.min_score, 0)
-            .map(|_| ())
+        self.check_calibrated(model.quality_calibration().is_some())
+    }
+
+    /// [`check`](Self::check) for a model that has (`calibrated`) or lacks a quality calibration.
+    pub fn check_calibrated(&self, calibrated: bool) -> Result<(), QualityError> {
+        select(calibrated.then_some(&[][..]), self.rank, self.min_score, 0).map(|_| ())
     }
 }
 

@@ -181,6 +181,11 @@ impl Reporter {
         Reporter { identity, thresholds, before: Counters::default(), since: now }
     }
 
+    /// Follows a changed `diagnostics_max_latency`.
+    pub fn set_thresholds(&mut self, thresholds: Thresholds) {
+        self.thresholds = thresholds;
+    }
+
     /// The status of the period that ends `now`; the next period starts here (its latencies
     /// anew).
     pub fn report(

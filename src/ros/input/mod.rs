@@ -28,7 +28,7 @@ use crate::ros::graph::NodeSetup;
 use crate::ros::msgs::{
     Detection3DArray, GenerateGraspsRequest, Header, ObjectBox, PoseStamped, TFMessage, Time,
 };
-use crate::ros::params::{InputConvention, MAX_NUM_SAMPLES};
+use crate::ros::params::{InputConvention, NodeParams, MAX_NUM_SAMPLES};
 use detections::{detection_requests, DetectionBatch};
 use queue::{Job, JobQueue, Reply, Responses};
 use sync::{Dropped, Pairer, TimeJump, Timeline};
@@ -118,6 +118,18 @@ impl Intake {
             responses,
             model_id: model_id.to_string(),
         }
+    }
+
+    /// Follows a change of the live parameters: inputs accepted from now on are answered with
+    /// `settings`; those already queued keep the settings they were accepted with.
+    pub fn reconfigure(&mut self, p: &NodeParams, settings: Arc<AnswerSettings>) {
+        self.pairer.set_window(p.sync_slop, Duration::from_secs_f64(p.sync_timeout));
+        self.timeline.set_threshold(Duration::from_secs_f64(p.time_jump_threshold));
+        self.max_box_offset = p.max_box_offset;
+        self.max_object_size = p.max_object_size;
+        self.target_frame = p.target_frame.clone();
+        self.transform_timeout = Duration::from_secs_f64(p.transform_timeout);
+        self.settings = settings;
     }
 
     fn source_name(&self, s: Source) -> String {

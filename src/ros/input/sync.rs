@@ -75,6 +75,11 @@ impl<K: Copy + PartialEq> Timeline<K> {
         }
     }
 
+    /// Follows a changed `time_jump_threshold`.
+    pub fn set_threshold(&mut self, threshold: Duration) {
+        self.threshold_ns = Timeline::<K>::new(threshold).threshold_ns;
+    }
+
     /// Notes an input stamp of `topic`. A jump back is returned, and the timeline then starts again
     /// from that stamp.
     pub fn observe(&mut self, topic: K, stamp: Time) -> Option<TimeJump> {
@@ -203,6 +208,12 @@ impl<P, B> Pairer<P, B> {
             timeout,
             capacity,
         }
+    }
+
+    /// Follows a changed `sync_slop` and `sync_timeout`; waiting messages stay.
+    pub fn set_window(&mut self, slop_seconds: f64, timeout: Duration) {
+        self.slop_ns = (slop_seconds * 1e9).round() as i64;
+        self.timeout = timeout;
     }
 
     /// A pose arrived; returns the pair it completes, if any.

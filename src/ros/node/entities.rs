@@ -93,7 +93,6 @@ pub(super) fn create_outputs(
         markers_readers: TopicReaders::new(&setup.markers_topic),
         context: context.clone(),
         hands_topic: setup.hands_topic.clone(),
-        tcp_offset: p.gripper_tcp_offset,
     })
 }
 

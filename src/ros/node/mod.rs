@@ -23,7 +23,7 @@ use anyhow::{anyhow, Context as _, Result};
 use futures::future::FusedFuture;
 use futures::{FutureExt, StreamExt};
 use ros2_client::{Context, NodeName, NodeOptions, RmwRequestId, RosoutRaw};
-use tokio::sync::mpsc::{unbounded_channel, UnboundedReceiver};
+use tokio::sync::mpsc::{unbounded_channel, UnboundedReceiver, UnboundedSender};
 use tracing::{error, info, warn};
 
 use crate::data::prepared::file_sha256;
@@ -44,7 +44,7 @@ use crate::ros::input::queue::JobQueue;
 use crate::ros::input::tf::TfTopic;
 use crate::ros::input::{Intake, Undecodable};
 use crate::ros::msgs::{DiagnosticArray, GenerateGraspsResponse, Header, Time};
-use crate::ros::params::services::ParameterServices;
+use crate::ros::params::services::{ParameterServices, SetCheck};
 use crate::ros::params::{Choice, NodeParams};
 use crate::sampler::GraspModel;
 use entities::{create_diagnostics, create_outputs, Inputs};
@@ -67,6 +67,12 @@ pub fn load_model(p: &NodeParams) -> Result<GraspModel> {
 /// The settings every answer starts from, checked against the model: a bad combination (a
 /// positive min_score without a calibration, a bad cone or gripper) stops the start-up.
 pub fn answer_settings(p: &NodeParams, model: &GraspModel) -> Result<AnswerSettings> {
+    answer_settings_for(p, model.quality_calibration().is_some())
+}
+
+/// [`answer_settings`] for a model that has (`calibrated`) or lacks a quality calibration: the
+/// check a live parameter change must pass too.
+pub fn answer_settings_for(p: &NodeParams, calibrated: bool) -> Result<AnswerSettings> {
     let settings = AnswerSettings {
         num_samples: p.num_samples,
         oversample: p.oversample,
@@ -83,8 +89,9 @@ pub fn answer_settings(p: &NodeParams, model: &GraspModel) -> Result<AnswerSetti
             p.pregrasp_distance,
         )?,
         drop_infeasible: p.drop_infeasible,
+        markers_max_rate: p.markers_max_rate,
     };
-    settings.check(model)?;
+    settings.check_calibrated(calibrated)?;
     Ok(settings)
 }
 
@@ -120,7 +127,12 @@ async fn serve(
     shutdown: impl Future<Output = ()>,
 ) -> Result<Counters> {
     let configured = configure(setup, model)?;
-    let mut participant = Participant::join(setup)?;
+    let calibrated = configured.model.quality_calibration().is_some();
+    let (changes_tx, mut changes) = unbounded_channel::<NodeParams>();
+    let check: SetCheck = Box::new(move |p: &NodeParams| {
+        answer_settings_for(p, calibrated).map(|_| ()).map_err(|e| format!("{e:#}"))
+    });
+    let mut participant = Participant::join(setup, check, changes_tx)?;
     announce(setup, &configured.model);
     let stats = SharedStats::default();
     let mut active = Active::start(&mut participant, setup, configured, stats.clone())?;
@@ -131,7 +143,7 @@ async fn serve(
         .serve_until(
             &participant.context,
             setup,
-            &stats,
+            &mut changes,
             &mut spin,
             &mut parameter_services,
             shutdown,
@@ -161,7 +173,12 @@ pub struct Participant {
 }
 
 impl Participant {
-    pub fn join(setup: &NodeSetup) -> Result<Participant> {
+    /// Joins the graph; `ros2 param set` changes that pass `check` are sent on `changes`.
+    pub fn join(
+        setup: &NodeSetup,
+        check: SetCheck,
+        changes: UnboundedSender<NodeParams>,
+    ) -> Result<Participant> {
         let context = dds_context(setup.domain_id, setup.localhost_only)?;
         let node_name = NodeName::new(&setup.namespace, &setup.node_name)
             .map_err(|e| anyhow!("node name: {e}"))?;
@@ -179,9 +196,12 @@ impl Participant {
             node.spinner().map_err(|e| anyhow!("cannot start the node's spinner: {e:?}"))?;
         let parameters = ParameterServices::new(
             &mut node,
+            &context,
             &setup.node_fqn(),
             &service_qos(),
-            setup.params.to_ros_parameters(),
+            setup.params.clone(),
+            check,
+            changes,
         )?;
         Ok(Participant { _rosout: rosout, node, node_name, spinner, parameters, context })
     }
@@ -199,8 +219,11 @@ pub struct Active {
     responses: UnboundedReceiver<Response>,
     diagnostics: ros2_client::Publisher<DiagnosticArray>,
     health: Reporter,
-    /// Given back with the model when the node stops.
+    /// The settings new inputs are answered with; given back with the model when the node stops.
     settings: Arc<AnswerSettings>,
+    /// Whether the model has a quality calibration (for the checks of live parameter changes).
+    calibrated: bool,
+    stats: SharedStats,
 }
 
 impl Active {
@@ -214,6 +237,7 @@ impl Active {
     ) -> Result<Active> {
         let p = &setup.params;
         let Configured { model, settings } = configured;
+        let calibrated = model.quality_calibration().is_some();
         let inputs = Inputs::create(&mut participant.node, setup)?;
         let diagnostics = create_diagnostics(&mut participant.node, setup)?;
         let health = Reporter::new(identity(setup, &model), thresholds(p), Instant::now());
@@ -236,6 +260,7 @@ impl Active {
         let throttle = MarkerThrottle::new(p.markers_max_rate);
         let scratch = Scratch::with_threads(p.decode_threads);
         let worker_queue = Arc::clone(&queue);
+        let worker_stats = stats.clone();
         let worker = std::thread::Builder::new()
             .name("grasp_decoder".into())
             .spawn(move || {
@@ -246,11 +271,22 @@ impl Active {
                     worker_queue,
                     outputs,
                     responses_tx,
-                    stats,
+                    worker_stats,
                 )
             })
             .context("cannot start the decoder thread")?;
-        Ok(Active { inputs, intake, queue, worker, responses, diagnostics, health, settings })
+        Ok(Active {
+            inputs,
+            intake,
+            queue,
+            worker,
+            responses,
+            diagnostics,
+            health,
+            settings,
+            calibrated,
+            stats,
+        })
     }
 
     /// The receive loop: takes every input as it arrives, sends the responses the worker made,
@@ -259,13 +295,24 @@ impl Active {
         &mut self,
         context: &Context,
         setup: &NodeSetup,
-        stats: &SharedStats,
+        changes: &mut UnboundedReceiver<NodeParams>,
         spin: &mut (impl FusedFuture<Output = impl Debug> + Unpin),
         parameter_services: &mut (impl FusedFuture<Output = ()> + Unpin),
         shutdown: impl Future<Output = ()> + Unpin,
     ) {
-        let p = &setup.params;
-        let Active { inputs, intake, responses, queue, diagnostics, health, .. } = self;
+        let mut p = setup.params.clone();
+        let Active {
+            inputs,
+            intake,
+            responses,
+            queue,
+            diagnostics,
+            health,
+            settings,
+            calibrated,
+            stats,
+            ..
+        } = self;
         let pose_stream = inputs.pose.async_stream();
         let box_stream = inputs.object_box.async_stream();
         let detections_stream = inputs.detections.async_stream();
@@ -314,6 +361,19 @@ impl Active {
                     Ok((id, req)) => intake.service(id, req, Instant::now()),
                     Err(e) => warn!("{}: cannot read a request: {e:?}", setup.service_name),
                 },
+                Some(changed) = changes.recv() => {
+                    // checked by the parameter services: an error here would be a bug, kept visible
+                    match answer_settings_for(&changed, *calibrated) {
+                        Ok(s) => {
+                            *settings = Arc::new(s);
+                            intake.reconfigure(&changed, Arc::clone(settings));
+                            health.set_thresholds(thresholds(&changed));
+                            logging::init(changed.log_level);
+                            p = changed;
+                        }
+                        Err(e) => error!("a parameter change that passed its checks cannot be applied: {e:#}"),
+                    }
+                }
                 Some((id, resp)) = responses.recv() => {
                     if let Err(e) = inputs.server.send_response(id, resp) {
                         warn!("{}: cannot send a response: {e:?}", setup.service_name);

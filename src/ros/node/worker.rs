@@ -33,7 +33,6 @@ pub(super) struct Outputs {
     /// For discovery's list of readers.
     pub context: Context,
     pub hands_topic: String,
-    pub tcp_offset: f64,
 }
 
 /// Serves the queue until it is closed and drained, then gives the model back.
@@ -99,6 +98,7 @@ pub(super) fn decode_worker(
         };
         // the throttle counts an admitted answer whether or not anyone reads its markers, so that a
         // visualiser that subscribes later is shown the answers a replay would draw
+        throttle.set_rate(settings.markers_max_rate);
         let draw = topics
             && throttle.admit(request.header.stamp)
             && out.markers_readers.any(Instant::now(), || discovered_readers(&out.context));
@@ -107,7 +107,7 @@ pub(super) fn decode_worker(
                 .markers
                 .publish(answer_markers(
                     &answered,
-                    out.tcp_offset,
+                    settings.gripper.tcp_offset,
                     matches!(reply, Reply::Detections { .. }),
                 ))
                 .map_err(|e| format!("{e:?}")),

@@ -88,6 +88,8 @@ pub struct ParamSpec {
     pub rule: Rule,
     /// One line: what it does and why.
     pub description: &'static str,
+    /// `ros2 param set` changes it in the running node; the others are read at start-up.
+    pub live: bool,
 }
 
 /// Why an override was refused.
@@ -103,9 +105,12 @@ pub enum ParamError {
     Text { text: String, problem: String },
 }
 
-/// Declares every parameter once: `/// description` then `name: type = default, rule;`.
+/// Declares every parameter once: `/// description` then `name: type = default, rule;`, or
+/// `name: type = default, rule, live;` for one that `ros2 param set` may change while the node runs.
 macro_rules! node_parameters {
-    ($( #[doc = $doc:literal] $name:ident: $ty:ty = $default:expr, $rule:expr; )*) => {
+    (@live) => { false };
+    (@live live) => { true };
+    ($( #[doc = $doc:literal] $name:ident: $ty:ty = $default:expr, $rule:expr $(, $live:ident)?; )*) => {
         /// Every parameter of the node, typed and checked.
         #[derive(Debug, Clone, PartialEq)]
         pub struct NodeParams {
@@ -120,12 +125,17 @@ macro_rules! node_parameters {
 
         /// The declarations, in order.
         pub const PARAMETERS: &[ParamSpec] = &[
-            $( ParamSpec { name: stringify!($name), rule: $rule, description: $doc.trim_ascii() }, )*
+            $( ParamSpec {
+                name: stringify!($name),
+                rule: $rule,
+                description: $doc.trim_ascii(),
+                live: node_parameters!(@live $($live)?),
+            }, )*
         ];
 
         impl NodeParams {
             /// Sets one parameter from a YAML value; `Ok(false)` when no parameter has that name.
-            fn set(&mut self, name: &str, v: &Value) -> Result<bool, value::ValueProblem> {
+            pub fn set(&mut self, name: &str, v: &Value) -> Result<bool, value::ValueProblem> {
                 match name {
                     $( stringify!($name) => self.$name = <$ty as ParamValue>::parse(v, &$rule)?, )*
                     _ => return Ok(false),
@@ -154,21 +164,21 @@ node_parameters! {
     /// Model directory (config.json, model.safetensors, latent_bank.safetensors), relative to the working directory.
     model_path: PathBuf = PathBuf::from("models/default"), Rule::Text;
     /// Grasps generated per input, decoded as one batch.
-    num_samples: usize = 16, Rule::Integer { min: 1, max: MAX_NUM_SAMPLES };
+    num_samples: usize = 16, Rule::Integer { min: 1, max: MAX_NUM_SAMPLES }, live;
     /// Draws per published grasp: num_samples k-medoids representatives of num_samples x oversample draws cover the ways of holding more evenly; 1 publishes the draws.
-    oversample: usize = DEFAULT_OVERSAMPLE, Rule::Integer { min: 1, max: MAX_OVERSAMPLE };
+    oversample: usize = DEFAULT_OVERSAMPLE, Rule::Integer { min: 1, max: MAX_OVERSAMPLE }, live;
     /// Threads that share the decoding and judging of each answer (the decoder thread and decode_threads - 1 workers that spin briefly between answers); the answer is the same, bit for bit, on any number.
     decode_threads: usize = 2, Rule::Integer { min: 1, max: MAX_DECODE_THREADS };
     /// Latents come from an RNG seeded by (seed, input stamp, sample index): the same input always gets the same answer.
-    seed: u64 = 0, Rule::Integer { min: 0, max: i64::MAX };
+    seed: u64 = 0, Rule::Integer { min: 0, max: i64::MAX }, live;
     /// Camera-frame convention of the input and output: opengl (x right, y up, z backwards, HO-3D's) or optical (ROS camera optical frame).
     input_convention: InputConvention = InputConvention::OpenGl, Rule::OneOf(InputConvention::NAMES);
     /// Pairing of object/pose with object/box: 0 pairs exact stamps; > 0 pairs the nearest stamps at most this many seconds apart.
-    sync_slop: f64 = 0.0, NON_NEGATIVE;
+    sync_slop: f64 = 0.0, NON_NEGATIVE, live;
     /// Seconds a message waits for its partner before it is dropped and counted.
-    sync_timeout: f64 = 1.0, POSITIVE;
+    sync_timeout: f64 = 1.0, POSITIVE, live;
     /// An input stamp more than this many seconds before the newest one is a jump back in time (a looped bag, a restarted simulation): messages waiting from the old timeline are dropped.
-    time_jump_threshold: f64 = 1.0, POSITIVE;
+    time_jump_threshold: f64 = 1.0, POSITIVE, live;
     /// Capacity of each pairing queue and of the decode queue; the oldest is dropped when full.
     queue_size: usize = 64, Rule::Integer { min: 1, max: MAX_QUEUE };
     /// Reliability of every topic (volatile, keep last qos_depth): reliable or best_effort.
@@ -178,43 +188,43 @@ node_parameters! {
     /// Most samples each output writer keeps, and how many a reliable reader may leave unacknowledged before publishing waits for it.
     output_max_samples: usize = 256, Rule::Integer { min: 1, max: MAX_QUEUE };
     /// MANO shape coefficients copied into every HandGrasp (the model does not generate them).
-    mano_betas: [f32; MANO_BETAS_DIM] = [0.0; MANO_BETAS_DIM], Rule::Numbers { len: MANO_BETAS_DIM };
+    mano_betas: [f32; MANO_BETAS_DIM] = [0.0; MANO_BETAS_DIM], Rule::Numbers { len: MANO_BETAS_DIM }, live;
     /// Severity threshold of the log on stderr and /rosout: debug, info, warn or error.
-    log_level: LogLevel = LogLevel::Info, Rule::OneOf(LogLevel::NAMES);
+    log_level: LogLevel = LogLevel::Info, Rule::OneOf(LogLevel::NAMES), live;
     /// Largest distance (m) of any box corner from the pose position; a box farther out is rejected.
-    max_box_offset: f64 = 0.5, POSITIVE;
+    max_box_offset: f64 = 0.5, POSITIVE, live;
     /// Seconds between stats lines; 0 turns them off.
-    stats_period: f64 = 10.0, NON_NEGATIVE;
+    stats_period: f64 = 10.0, NON_NEGATIVE, live;
     /// /diagnostics turns WARN when the p99 latency of a period's answers (input accepted to answer handed to DDS) passes this many seconds.
-    diagnostics_max_latency: f64 = 0.1, POSITIVE;
+    diagnostics_max_latency: f64 = 0.1, POSITIVE, live;
     /// Most grasp/markers messages per second of input stamp time (a replay draws the same ones); 0 draws every answer.
-    markers_max_rate: f64 = 30.0, NON_NEGATIVE;
+    markers_max_rate: f64 = 30.0, NON_NEGATIVE, live;
     /// Publish each object's grasps best first by score; false: in draw order. Without the model's quality calibration the draw order is kept.
-    rank: bool = true, Rule::Boolean;
+    rank: bool = true, Rule::Boolean, live;
     /// Grasps scoring below this are left out (the answer's message says how many); a positive value needs the model's quality calibration.
-    min_score: f64 = 0.0, Rule::Range { min: 0.0, max: 1.0, min_exclusive: false };
+    min_score: f64 = 0.0, Rule::Range { min: 0.0, max: 1.0, min_exclusive: false }, live;
     /// Publish only grasps whose approach (wrist to palm centre) lies within approach_max_angle of this direction of the output frame, the best of 4 times as many draws; [0, 0, 0]: no constraint.
-    approach_direction: [f64; 3] = [0.0; 3], Rule::Numbers { len: 3 };
+    approach_direction: [f64; 3] = [0.0; 3], Rule::Numbers { len: 3 }, live;
     /// Half-angle (degrees) of the approach cone round approach_direction.
-    approach_max_angle: f64 = 60.0, Rule::Range { min: 0.0, max: 180.0, min_exclusive: true };
+    approach_max_angle: f64 = 60.0, Rule::Range { min: 0.0, max: 180.0, min_exclusive: true }, live;
     /// Steps of rigid refinement of each grasp against the object's box before it is judged (0: none).
-    refine_steps: usize = 0, Rule::Integer { min: 0, max: MAX_REFINE_STEPS };
+    refine_steps: usize = 0, Rule::Integer { min: 0, max: MAX_REFINE_STEPS }, live;
     /// Widest opening (m) of the parallel-jaw gripper; wider grasps are marked infeasible.
-    gripper_max_width: f64 = crate::gripper::DEFAULT_MAX_WIDTH, POSITIVE;
+    gripper_max_width: f64 = crate::gripper::DEFAULT_MAX_WIDTH, POSITIVE, live;
     /// Distance (m) from the gripper's parent link (the published pose) to its fingertip centre along the approach.
-    gripper_tcp_offset: f64 = crate::gripper::DEFAULT_TCP_OFFSET, NON_NEGATIVE;
+    gripper_tcp_offset: f64 = crate::gripper::DEFAULT_TCP_OFFSET, NON_NEGATIVE, live;
     /// Distance (m) of the pre-grasp pose back along the approach from the grasp pose.
-    pregrasp_distance: f64 = crate::gripper::DEFAULT_PREGRASP_DISTANCE, NON_NEGATIVE;
+    pregrasp_distance: f64 = crate::gripper::DEFAULT_PREGRASP_DISTANCE, NON_NEGATIVE, live;
     /// Leave out grasps wider than gripper_max_width instead of publishing them marked infeasible.
-    drop_infeasible: bool = false, Rule::Boolean;
+    drop_infeasible: bool = false, Rule::Boolean, live;
     /// Largest extent (m) of a detection's box; a larger detection is skipped and counted.
-    max_object_size: f64 = 1.0, POSITIVE;
+    max_object_size: f64 = 1.0, POSITIVE, live;
     /// Frame every answer is expressed in, through /tf and /tf_static; empty: the input's frame.
-    target_frame: String = String::new(), Rule::Text;
+    target_frame: String = String::new(), Rule::Text, live;
     /// Seconds of /tf history kept for lookups at an input's stamp.
     tf_buffer_duration: f64 = 10.0, POSITIVE;
     /// Seconds an input waits for its transform to target_frame before it is dropped and counted as no_transform.
-    transform_timeout: f64 = 0.1, NON_NEGATIVE;
+    transform_timeout: f64 = 0.1, NON_NEGATIVE, live;
     /// ROS's built-in parameter, accepted so that shared params files work; output stamps are input stamps, so it changes nothing.
     use_sim_time: bool = false, Rule::Boolean;
 }
@@ -355,19 +365,22 @@ pub fn params_file_text() -> String {
     out
 }
 
-/// The README's parameter table: name, type, default, accepted values, description.
+/// The README's parameter table: name, type, default, accepted values, whether `ros2 param set`
+/// changes it while the node runs, description.
 pub fn markdown_table() -> String {
-    let mut out =
-        String::from("| name | type | default | accepted | description |\n|---|---|---|---|---|\n");
+    let mut out = String::from(
+        "| name | type | default | accepted | live | description |\n|---|---|---|---|---|---|\n",
+    );
     for (spec, (_, value)) in PARAMETERS.iter().zip(NodeParams::default().to_ros_parameters()) {
         // a bare `|` would end the cell ("opengl | optical")
         let cell = |text: String| text.replace('|', "\\|");
         out += &format!(
-            "| `{}` | {} | `{}` | {} | {} |\n",
+            "| `{}` | {} | `{}` | {} | {} | {} |\n",
             spec.name,
             spec.rule.ros_type(),
             yaml_value(&value),
             cell(spec.rule.accepted()),
+            if spec.live { "yes" } else { "no" },
             cell(spec.description.to_string())
         );
     }

@@ -74,10 +74,8 @@ def _level(name: str):
 
 
 def _detections(frames, stamp_ns: int):
-    from grasp_harness.planner import detection_array, detection_from_frame
-    dets = [detection_from_frame(f, f"det{i}", "opengl", class_id=f.obj_name)
-            for i, f in enumerate(frames)]
-    return detection_array(dets, stamp_ns, "camera")
+    from grasp_harness.planner import frames_detection_array
+    return frames_detection_array(frames, stamp_ns)
 
 
 def _started(start_node, planner, params):

@@ -70,18 +70,9 @@ def _get(node, target: str, names: list[str]):
     return _call(node, GetParameters, f"{target}/get_parameters", GetParameters.Request(names=names)).values
 
 
-def _answer(planner, frames, stamp_ns: int, attempts: int = 3):
-    """The detection answer to `stamp_ns` (published again until it comes: a sample sent before
-    the node's reader matched is lost, and the node answers a stamp sent again)."""
-    from grasp_harness.planner import detection_array, detection_from_frame
-    dets = [detection_from_frame(f, f"det{i}", "opengl", class_id=f.obj_name) for i, f in enumerate(frames)]
-    msg = detection_array(dets, stamp_ns, "camera")
-    for _ in range(attempts):
-        planner.detections_pub.publish(msg)
-        answer = planner.wait_for("answers", stamp_ns, CALL_TIMEOUT_S / attempts)
-        if answer is not None:
-            return answer
-    return None
+def _answer(planner, frames, stamp_ns: int):
+    from grasp_harness.planner import frames_detection_array
+    return planner.publish_until_answered(frames_detection_array(frames, stamp_ns), CALL_TIMEOUT_S)
 
 
 class _ParameterEvents:

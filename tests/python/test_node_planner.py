@@ -29,25 +29,17 @@ def _connect(start_node, planner_factory, params):
 
 
 def _detections(frames, stamp_ns, frame_id="camera", bad_index=None):
-    from grasp_harness.planner import detection_array, detection_from_frame
-    dets = [detection_from_frame(f, f"det{i}", "opengl", class_id=f.obj_name) for i, f in enumerate(frames)]
+    from grasp_harness.planner import frames_detection_array
+    msg = frames_detection_array(frames, stamp_ns, frame_id)
     if bad_index is not None:
-        dets[bad_index].bbox.size.y = 0.0  # a box with no volume
-    return detection_array(dets, stamp_ns, frame_id)
+        msg.detections[bad_index].bbox.size.y = 0.0  # a box with no volume
+    return msg
 
 
 def _publish_until_answered(planner, msg, stamp_ns, attempts: int = 3):
-    """Publishes, and again each ANSWER_TIMEOUT_S / attempts until the answer to this stamp comes
-    (a sample published before RustDDS matched the publisher is lost; the node answers a stamp
-    sent again with the same grasps)."""
     from grasp_harness.messages import stamp_to_ns
     assert stamp_to_ns(msg.header.stamp) == stamp_ns
-    for _ in range(attempts):
-        planner.detections_pub.publish(msg)
-        answer = planner.wait_for("answers", stamp_ns, ANSWER_TIMEOUT_S / attempts)
-        if answer is not None:
-            return answer
-    return None
+    return planner.publish_until_answered(msg, ANSWER_TIMEOUT_S, attempts)
 
 
 def _joints(hand_array) -> dict[int, np.ndarray]:

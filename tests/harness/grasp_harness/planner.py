@@ -68,6 +68,14 @@ def detection_array(detections: list[Detection3D], stamp_ns: int, frame_id: str)
     return msg
 
 
+def frames_detection_array(frames: list[Frame], stamp_ns: int, frame_id: str = "camera",
+                           convention: str = "opengl") -> Detection3DArray:
+    """One detection per frame's object (ids det0, det1, ...; class id the object's name), as the
+    array a perception stack would publish at `stamp_ns`."""
+    dets = [detection_from_frame(f, f"det{i}", convention, class_id=f.obj_name) for i, f in enumerate(frames)]
+    return detection_array(dets, stamp_ns, frame_id)
+
+
 def transform(parent: str, child: str, stamp_ns: int, translation, quaternion_xyzw) -> TransformStamped:
     t = TransformStamped()
     t.header.stamp = ns_to_stamp(stamp_ns)
@@ -118,6 +126,19 @@ class PlannerClient:
         with self._cond:
             self._cond.wait_for(lambda: stamp_ns in getattr(self, store), timeout_s)
             return getattr(self, store).get(stamp_ns)
+
+    def publish_until_answered(self, msg: Detection3DArray, timeout_s: float,
+                               attempts: int = 3) -> DetectionGrasps | None:
+        """Publishes `msg`, and again each timeout_s / attempts until its answer comes (a sample
+        published before RustDDS matched the publisher is lost; the node answers a stamp sent
+        again with the same grasps)."""
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        for _ in range(attempts):
+            self.detections_pub.publish(msg)
+            answer = self.wait_for("answers", stamp_ns, timeout_s / attempts)
+            if answer is not None:
+                return answer
+        return None
 
     def call(self, request: GenerateGrasps.Request, timeout_s: float) -> GenerateGrasps.Response | None:
         done = threading.Event()

@@ -186,17 +186,17 @@ impl ParameterState {
 
     /// Applies `asked` to the parameters, all or none, and reports it as one result.
     fn set(&mut self, asked: Vec<raw::Parameter>) -> raw::SetParametersResult {
-        match changed_params(&self.params, &asked).and_then(|next| {
-            (self.check)(&next)?;
-            Ok(next)
-        }) {
-            Ok(next) if next == self.params => {}
-            Ok(next) => self.commit(next, asked),
-            Err(reason) => {
-                return raw::SetParametersResult { successful: false, reason };
+        let checked = changed_params(&self.params, &asked)
+            .and_then(|next| (self.check)(&next).map(|()| next));
+        match checked {
+            Ok(next) => {
+                if next != self.params {
+                    self.commit(next, asked);
+                }
+                raw::SetParametersResult { successful: true, reason: String::new() }
             }
+            Err(reason) => raw::SetParametersResult { successful: false, reason },
         }
-        raw::SetParametersResult { successful: true, reason: String::new() }
     }
 
     fn commit(&mut self, next: NodeParams, asked: Vec<raw::Parameter>) {

@@ -89,3 +89,37 @@ fn log_lines_name_the_remapped_service_and_tf_topics() {
     let (_, response) = answered.try_recv().expect("a response to the refused request");
     assert!(!response.success && response.message.contains("num_samples"), "{response:?}");
 }
+
+#[test]
+fn a_live_change_applies_to_inputs_accepted_after_it_and_queued_ones_keep_theirs() {
+    use crate::ros::input::validate::tests::{box_at, pose_at};
+    use crate::ros::msgs::Time;
+    let setup = setup(&[]);
+    let queue = Arc::new(JobQueue::new(4));
+    let (responses, _answered) = tokio::sync::mpsc::unbounded_channel();
+    let mut intake = Intake::new(
+        &setup,
+        Arc::new(AnswerSettings::new(4, 0)),
+        Arc::clone(&queue),
+        SharedStats::default(),
+        responses,
+        "test_model",
+    );
+    let now = Instant::now();
+    let pair = |intake: &mut Intake, sec: i32| {
+        let stamp = Time::new(sec, 0);
+        intake.pose(Ok(pose_at([0.0, 0.0, -0.5], [0.0; 3], stamp, "camera")), now);
+        intake.object_box(Ok(box_at([0.0, 0.0, -0.5], stamp, "camera")), now);
+    };
+    pair(&mut intake, 1);
+    let mut changed = setup.params.clone();
+    changed.num_samples = 2;
+    changed.target_frame = "base_link".into();
+    intake.reconfigure(&changed, Arc::new(AnswerSettings::new(2, 0)));
+    pair(&mut intake, 2);
+    // the second pair waits for a transform to base_link that has not come
+    assert_eq!(queue.len(), 1);
+    assert_eq!(queue.pop().unwrap().settings.num_samples, 4, "a queued input keeps its settings");
+    intake.expire(now + std::time::Duration::from_secs(1));
+    assert_eq!(intake.stats.lock().counters.invalid_for(super::Reason::NoTransform), 1);
+}
